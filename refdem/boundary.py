@@ -1,0 +1,102 @@
+r"""Boundaries of the simulation box, behind two functions: :func:`Box.displacement` and :func:`Box.wrap`.
+
+Nothing else in refdem branches on the boundary type. A box is rectangular,
+:math:`[0, L_x) \times [0, L_y)`, each direction periodic or open. Open directions are
+bounded by walls of glued particles (see :mod:`refdem.walls`) or not bounded at all.
+
+Lees-Edwards (sliding periodic images along x across the y boundary) is a periodic box
+with a ``shear_rate``: the image above is shifted by :math:`\Delta x = \dot\gamma L_y t`
+and moves with :math:`\Delta v_x = \dot\gamma L_y`. The offset is computed from the
+absolute time of the step, never accumulated, so it is the same on every rank and after
+a restart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Box:
+    """A rectangular 2D box.
+
+    size : (2,) edge lengths (L_x, L_y).  periodic : (2,) bool per direction.
+    shear_rate : Lees-Edwards shear rate (0: plain periodic). Requires both periodic.
+    """
+
+    size: tuple
+    periodic: tuple
+    shear_rate: float = 0.0
+
+    @property
+    def lees_edwards(self) -> bool:
+        return self.shear_rate != 0.0
+
+    @property
+    def boxsize(self):
+        """Argument for ``scipy.spatial.cKDTree(boxsize=...)``: L for periodic directions, 0 for open."""
+        return np.array([L if p else 0.0 for L, p in zip(self.size, self.periodic)])
+
+    @property
+    def area(self) -> float:
+        return float(self.size[0] * self.size[1])
+
+    def image_offset(self, time: float) -> float:
+        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y t` reduced to :math:`[0, L_x)`."""
+        return float(np.mod(self.shear_rate * self.size[1] * time, self.size[0]))
+
+    def displacement(self, x_i, x_j, time=0.0):
+        r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None.
+
+        The same operations on the same coordinates give the same bits on every rank.
+        The image index ``k`` (Lees-Edwards only) tells that j was taken from the image
+        ``k`` cells above, so its velocity is shifted by :math:`-k\dot\gamma L_y` relative to i.
+        """
+        d = x_j - x_i
+        image_y = None
+        if self.lees_edwards:
+            Lx, Ly = self.size
+            image_y = np.rint(d[:, 1] / Ly)
+            d[:, 1] -= image_y * Ly
+            d[:, 0] -= image_y * self.image_offset(time)
+            d[:, 0] -= Lx * np.rint(d[:, 0] / Lx)
+            return d, image_y
+        for axis in (0, 1):
+            if self.periodic[axis]:
+                L = self.size[axis]
+                d[:, axis] -= L * np.rint(d[:, axis] / L)
+        return d, image_y
+
+    def wrap(self, position, velocity=None, time=0.0):
+        r"""Map positions back into the box in place (periodic directions only).
+
+        Under Lees-Edwards a particle crossing the top (bottom) boundary is shifted back by
+        the image offset along x and its velocity changes by :math:`\mp\dot\gamma L_y`.
+        Returns True if any particle was moved.
+        """
+        moved = False
+        if self.lees_edwards:
+            Lx, Ly = self.size
+            cross = np.floor(position[:, 1] / Ly)
+            hit = np.nonzero(cross)[0]
+            if hit.size:
+                k = cross[hit]
+                position[hit, 1] -= k * Ly
+                position[hit, 0] -= k * self.image_offset(time)
+                if velocity is not None:
+                    velocity[hit, 0] -= k * self.shear_rate * Ly
+                moved = True
+        for axis in (0, 1):
+            if not self.periodic[axis]:
+                continue
+            L = self.size[axis]
+            column = position[:, axis]
+            out = np.nonzero((column < 0.0) | (column >= L))[0]
+            if out.size:
+                wrapped = column[out] - L * np.floor(column[out] / L)
+                # x - L*floor(x/L) can round up to exactly L for tiny negative x
+                column[out] = np.where(wrapped >= L, wrapped - L, wrapped)
+                moved = True
+        return moved

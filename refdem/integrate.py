@@ -1,0 +1,50 @@
+r"""Velocity Verlet, split into its pieces (in place, no allocation).
+
+One step of length :math:`\Delta t`:
+
+.. math::
+
+    \mathbf{v}_{n+1/2} = \mathbf{v}_n + \tfrac{\Delta t}{2}\,\mathbf{F}_n/m, \qquad
+    \mathbf{x}_{n+1} = \mathbf{x}_n + \Delta t\,\mathbf{v}_{n+1/2}
+
+    \mathbf{F}_{n+1} = \mathbf{F}(\mathbf{x}_{n+1}, \mathbf{v}_{n+1/2}), \qquad
+    \mathbf{v}_{n+1} = \mathbf{v}_{n+1/2} + \tfrac{\Delta t}{2}\,\mathbf{F}_{n+1}/m
+
+and the same for :math:`\omega` with the torque and :math:`I`. The tangential springs
+are incremented with the half-step slip velocity (midpoint rule). The dashpots see either
+
+* ``dashpot_velocity = "half-step"``: :math:`\mathbf{v}_{n+1/2}`, as most DEM codes do
+  (first order in the restitution coefficient), or
+* ``dashpot_velocity = "predicted"`` (default): the predicted full-step velocity
+  :math:`\tilde{\mathbf{v}}_{n+1} = \mathbf{v}_{n+1/2} + \tfrac{\Delta t}{2}\mathbf{F}_n/m`, which
+  removes the lag of the half-step velocity; the remaining first-order error comes from
+  the dashpot force jumping where a contact starts or ends inside a step
+  (``docs/physics.md`` has the measured errors).
+"""
+
+from __future__ import annotations
+
+
+def kick(velocity, force, inv_mass, half_dt):
+    """v += (dt/2) F / m in place; ``inv_mass`` is 0 for particles moved by their wall."""
+    velocity += (half_dt * inv_mass)[:, None] * force
+
+
+def kick_rotation(omega, torque, inv_inertia, half_dt):
+    """omega += (dt/2) tau / I in place."""
+    omega += (half_dt * inv_inertia) * torque
+
+
+def drift(position, velocity, dt):
+    """x += dt v in place."""
+    position += dt * velocity
+
+
+def predicted_velocity(velocity, force, inv_mass, half_dt):
+    """Predicted full-step velocity v_{n+1/2} + (dt/2) F_n / m (a new array)."""
+    return velocity + (half_dt * inv_mass)[:, None] * force
+
+
+def predicted_omega(omega, torque, inv_inertia, half_dt):
+    """Predicted full-step angular velocity (a new array)."""
+    return omega + (half_dt * inv_inertia) * torque

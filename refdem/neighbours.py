@@ -1,0 +1,105 @@
+r"""Verlet neighbour list on scipy's cKDTree.
+
+Candidate pairs are all pairs with :math:`|\mathbf{x}_j - \mathbf{x}_i| < R_i + R_j + s`
+(skin :math:`s`), stored as two index arrays sorted by (i, j) with i < j. The list is
+rebuilt only when the largest displacement since the last build exceeds :math:`s/2`:
+then no pair can have come into contact unseen (two particles approach by at most
+:math:`s`). Periodic boxes use the tree's ``boxsize``; Lees-Edwards boxes add shifted
+copies of the particles near the y boundary.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def pair_key(i, j, n):
+    """Integer key of pair (i, j), i < j, that sorts like (i, j): i * n + j."""
+    return i.astype(np.int64) * np.int64(n) + j
+
+
+def all_pairs_within(box, position, radius, skin, time=0.0):
+    """Brute force: every pair (i < j) with distance < R_i + R_j + skin, sorted (tests only; O(N^2))."""
+    n = len(radius)
+    i, j = np.triu_indices(n, 1)
+    d, _ = box.displacement(position[i], position[j], time)
+    reach = radius[i] + radius[j] + skin
+    keep = np.einsum("ij,ij->i", d, d) < reach * reach
+    return i[keep].astype(np.int64), j[keep].astype(np.int64)
+
+
+class VerletList:
+    """Candidate contact pairs with a skin, rebuilt on demand.
+
+    Attributes after :meth:`build`: ``pair_i``, ``pair_j`` (M,) int64 sorted by (i, j);
+    ``builds`` counts rebuilds.
+    """
+
+    def __init__(self, box, radius, skin, glued=None):
+        if skin <= 0:
+            raise ValueError("skin must be positive")
+        self.box = box
+        #: particles glued to walls: pairs of two glued particles are never candidates
+        self.glued = None if glued is None or not np.any(glued) else np.asarray(glued, dtype=bool)
+        self.radius = np.asarray(radius, dtype=float)
+        self.skin = float(skin)
+        self.builds = 0
+        self.reference = None
+        self.pair_i = self.pair_j = None
+
+    def needs_rebuild(self, position, time=0.0) -> bool:
+        """True when some particle moved more than skin/2 since the last build.
+
+        Under Lees-Edwards a particle that crossed the sheared boundary is compared with the
+        reference through the current image offset: the mismatch is the relative motion of
+        the images since the crossing, which only makes the test conservative.
+        """
+        if self.reference is None:
+            return True
+        d, _ = self.box.displacement(self.reference, position, time)
+        return float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0)) > (0.5 * self.skin) ** 2
+
+    def build(self, position, time=0.0):
+        """Rebuild the candidate list from ``position`` (N, 2)."""
+        n = len(self.radius)
+        cutoff = 2.0 * float(self.radius.max(initial=0.0)) + self.skin
+        if self.box.lees_edwards:
+            pairs = self._lees_edwards_pairs(position, cutoff, time)
+        else:
+            tree = cKDTree(position, boxsize=self.box.boxsize if any(self.box.periodic) else None)
+            pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+        d, _ = self.box.displacement(position[i], position[j], time)
+        reach = self.radius[i] + self.radius[j] + self.skin
+        keep = np.einsum("ij,ij->i", d, d) < reach * reach
+        if self.glued is not None:
+            keep &= ~(self.glued[i] & self.glued[j])
+        i, j = i[keep], j[keep]
+        order = np.argsort(pair_key(i, j, n), kind="stable")
+        self.pair_i, self.pair_j = i[order], j[order]
+        self.reference = position.copy()
+        self.reference_time = time
+        self.builds += 1
+        return self.pair_i, self.pair_j
+
+    def _lees_edwards_pairs(self, position, cutoff, time):
+        """Pairs under Lees-Edwards: a tree periodic in x over the particles plus shifted images across y."""
+        Lx, Ly = self.box.size
+        offset = self.box.image_offset(time)
+        n = len(position)
+        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
+        image = position[near_top].copy()
+        image[:, 1] -= Ly
+        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
+        points = np.vstack([position, image])
+        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
+        owner = np.concatenate([np.arange(n), near_top])
+        tree = cKDTree(points, boxsize=[Lx, 0.0])
+        pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        keep = a != b
+        a, b = a[keep], b[keep]
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        key = np.unique(pair_key(i, j, n))
+        return np.column_stack([key // n, key % n])

@@ -1,0 +1,56 @@
+"""A small progress bar on stderr with particle-steps per second (no dependency).
+
+It appears only after ``delay`` seconds, so short runs stay quiet. On a terminal it
+redraws one line; otherwise (logs, CI) it prints a line at every 10 %.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class ProgressBar:
+    def __init__(self, total: int, particles: int, label: str = "run", delay: float = 2.0, stream=None):
+        self.total = max(int(total), 1)
+        self.particles = particles
+        self.label = label
+        self.delay = delay
+        self.stream = sys.stderr if stream is None else stream
+        self.start = time.perf_counter()
+        self.last_draw = 0.0
+        self.last_decile = -1
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.shown = False
+
+    def rate(self, done):
+        elapsed = time.perf_counter() - self.start
+        return done * self.particles / elapsed if elapsed > 0 else 0.0
+
+    def __call__(self, done: int, total: int | None = None):
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.delay and done < self.total:
+            return
+        if self.tty:
+            if now - self.last_draw < 0.25 and done < self.total:
+                return
+            self.last_draw = now
+            self._draw(done, elapsed, end="\n" if done >= self.total else "\r")
+        else:
+            decile = (10 * done) // self.total
+            if decile != self.last_decile:
+                self.last_decile = decile
+                self._draw(done, elapsed, end="\n")
+        self.shown = True
+
+    def _draw(self, done, elapsed, end):
+        fraction = done / self.total
+        width = 30
+        bar = "#" * int(width * fraction) + "-" * (width - int(width * fraction))
+        remaining = elapsed * (1 - fraction) / fraction if fraction > 0 else float("inf")
+        self.stream.write(
+            f"{self.label} [{bar}] {100 * fraction:5.1f}% {done}/{self.total} "
+            f"{self.rate(done) / 1e6:6.2f} M particle-steps/s, {remaining:5.0f} s left{end}"
+        )
+        self.stream.flush()

@@ -1,0 +1,516 @@
+"""Scene files: the schema, the one validator, and the frozen :class:`Scene` it produces.
+
+A scene is a TOML file read with the standard library's :mod:`tomllib`. Every key is
+checked here and nowhere else; an error is an :class:`~refdem.errors.InputError` whose
+message names the key and what is allowed (the CLI prints it on one line, exit status 2).
+
+Sections and keys (units are dimensionless; lengths in particle diameters, density is
+mass per area so m = density * pi r^2)::
+
+    name = "..."                        # optional label
+    [domain]    size = [Lx, Ly]; periodic = [true, true]
+    [particles] position = [[x, y], ...]; velocity = [[vx, vy], ...] (optional)
+                angular_velocity = [...] (optional); diameter = [...] or a number
+                density = 1.0; overlap_tolerance = 0.1
+                -- or generated: count = N; size_ratio = 1.4; fraction_large = 0.5
+                   (bidisperse) or polydispersity = w (uniform in [d(1-w), d(1+w)]);
+                   area_fraction = phi; speed = v0 (random directions); seed = 1
+    [contact]   kn = ...; restitution = ... (or gamma_n = ...); kt_over_kn = 0.0
+                friction = 0.0; tangential_damping = 0.5; clip_tension = false
+    [time]      dt_over_tc = ... (or dt = ...); steps = ... (or duration = ...)
+                dashpot_velocity = "predicted" (or "half-step", as most DEM codes)
+    [output]    every = ... (steps between frames); file = "out.h5" (optional)
+                contacts = true (write per-frame contact tables)
+    [neighbours] skin = 0.3 (in units of the smallest diameter)
+
+See ``docs/scenes.md`` for the full reference.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .boundary import Box
+from .contact import ContactLaw, binary_contact_time, effective_mass
+from .errors import InputError
+from .state import State, disk_state
+
+#: largest overlap allowed in a listed initial configuration, as a fraction of the smaller diameter
+DEFAULT_OVERLAP_TOLERANCE = 0.1
+#: velocities the dashpots see (see :mod:`refdem.integrate`); the first is the default
+DASHPOT_VELOCITIES = ("predicted", "half-step")
+
+
+# --------------------------------------------------------------------------- key checkers
+class _Missing:
+    pass
+
+
+MISSING = _Missing()
+
+
+def _where(section, key):
+    return f"[{section}].{key}" if section else key
+
+
+def _number(value, where, *, positive=False, nonnegative=False, integer=False, maximum=None):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        kind = "an integer" if integer else "a number"
+        raise InputError(f"{where} must be {kind}, got {type(value).__name__} {value!r}")
+    if integer and not isinstance(value, int):
+        raise InputError(f"{where} must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise InputError(f"{where} must be finite, got {value!r}")
+    if positive and not value > 0:
+        raise InputError(f"{where} must be > 0, got {value!r}")
+    if nonnegative and value < 0:
+        raise InputError(f"{where} must be >= 0, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise InputError(f"{where} must be <= {maximum}, got {value!r}")
+    return value
+
+
+def _array(value, where, shape_tail, *, positive=False):
+    """A list (of lists) of finite numbers with shape (n, *shape_tail)."""
+    if not isinstance(value, list):
+        raise InputError(f"{where} must be a list, got {type(value).__name__}")
+    try:
+        flat = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where} must be a list of numbers{' pairs' if shape_tail else ''} of equal length") from None
+    if any(isinstance(v, bool) for v in np.asarray(value, dtype=object).ravel()):
+        raise InputError(f"{where} must hold numbers, not booleans")
+    if flat.ndim != 1 + len(shape_tail) or flat.shape[1:] != tuple(shape_tail):
+        want = "[[x, y], ...]" if shape_tail == (2,) else "[a, b, ...]"
+        raise InputError(f"{where} must have the form {want}, got an array of shape {flat.shape}")
+    if not np.all(np.isfinite(flat)):
+        bad = int(np.argwhere(~np.isfinite(flat))[0][0])
+        raise InputError(f"{where}[{bad}] is not finite (NaN or inf)")
+    if positive and np.any(flat <= 0):
+        bad = int(np.argwhere(flat <= 0)[0][0])
+        raise InputError(f"{where}[{bad}] must be > 0, got {flat.ravel()[bad]!r}")
+    return flat
+
+
+def _bool(value, where):
+    if not isinstance(value, bool):
+        raise InputError(f"{where} must be true or false, got {value!r}")
+    return value
+
+
+def _string(value, where, choices=None):
+    if not isinstance(value, str):
+        raise InputError(f"{where} must be a string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise InputError(f"{where} must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value
+
+
+#: allowed keys per section (the interface: see docs/scenes.md)
+SCHEMA = {
+    "": {"name", "seed"},
+    "domain": {"size", "periodic"},
+    "particles": {
+        "position", "velocity", "angular_velocity", "diameter", "density", "overlap_tolerance",
+        "count", "size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed",
+    },
+    "contact": {"kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension"},
+    "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity"},
+    "output": {"every", "file", "contacts"},
+    "neighbours": {"skin"},
+}
+
+
+def _check_keys(raw: dict):
+    for key, value in raw.items():
+        if key in SCHEMA and key != "":
+            if not isinstance(value, dict):
+                raise InputError(f"[{key}] must be a table (section), got {value!r}")
+            unknown = sorted(set(value) - SCHEMA[key])
+            if unknown:
+                raise InputError(
+                    f"unknown key [{key}].{unknown[0]} (allowed in [{key}]: {', '.join(sorted(SCHEMA[key]))})"
+                )
+        elif key not in SCHEMA[""]:
+            sections = ", ".join(f"[{s}]" for s in SCHEMA if s)
+            raise InputError(f"unknown key {key!r} at the top level (allowed: {', '.join(sorted(SCHEMA['']))} and the sections {sections})")
+
+
+def _get(raw, section, key, default=MISSING):
+    table = raw.get(section, {}) if section else raw
+    if key in table:
+        return table[key]
+    if default is MISSING:
+        raise InputError(f"missing key {_where(section, key)}")
+    return default
+
+
+# --------------------------------------------------------------------------- the scene
+@dataclass(frozen=True)
+class TimeStepping:
+    """dt : time step.  steps : number of steps of the run.  tc_min : shortest binary contact time."""
+
+    dt: float
+    steps: int
+    tc_min: float
+    stability_limit: float
+    dashpot_velocity: str = "predicted"
+
+
+@dataclass(frozen=True)
+class Output:
+    every: int
+    file: str | None
+    contacts: bool
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. Build with :func:`load_scene` or :func:`scene_from_dict`.
+
+    ``initial`` is the initial :class:`~refdem.state.State` (copied by each simulation);
+    ``text`` the TOML source (stored in trajectories under ``/parameters``).
+    """
+
+    name: str
+    box: Box
+    law: ContactLaw
+    time: TimeStepping
+    output: Output
+    skin: float
+    initial: State = field(repr=False)
+    text: str = field(repr=False, default="")
+    seed: int = 0
+
+    @property
+    def n(self) -> int:
+        return self.initial.n
+
+    def with_steps(self, steps: int) -> "Scene":
+        """The same scene run for a different number of steps."""
+        from dataclasses import replace
+
+        return replace(self, time=replace(self.time, steps=int(steps)))
+
+
+def load_scene(path) -> Scene:
+    """Read and validate a TOML scene file; raises :class:`InputError` naming the problem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"cannot read scene file {str(path)!r}: {exc.strerror}") from None
+    return scene_from_text(text, source=str(path))
+
+
+def scene_from_text(text: str, source="<scene>") -> Scene:
+    """Parse TOML text and validate it (see :func:`scene_from_dict`)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{source} is not valid TOML: {exc}") from None
+    return scene_from_dict(raw, text=text)
+
+
+def scene_from_dict(raw: dict, text: str | None = None) -> Scene:
+    """Validate a scene given as nested dicts (the parsed TOML). The one place that checks input."""
+    _check_keys(raw)
+    if text is None:
+        text = _dump_toml(raw)
+    name = _string(_get(raw, "", "name", "scene"), "name")
+    seed = _number(_get(raw, "", "seed", 0), "seed", integer=True, nonnegative=True)
+
+    # domain
+    size = _array(_get(raw, "domain", "size"), "[domain].size", (), positive=True)
+    if size.shape != (2,):
+        raise InputError(f"[domain].size must be [Lx, Ly], got {len(size)} numbers")
+    periodic = _get(raw, "domain", "periodic", [True, True])
+    if not (isinstance(periodic, list) and len(periodic) == 2 and all(isinstance(p, bool) for p in periodic)):
+        raise InputError(f"[domain].periodic must be [true|false, true|false], got {periodic!r}")
+    box = Box(size=(float(size[0]), float(size[1])), periodic=(periodic[0], periodic[1]))
+
+    initial = _particles(raw, box, seed)
+    law = _contact_law(raw)
+    time = _time_stepping(raw, law, initial)
+
+    every = _number(_get(raw, "output", "every", max(1, time.steps // 100)), "[output].every", integer=True, positive=True)
+    file = _get(raw, "output", "file", None)
+    if file is not None:
+        _string(file, "[output].file")
+    contacts = _bool(_get(raw, "output", "contacts", True), "[output].contacts")
+    d_min = 2.0 * float(initial.radius.min())
+    skin = _number(_get(raw, "neighbours", "skin", 0.3), "[neighbours].skin", positive=True) * d_min
+    return Scene(
+        name=name, box=box, law=law, time=time, output=Output(every, file, contacts), skin=skin,
+        initial=initial, text=text, seed=seed,
+    )
+
+
+def _particles(raw, box: Box, scene_seed: int) -> State:
+    section = raw.get("particles")
+    if section is None:
+        raise InputError("missing section [particles]")
+    density = _number(_get(raw, "particles", "density", 1.0), "[particles].density", positive=True)
+    tolerance = _number(
+        _get(raw, "particles", "overlap_tolerance", DEFAULT_OVERLAP_TOLERANCE), "[particles].overlap_tolerance",
+        nonnegative=True, maximum=1.0,
+    )
+    listed = "position" in section
+    generated = "count" in section
+    if listed == generated:
+        raise InputError("[particles] needs either position = [[x, y], ...] or count = N (a generated packing), not both")
+    if listed:
+        for key in ("size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed"):
+            if key in section:
+                raise InputError(f"[particles].{key} only applies to generated particles (count = N)")
+        position = _array(section["position"], "[particles].position", (2,))
+        n = len(position)
+        if n == 0:
+            raise InputError("[particles].position is empty: a scene needs at least one particle")
+        diameter = _get(raw, "particles", "diameter")
+        if isinstance(diameter, list):
+            diameter = _array(diameter, "[particles].diameter", (), positive=True)
+        else:
+            diameter = np.full(n, _number(diameter, "[particles].diameter", positive=True), dtype=float)
+        velocity = section.get("velocity")
+        velocity = None if velocity is None else _array(velocity, "[particles].velocity", (2,))
+        omega = section.get("angular_velocity")
+        omega = None if omega is None else _array(omega, "[particles].angular_velocity", ())
+        for key, arr in (("diameter", diameter), ("velocity", velocity), ("angular_velocity", omega)):
+            if arr is not None and len(arr) != n:
+                raise InputError(f"[particles].{key} has {len(arr)} entries but [particles].position has {n}")
+    else:
+        position, diameter, velocity, omega = _generate(section, box, scene_seed)
+    _check_inside(position, box)
+    state = disk_state(position, diameter, density, velocity, omega)
+    _check_overlaps(state, box, tolerance)
+    return state
+
+
+def _generate(section, box: Box, scene_seed):
+    """Particles from a size distribution, placed at random without overlaps (random sequential addition)."""
+    where = "[particles]"
+    count = _number(section["count"], f"{where}.count", integer=True, positive=True)
+    d_small = _number(section.get("diameter", 1.0), f"{where}.diameter", positive=True)
+    seed = _number(section.get("seed", scene_seed), f"{where}.seed", integer=True, nonnegative=True)
+    rng = np.random.default_rng(seed)
+    if "polydispersity" in section and ("size_ratio" in section or "fraction_large" in section):
+        raise InputError(f"{where}: give size_ratio/fraction_large (bidisperse) or polydispersity, not both")
+    if "polydispersity" in section:
+        width = _number(section["polydispersity"], f"{where}.polydispersity", nonnegative=True, maximum=0.9)
+        diameter = d_small * rng.uniform(1.0 - width, 1.0 + width, count)
+    else:
+        ratio = _number(section.get("size_ratio", 1.0), f"{where}.size_ratio", positive=True)
+        if ratio < 1.0:
+            raise InputError(f"{where}.size_ratio must be >= 1 (large / small diameter), got {ratio}")
+        fraction = _number(section.get("fraction_large", 0.5 if ratio > 1 else 0.0), f"{where}.fraction_large",
+                           nonnegative=True, maximum=1.0)
+        n_large = int(round(fraction * count))
+        diameter = np.full(count, d_small)
+        diameter[rng.permutation(count)[:n_large]] = d_small * ratio
+    phi_box = float(np.sum(np.pi * diameter**2 / 4) / box.area)
+    phi = section.get("area_fraction")
+    if phi is not None:
+        phi = _number(phi, f"{where}.area_fraction", positive=True, maximum=0.9)
+        if abs(phi - phi_box) > 0.01 * phi:
+            raise InputError(
+                f"{where}.area_fraction = {phi} but {count} particles in a {box.size[0]} x {box.size[1]} box "
+                f"fill {phi_box:.4f}; change [domain].size or count"
+            )
+    if phi_box > 0.55:
+        raise InputError(
+            f"{where}: {count} particles fill {phi_box:.3f} of the box; random placement without overlaps "
+            "works up to about 0.55 (prepare denser packings by compression)"
+        )
+    position = _place_without_overlaps(diameter, box, rng, f"{where}.count")
+    velocity = None
+    speed = section.get("speed")
+    if speed is not None:
+        speed = _number(speed, f"{where}.speed", nonnegative=True)
+        angle = rng.uniform(0.0, 2.0 * np.pi, count)
+        velocity = speed * np.column_stack([np.cos(angle), np.sin(angle)])
+        velocity -= velocity.mean(axis=0)  # zero total momentum (equal masses per size class aside)
+    return position, diameter, velocity, None
+
+
+def _place_without_overlaps(diameter, box: Box, rng, where, max_tries=200):
+    """Random sequential addition, largest particles first, with a cell grid for the overlap test."""
+    from scipy.spatial import cKDTree
+
+    order = np.argsort(-diameter, kind="stable")
+    lo = np.array([0.0 if p else 0.5 * diameter.max() for p in box.periodic])
+    hi = np.array(box.size) - lo
+    position = np.empty((len(diameter), 2))
+    placed_pos, placed_d = [], []
+    d_max = float(diameter.max())
+    tree, tree_size = None, 0
+    for k in order:
+        d = diameter[k]
+        for _ in range(max_tries):
+            trial = lo + (hi - lo) * rng.random(2)
+            if placed_pos:
+                if tree is None or len(placed_pos) >= 2 * tree_size:
+                    tree = cKDTree(np.array(placed_pos), boxsize=box.boxsize if any(box.periodic) else None)
+                    tree_size = len(placed_pos)
+                candidates = tree.query_ball_point(trial, 0.5 * (d + d_max))
+                candidates += list(range(tree_size, len(placed_pos)))
+                if candidates:
+                    other = np.array([placed_pos[c] for c in candidates])
+                    sep, _ = box.displacement(np.broadcast_to(trial, other.shape).copy(), other)
+                    reach = 0.5 * (d + np.array([placed_d[c] for c in candidates]))
+                    if np.any(np.einsum("ij,ij->i", sep, sep) < reach * reach):
+                        continue
+            break
+        else:
+            raise InputError(f"{where}: could not place particle {len(placed_pos) + 1} without overlap; use a larger box")
+        position[k] = trial
+        placed_pos.append(trial)
+        placed_d.append(d)
+    return position
+
+
+def _check_inside(position, box: Box):
+    for axis, name in ((0, "x"), (1, "y")):
+        column = position[:, axis]
+        outside = np.nonzero((column < 0) | (column >= box.size[axis]))[0]
+        if outside.size:
+            k = int(outside[0])
+            raise InputError(
+                f"[particles].position[{k}] = {position[k].tolist()} is outside the box: "
+                f"{name} must be in [0, {box.size[axis]})"
+            )
+
+
+def _check_overlaps(state: State, box: Box, tolerance: float):
+    from scipy.spatial import cKDTree
+
+    if state.n < 2:
+        return
+    tree = cKDTree(state.position, boxsize=box.boxsize if any(box.periodic) else None)
+    pairs = tree.query_pairs(2.0 * float(state.radius.max()), output_type="ndarray")
+    if len(pairs) == 0:
+        return
+    i, j = pairs[:, 0], pairs[:, 1]
+    d, _ = box.displacement(state.position[i], state.position[j])
+    overlap = state.radius[i] + state.radius[j] - np.sqrt(np.einsum("ij,ij->i", d, d))
+    relative = overlap / (2.0 * np.minimum(state.radius[i], state.radius[j]))
+    worst = int(np.argmax(relative))
+    if relative[worst] > tolerance:
+        a, b = sorted((int(i[worst]), int(j[worst])))
+        raise InputError(
+            f"[particles]: particles {a} and {b} overlap by {relative[worst]:.3g} of the smaller diameter; "
+            f"allowed up to [particles].overlap_tolerance = {tolerance}"
+        )
+
+
+def _contact_law(raw) -> ContactLaw:
+    if "contact" not in raw:
+        raise InputError("missing section [contact]")
+    kn = _number(_get(raw, "contact", "kn"), "[contact].kn", positive=True)
+    has_e, has_g = "restitution" in raw["contact"], "gamma_n" in raw["contact"]
+    if has_e == has_g:
+        raise InputError("[contact] needs exactly one of restitution = e (0 < e <= 1) or gamma_n = rate (>= 0)")
+    restitution = gamma_n = None
+    if has_e:
+        restitution = _number(raw["contact"]["restitution"], "[contact].restitution", positive=True, maximum=1.0)
+    else:
+        gamma_n = _number(raw["contact"]["gamma_n"], "[contact].gamma_n", nonnegative=True)
+    friction = _number(_get(raw, "contact", "friction", 0.0), "[contact].friction", nonnegative=True)
+    kt_over_kn = _number(_get(raw, "contact", "kt_over_kn", 0.0 if friction == 0 else 2.0 / 7.0), "[contact].kt_over_kn",
+                         nonnegative=True)
+    if friction > 0 and kt_over_kn == 0:
+        raise InputError("[contact].kt_over_kn must be > 0 when [contact].friction > 0 (a tangential spring is needed)")
+    tangential_damping = _number(_get(raw, "contact", "tangential_damping", 0.5), "[contact].tangential_damping",
+                                 nonnegative=True)
+    clip = _bool(_get(raw, "contact", "clip_tension", False), "[contact].clip_tension")
+    return ContactLaw(kn=kn, kt=kt_over_kn * kn, friction=friction, restitution=restitution, gamma_n=gamma_n,
+                      tangential_damping=tangential_damping, clip_tension=clip)
+
+
+def stiffest_pair(law: ContactLaw, state: State):
+    """(t_c, omega_max) of the lightest pair: its binary contact time and the highest contact frequency.
+
+    The highest frequency is :math:`\\sqrt{k_n/m_\\mathrm{eff}}` or, with friction, the
+    tangential mode with rotation :math:`\\sqrt{3 k_t/m_\\mathrm{eff}}` for solid disks
+    (inverse effective mass along t: 1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j = 3/m_eff).
+    Pairs of two wall particles do not count.
+    """
+    free_mass = state.mass[state.wall == 0]
+    if len(free_mass) == 0:
+        raise InputError("[particles]: every particle is glued to a wall; nothing moves")
+    lightest = np.sort(free_mass)[:2]
+    # a lone free particle can only touch wall particles, which move rigidly (infinite mass)
+    m_eff = float(lightest[0]) if len(lightest) == 1 else float(effective_mass(lightest[0], lightest[1]))
+    eta_n, _ = law.damping(m_eff)
+    tc = float(binary_contact_time(law.kn, m_eff, eta_n))
+    stiffness = max(law.kn, 3.0 * law.kt) if law.frictional else law.kn
+    return tc, math.sqrt(stiffness / m_eff)
+
+
+def _time_stepping(raw, law: ContactLaw, state: State) -> TimeStepping:
+    if "time" not in raw:
+        raise InputError("missing section [time]")
+    has_dt, has_frac = "dt" in raw["time"], "dt_over_tc" in raw["time"]
+    if has_dt == has_frac:
+        raise InputError("[time] needs exactly one of dt = step or dt_over_tc = fraction of the shortest contact time")
+    tc, omega_max = stiffest_pair(law, state)
+    if has_dt:
+        dt = _number(raw["time"]["dt"], "[time].dt", positive=True)
+        where = "[time].dt"
+    else:
+        fraction = _number(raw["time"]["dt_over_tc"], "[time].dt_over_tc", positive=True)
+        if not math.isfinite(tc):
+            raise InputError("[time].dt_over_tc: the lightest pair is overdamped (no contact time); give [time].dt")
+        dt = fraction * tc
+        where = "[time].dt_over_tc"
+    limit = 2.0 / omega_max
+    if dt >= limit:
+        raise InputError(
+            f"{where}: time step {dt:.4g} is beyond the stability limit 2/omega = {limit:.4g} of the "
+            f"stiffest, lightest pair (velocity Verlet diverges); use dt < {limit:.4g} (t_c = {tc:.4g})"
+        )
+    if dt > tc / 10.0 * (1.0 + 1e-9):
+        warnings.warn(f"{where}: time step {dt:.4g} is above t_c/10 = {tc / 10:.4g}; collisions will be inaccurate",
+                      stacklevel=3)
+    has_steps, has_duration = "steps" in raw["time"], "duration" in raw["time"]
+    if has_steps == has_duration:
+        raise InputError("[time] needs exactly one of steps = N or duration = T")
+    if has_steps:
+        steps = _number(raw["time"]["steps"], "[time].steps", integer=True, nonnegative=True)
+    else:
+        duration = _number(raw["time"]["duration"], "[time].duration", nonnegative=True)
+        steps = int(round(duration / dt))
+    dashpot_velocity = _string(_get(raw, "time", "dashpot_velocity", "predicted"), "[time].dashpot_velocity",
+                               DASHPOT_VELOCITIES)
+    return TimeStepping(dt=float(dt), steps=int(steps), tc_min=tc, stability_limit=limit,
+                        dashpot_velocity=dashpot_velocity)
+
+
+def _dump_toml(raw: dict) -> str:
+    """A TOML rendering of a scene dict (for scenes built in Python, so trajectories keep their scene)."""
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, np.ndarray):
+            return value(v.tolist())
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    for section, table in raw.items():
+        if isinstance(table, dict):
+            lines.append(f"\n[{section}]")
+            lines.extend(f"{k} = {value(v)}" for k, v in table.items())
+    return "\n".join(lines) + "\n"
