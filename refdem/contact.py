@@ -12,7 +12,11 @@ Conventions (per contact between particles ``i`` and ``j``, ``id_i < id_j``):
     \mathbf{t} = (-n_y, n_x),\quad \delta = R_i + R_j - r
 
     v_n = (\mathbf{v}_j - \mathbf{v}_i)\cdot\mathbf{n}, \qquad
-    v_t = (\mathbf{v}_j - \mathbf{v}_i)\cdot\mathbf{t} - (\omega_i R_i + \omega_j R_j)
+    v_t = (\mathbf{v}_j - \mathbf{v}_i)\cdot\mathbf{t} - (\omega_i a_i + \omega_j a_j)
+
+with lever arms :math:`a_i = R_i - \delta/2`, :math:`a_j = R_j - \delta/2` from the centres
+to the contact point in the middle of the overlap (:math:`a_i + a_j = r`, so both
+particles see the same contact point and angular momentum is conserved exactly).
 
 Normal force on ``j`` (along :math:`+\mathbf{n}`; the force on ``i`` is opposite):
 
@@ -32,7 +36,7 @@ variant used here stated exactly:
    and the spring is reset so that the same formula gives the capped force,
    :math:`\xi = -(F_t + \eta_t v_t)/k_t`. Hence :math:`|F_t| \le \mu |F_n|` holds at every step.
 
-Torques (z components): :math:`\tau_i = -F_t R_i`, :math:`\tau_j = -F_t R_j`.
+Torques (z components): :math:`\tau_i = -F_t a_i`, :math:`\tau_j = -F_t a_j`.
 
 Units: any consistent set (the scenes are dimensionless: diameter ~ 1, density = mass per
 area, kn = force per length in 2D).
@@ -121,17 +125,24 @@ def contact_frame(separation, distance):
     return normal, tangent
 
 
-def relative_velocities(normal, tangent, dv, omega_i, omega_j, radius_i, radius_j):
+def lever_arms(radius_i, radius_j, overlap):
+    r"""Distances :math:`a_i = R_i - \delta/2`, :math:`a_j = R_j - \delta/2` from the centres to the contact point."""
+    half = 0.5 * overlap
+    return radius_i - half, radius_j - half
+
+
+def relative_velocities(normal, tangent, dv, omega_i, omega_j, arm_i, arm_j):
     r"""Normal and tangential (contact-point slip) relative velocities of j with respect to i.
 
-    ``dv`` (M, 2) is :math:`\mathbf{v}_j - \mathbf{v}_i`. ``omega_*`` may be ``None`` for a
+    ``dv`` (M, 2) is :math:`\mathbf{v}_j - \mathbf{v}_i`; ``arm_*`` the lever arms
+    (:func:`lever_arms`). ``omega_*`` may be ``None`` for a
     scene without rotation (frictionless): then :math:`v_t` is not needed and ``None`` is
     returned for it.
     """
     v_n = dv[:, 0] * normal[:, 0] + dv[:, 1] * normal[:, 1]
     if omega_i is None:
         return v_n, None
-    v_t = dv[:, 0] * tangent[:, 0] + dv[:, 1] * tangent[:, 1] - (omega_i * radius_i + omega_j * radius_j)
+    v_t = dv[:, 0] * tangent[:, 0] + dv[:, 1] * tangent[:, 1] - (omega_i * arm_i + omega_j * arm_j)
     return v_n, v_t
 
 

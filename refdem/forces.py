@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contact import contact_frame, normal_force, relative_velocities, tangential_force
+from .contact import contact_frame, lever_arms, normal_force, relative_velocities, tangential_force
 
 
 @dataclass
@@ -24,7 +24,12 @@ class ContactTable:
     separation (M, 2) = x_j - x_i (minimum image); force_n (M,) normal force on j along n;
     force_t (M,) tangential force on j along t = (-n_y, n_x); spring_t (M,) tangential
     spring after this step (0 for frictionless scenes); sliding (M,) bool (Coulomb cap hit);
-    loss (M,) energy dissipated by the contact in the step that produced the table.
+    loss (M,) energy dissipated by the contact in the step that produced the table
+    (Coulomb slip at force time; the dashpot work is added by :func:`dashpot_work` once
+    the full-step velocities are known). image (M,) Lees-Edwards image index of j, or None.
+    released : (i, j, energy) of contacts that ended in this step: the tangential spring
+    energy they still held, dissipated at separation (None for frictionless scenes).
+    Torques use the lever arms R - overlap/2 (:func:`refdem.contact.lever_arms`).
     """
 
     i: np.ndarray
@@ -37,6 +42,8 @@ class ContactTable:
     spring_t: np.ndarray
     sliding: np.ndarray
     loss: np.ndarray
+    released: tuple = None
+    image: np.ndarray = None
 
     def __len__(self):
         return len(self.i)
@@ -111,7 +118,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     overlap = reach[touching] - distance
     normal, tangent = contact_frame(sep, distance)
     frictional = omega is not None
-    r_i, r_j = radius[ci], radius[cj]
+    arm_i, arm_j = lever_arms(radius[ci], radius[cj], overlap) if frictional else (None, None)
     jump = None if image is None else image[touching] * (box.shear_rate * box.size[1])
 
     def relative(v, w):
@@ -119,7 +126,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         if jump is not None:
             dv[:, 0] -= jump
         return relative_velocities(normal, tangent, dv, w[ci] if frictional else None,
-                                   w[cj] if frictional else None, r_i, r_j)
+                                   w[cj] if frictional else None, arm_i, arm_j)
 
     v_n, v_t = relative(velocity, omega)
     if dashpot_velocity is None:
@@ -128,26 +135,60 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         vd_n, vd_t = relative(dashpot_velocity, dashpot_omega)
     eta_n = cache.eta_n[touching]
     force_n = normal_force(overlap, vd_n, law.kn, eta_n, law.clip_tension)
-    # energy lost in the step: -(applied damping force) . (relative velocity) dt
-    loss = (law.kn * overlap - force_n) * vd_n * dt
+    loss = np.zeros(len(touching))
     if frictional:
-        spring_trial = cache.spring[touching] + v_t * dt
+        spring_old = cache.spring[touching]
+        spring_trial = spring_old + v_t * dt
         eta_t = cache.eta_t[touching]
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, law.kt, eta_t, law.friction)
-        loss += -(force_t + law.kt * spring_t) * vd_t * dt + 0.5 * law.kt * (spring_trial**2 - spring_t**2)
+        # slip work of a Coulomb reset with the step-averaged spring force,
+        # (1/2) kt (xi_old + xi_new) (xi_trial - xi_new): zero while sticking
+        loss += 0.5 * law.kt * (spring_old + spring_t) * (spring_trial - spring_t)
+        # a contact that ended takes its spring energy with it: that energy is dissipated
+        ended = cache.spring.copy()
+        ended[touching] = 0.0
+        gone = np.nonzero(ended)[0]
+        released = (pi[gone], pj[gone], 0.5 * law.kt * ended[gone] ** 2)
         cache.spring[:] = 0.0
         cache.spring[touching] = spring_t
     else:
         force_t = spring_t = np.zeros(len(touching))
         sliding = np.zeros(len(touching), dtype=bool)
-    return ContactTable(ci, cj, overlap, normal, sep, force_n, force_t, spring_t, sliding, loss)
+        released = None
+    return ContactTable(ci, cj, overlap, normal, sep, force_n, force_t, spring_t, sliding, loss, released,
+                        None if image is None else image[touching])
+
+
+def dashpot_work(table: ContactTable, box, velocity, omega, radius, law, dt):
+    r"""Energy taken by the dashpots in the step (M,), from the full-step velocities.
+
+    In velocity Verlet the force :math:`\mathbf{F}_{n+1}` does exactly the work
+    :math:`\mathbf{F}_{n+1}\cdot\mathbf{v}_{n+1}\,\Delta t` (its two half kicks), so the
+    dashpot loss of a contact is :math:`-(F^d_n v_n + F^d_t v_t)\Delta t` with the damping
+    parts :math:`F^d_n = F_n - k_n\delta`, :math:`F^d_t = F_t + k_t\xi` and the relative
+    velocities at :math:`t_{n+1}`.
+    """
+    ci, cj = table.i, table.j
+    dv = velocity[cj] - velocity[ci]
+    if table.image is not None:
+        dv[:, 0] -= table.image * (box.shear_rate * box.size[1])
+    frictional = omega is not None
+    arm_i, arm_j = lever_arms(radius[ci], radius[cj], table.overlap) if frictional else (None, None)
+    normal = table.normal
+    tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+    v_n, v_t = relative_velocities(normal, tangent, dv, omega[ci] if frictional else None,
+                                   omega[cj] if frictional else None, arm_i, arm_j)
+    work = (table.force_n - law.kn * table.overlap) * v_n
+    if frictional:
+        work += (table.force_t + law.kt * table.spring_t) * v_t
+    return -work * dt
 
 
 def particle_sums(table: ContactTable, radius, n, frictional=True):
-    """Per-particle force (n, 2), torque (n,) and dissipated energy (n,) from a contact table.
+    """Per-particle force (n, 2) and torque (n,) (None if frictionless) from a contact table.
 
     Sums run over the table in its (i, j) order: first the contacts where the particle is
-    i, then those where it is j; each particle gets half of each contact's loss.
+    i, then those where it is j.
     """
     index = np.concatenate([table.i, table.j])
     f = table.force_vectors()
@@ -155,10 +196,22 @@ def particle_sums(table: ContactTable, radius, n, frictional=True):
     force[:, 0] = np.bincount(index, np.concatenate([-f[:, 0], f[:, 0]]), minlength=n)
     force[:, 1] = np.bincount(index, np.concatenate([-f[:, 1], f[:, 1]]), minlength=n)
     if frictional:
-        torque = np.bincount(index, np.concatenate([-table.force_t * radius[table.i], -table.force_t * radius[table.j]]),
-                             minlength=n)
+        arm_i, arm_j = lever_arms(radius[table.i], radius[table.j], table.overlap)
+        torque = np.bincount(index, np.concatenate([-table.force_t * arm_i, -table.force_t * arm_j]), minlength=n)
     else:
         torque = None
+    return force, torque
+
+
+def particle_dissipation(table: ContactTable, n):
+    """Energy dissipated per particle (n,) in the step: half of each contact's loss to each
+    partner, and half of the spring energy of each contact that ended."""
+    index = np.concatenate([table.i, table.j])
     half_loss = 0.5 * table.loss
-    dissipated = np.bincount(index, np.concatenate([half_loss, half_loss]), minlength=n)
-    return force, torque, dissipated
+    if table.released is not None and len(table.released[0]):
+        end_i, end_j, energy = table.released
+        index = np.concatenate([index, end_i, end_j])
+        half_loss = np.concatenate([half_loss, half_loss, 0.5 * energy, 0.5 * energy])
+    else:
+        half_loss = np.concatenate([half_loss, half_loss])
+    return np.bincount(index, half_loss, minlength=n)

@@ -339,39 +339,48 @@ def _generate(section, box: Box, scene_seed):
     return position, diameter, velocity, None
 
 
-def _place_without_overlaps(diameter, box: Box, rng, where, max_tries=200):
-    """Random sequential addition, largest particles first, with a cell grid for the overlap test."""
+def _place_without_overlaps(diameter, box: Box, rng, where, batch=64, max_batches=200):
+    """Random sequential addition, largest particles first.
+
+    Each particle tries ``batch`` random positions at a time against the particles already
+    placed (a cKDTree, rebuilt as the packing grows, plus a short list of recent ones) and
+    takes the first free one. Works up to an area fraction of about 0.5.
+    """
     from scipy.spatial import cKDTree
 
     order = np.argsort(-diameter, kind="stable")
     lo = np.array([0.0 if p else 0.5 * diameter.max() for p in box.periodic])
     hi = np.array(box.size) - lo
+    boxsize = box.boxsize if any(box.periodic) else None
     position = np.empty((len(diameter), 2))
-    placed_pos, placed_d = [], []
     d_max = float(diameter.max())
-    tree, tree_size = None, 0
-    for k in order:
+    tree, in_tree = None, 0
+    for count, k in enumerate(order):
         d = diameter[k]
-        for _ in range(max_tries):
-            trial = lo + (hi - lo) * rng.random(2)
-            if placed_pos:
-                if tree is None or len(placed_pos) >= 2 * tree_size:
-                    tree = cKDTree(np.array(placed_pos), boxsize=box.boxsize if any(box.periodic) else None)
-                    tree_size = len(placed_pos)
-                candidates = tree.query_ball_point(trial, 0.5 * (d + d_max))
-                candidates += list(range(tree_size, len(placed_pos)))
-                if candidates:
-                    other = np.array([placed_pos[c] for c in candidates])
-                    sep, _ = box.displacement(np.broadcast_to(trial, other.shape).copy(), other)
-                    reach = 0.5 * (d + np.array([placed_d[c] for c in candidates]))
-                    if np.any(np.einsum("ij,ij->i", sep, sep) < reach * reach):
-                        continue
-            break
+        if count and (tree is None or count >= 2 * in_tree or count - in_tree > 256):
+            tree, in_tree = cKDTree(position[order[:count]], boxsize=boxsize), count
+        recent = order[in_tree:count]
+        for _ in range(max_batches):
+            trial = lo + (hi - lo) * rng.random((batch, 2))
+            free = np.ones(batch, dtype=bool)
+            if tree is not None:
+                for t, near in enumerate(tree.query_ball_point(trial, 0.5 * (d + d_max))):
+                    if near:
+                        idx = order[np.asarray(near)]
+                        sep, _ = box.displacement(np.repeat(trial[t:t + 1], len(idx), axis=0), position[idx])
+                        reach = 0.5 * (d + diameter[idx])
+                        free[t] = not np.any(np.einsum("ij,ij->i", sep, sep) < reach * reach)
+            if len(recent):
+                sep, _ = box.displacement(np.repeat(trial, len(recent), axis=0), np.tile(position[recent], (batch, 1)))
+                reach = np.tile(0.5 * (d + diameter[recent]), batch)
+                hit = (np.einsum("ij,ij->i", sep, sep) < reach * reach).reshape(batch, len(recent)).any(axis=1)
+                free &= ~hit
+            good = np.nonzero(free)[0]
+            if good.size:
+                position[k] = trial[good[0]]
+                break
         else:
-            raise InputError(f"{where}: could not place particle {len(placed_pos) + 1} without overlap; use a larger box")
-        position[k] = trial
-        placed_pos.append(trial)
-        placed_d.append(d)
+            raise InputError(f"{where}: could not place particle {count + 1} without overlap; use a larger box")
     return position
 
 

@@ -29,10 +29,14 @@ import numpy as np
 
 from . import integrate
 from .errors import InputError, SimulationError
-from .forces import ContactTable, evaluate_contacts, pair_cache, particle_sums
+from .forces import ContactTable, dashpot_work, evaluate_contacts, pair_cache, particle_dissipation, particle_sums
 from .neighbours import VerletList
 from .observe import frame_observables
 from .state import State
+
+
+#: contact-table columns stored in a restart (``image`` too, under Lees-Edwards)
+RESTART_TABLE_FIELDS = ("i", "j", "overlap", "normal", "separation", "force_n", "force_t", "spring_t", "sliding", "loss")
 
 
 class Simulation:
@@ -99,12 +103,19 @@ class Simulation:
         table = self._evaluate()
         if initial:
             table.loss[:] = 0.0  # nothing has been dissipated before the first step
-        force, torque, dissipated = particle_sums(table, s.radius, s.n, self.frictional)
+            table.released = None
+        force, torque = particle_sums(table, s.radius, s.n, self.frictional)
         s.force = force
         if self.frictional:
             s.torque = torque
-        s.dissipated += dissipated
         self.contacts = table
+
+    def _account_dissipation(self):
+        """Add this step's dashpot work (needs the full-step velocities) and sum losses per particle."""
+        s, table = self.state, self.contacts
+        table.loss += dashpot_work(table, self.box, s.velocity, s.omega if self.frictional else None, s.radius,
+                                   self.law, self.dt)
+        s.dissipated += particle_dissipation(table, s.n)
 
     # ------------------------------------------------------------------ stepping
     def step(self):
@@ -123,6 +134,7 @@ class Simulation:
         integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)
         if self.frictional:
             integrate.kick_rotation(s.omega, s.torque, self.inv_inertia, 0.5 * dt)
+        self._account_dissipation()
 
     def run(self, steps: int, writer=None, progress=None, check_every: int = 100):
         """Advance ``steps`` steps; write a frame every ``scene.output.every`` steps (absolute step count).
@@ -161,7 +173,9 @@ class Simulation:
         s, table = self.state, self.contacts
         data = {"step": int(s.step), "position": s.position, "velocity": s.velocity, "omega": s.omega,
                 "force": s.force, "torque": s.torque, "dissipated": s.dissipated}
-        data.update({f"contact_{name}": value for name, value in vars(table).items()})
+        # ``released`` was accounted for in the step that produced it; it is not state
+        data.update({f"contact_{name}": value for name, value in vars(table).items()
+                     if name != "released" and value is not None})
         return data
 
     @classmethod
@@ -176,7 +190,9 @@ class Simulation:
                 if value.shape != shape:
                     raise InputError(f"restart data {name!r} has shape {value.shape}, expected {shape}")
                 setattr(s, name, value)
-            table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in ContactTable.__dataclass_fields__})
+            table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
+            if "contact_image" in data:
+                table.image = np.array(data["contact_image"])
         except KeyError as exc:
             raise InputError(f"restart data is incomplete: {exc.args[0]!r} is missing") from None
         s.step = int(data["step"])
