@@ -24,11 +24,14 @@ class Box:
 
     size : (2,) edge lengths (L_x, L_y).  periodic : (2,) bool per direction.
     shear_rate : Lees-Edwards shear rate (0: plain periodic). Requires both periodic.
+    shear_start : time at which the shear started.
     """
 
     size: tuple
     periodic: tuple
     shear_rate: float = 0.0
+    #: time at which the Lees-Edwards shear started (the image offset is 0 then)
+    shear_start: float = 0.0
 
     @property
     def lees_edwards(self) -> bool:
@@ -44,8 +47,8 @@ class Box:
         return float(self.size[0] * self.size[1])
 
     def image_offset(self, time: float) -> float:
-        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y t` reduced to :math:`[0, L_x)`."""
-        return float(np.mod(self.shear_rate * self.size[1] * time, self.size[0]))
+        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
+        return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
 
     def displacement(self, x_i, x_j, time=0.0):
         r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None.

@@ -108,20 +108,25 @@ def cmd_run(args) -> int:
         writer = TrajectoryWriter(output, sim, append=True)
     else:
         scene = load_scene(args.scene if args.scene else default_scene_path())
-        if steps is not None:
-            scene = scene.with_steps(steps)
-        steps = scene.time.steps
         output = Path(args.output or scene.output.file or f"{scene.name}.h5")
         sim = Simulation(scene)
         writer = TrajectoryWriter(output, sim)
         writer.write_frame(sim, sim.observables())
-    progress = None if args.quiet else ProgressBar(steps, scene.n, label=scene.name)
+    bars = []
+
+    def progress(label, total):
+        bars.append(ProgressBar(total, scene.n, label=f"{scene.name}: {label}"))
+        return bars[-1]
+
     try:
-        sim.run(steps, writer=writer, progress=progress)
+        if steps is not None:  # exactly N steps, whatever the stages
+            sim.run(steps, writer=writer, progress=None if args.quiet else progress("run", steps))
+        else:  # the scene's protocol: preparation, then the shear (or plain) stage
+            sim.run_scene(writer=writer, progress=None if args.quiet else progress)
     finally:
         writer.close()
     if not args.quiet:
-        print(run_summary(sim, output, progress))
+        print(run_summary(sim, output, bars[-1] if bars else None))
     return 0
 
 

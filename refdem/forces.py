@@ -80,7 +80,8 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, old: PairCache | None =
 
     m_i = np.where(glued[pair_i], np.inf, mass[pair_i])
     m_j = np.where(glued[pair_j], np.inf, mass[pair_j])
-    m_eff = np.where(np.isinf(m_i), m_j, np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j)))
+    with np.errstate(invalid="ignore"):
+        m_eff = np.where(np.isinf(m_i), m_j, np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j)))
     eta_n, eta_t = law.damping(m_eff)
     spring = np.zeros(len(pair_i))
     if old is not None and law.frictional and np.any(old.spring):

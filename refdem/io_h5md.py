@@ -60,6 +60,7 @@ class TrajectoryWriter:
                 self.file = h5py.File(self.path, "r+")
             except OSError as exc:
                 raise InputError(f"cannot open {str(self.path)!r} to append: {exc}") from None
+            self._truncate_to_complete()
             return
         try:
             self.file = h5py.File(self.path, "w")
@@ -108,6 +109,43 @@ class TrajectoryWriter:
             _growable(contacts, name, (), dtype, chunk_rows=4096)
         f.create_group("observables")
 
+    def _truncate_to_complete(self):
+        """Drop rows written after the last complete frame (a run killed part-way)."""
+        f = self.file
+        frames = int(f.attrs["frames"])
+        rows = int(f.attrs.get("observable_rows", frames))
+        for name in ("position", "velocity", "angular_velocity"):
+            for part in ("step", "time", "value"):
+                f["particles/all"][name][part].resize(frames, axis=0)
+        contacts = f["contacts"]
+        for part in ("step", "time"):
+            contacts[part].resize(frames, axis=0)
+        contacts["offset"].resize(frames + 1, axis=0)
+        end = int(contacts["offset"][frames])
+        for name in CONTACT_COLUMNS:
+            contacts[name].resize(end, axis=0)
+        for g in f["observables"].values():
+            for part in ("step", "time", "value"):
+                g[part].resize(rows, axis=0)
+
+    def write_observables(self, sim, observables: dict, flush=False):
+        """Append one row of every observable (between frames: cheap time series)."""
+        state = sim.state
+        obs = self.file["observables"]
+        for name, value in observables.items():
+            value = np.asarray(value, dtype=float)
+            if name not in obs:
+                g = obs.create_group(name)
+                _growable(g, "step", (), np.int64, chunk_rows=256)
+                _growable(g, "time", (), np.float64, chunk_rows=256)
+                _growable(g, "value", value.shape, np.float64, chunk_rows=256 if value.ndim == 0 else 16)
+            g = obs[name]
+            _append(g["step"], [state.step])
+            _append(g["time"], [state.time])
+            _append(g["value"], value)
+        if flush:
+            self.file.flush()
+
     def write_frame(self, sim, observables: dict):
         """Append the current frame (state, contacts, observables) and the restart state; flush."""
         f, state = self.file, sim.state
@@ -117,18 +155,7 @@ class TrajectoryWriter:
             _append(g["step"], [state.step])
             _append(g["time"], [state.time])
             _append(g["value"], value)
-        obs = f["observables"]
-        for name, value in observables.items():
-            value = np.asarray(value, dtype=float)
-            if name not in obs:
-                g = obs.create_group(name)
-                _growable(g, "step", (), np.int64)
-                _growable(g, "time", (), np.float64)
-                _growable(g, "value", value.shape, np.float64)
-            g = obs[name]
-            _append(g["step"], [state.step])
-            _append(g["time"], [state.time])
-            _append(g["value"], value)
+        self.write_observables(sim, observables)
         contacts = f["contacts"]
         table = sim.contacts
         if sim.scene.output.contacts:
@@ -140,6 +167,7 @@ class TrajectoryWriter:
         _append(contacts["time"], [state.time])
         _append(contacts["offset"], [contacts["i"].shape[0]])
         self._write_restart(sim)
+        f.attrs["observable_rows"] = int(f["observables/kinetic_energy/step"].shape[0])
         f.attrs["frames"] = int(f.attrs["frames"]) + 1
         f.flush()
 
@@ -245,11 +273,20 @@ class Trajectory:
         return sorted(self.file["observables"].keys())
 
     def observable(self, name):
-        """(step, time, value) arrays of an observable over the complete frames."""
+        """(step, time, value) arrays of an observable: every row written up to the last complete frame.
+
+        Observables may be written more often than frames ([output].observe_every)."""
         if name not in self.file["observables"]:
             raise InputError(f"{str(self.path)!r} has no observable {name!r} (has: {', '.join(self.observable_names())})")
         g = self.file["observables"][name]
-        return g["step"][: self.n_frames], g["time"][: self.n_frames], g["value"][: self.n_frames]
+        rows = int(self.file.attrs.get("observable_rows", self.n_frames))
+        return g["step"][:rows], g["time"][:rows], g["value"][:rows]
+
+    def frame_observable(self, name):
+        """An observable at the frames only (rows whose step is a frame step)."""
+        step, time, value = self.observable(name)
+        keep = np.isin(step, self.steps)
+        return step[keep], time[keep], value[keep]
 
     def restart_data(self) -> dict:
         if "restart" not in self.file:

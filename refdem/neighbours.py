@@ -48,8 +48,11 @@ class VerletList:
         self.reference = None
         self.pair_i = self.pair_j = None
 
-    def needs_rebuild(self, position, time=0.0) -> bool:
+    def needs_rebuild(self, position, time=0.0, radius=None) -> bool:
         """True when some particle moved more than skin/2 since the last build.
+
+        When disks grow (``radius`` given and larger than at the build) the growth uses up
+        the skin too: the test becomes max displacement + max growth > skin/2.
 
         Under Lees-Edwards a particle that crossed the sheared boundary is compared with the
         reference through the current image offset: the mismatch is the relative motion of
@@ -58,10 +61,17 @@ class VerletList:
         if self.reference is None:
             return True
         d, _ = self.box.displacement(self.reference, position, time)
-        return float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0)) > (0.5 * self.skin) ** 2
+        limit = 0.5 * self.skin
+        if radius is not None and radius is not self.radius:
+            limit -= float(np.max(radius - self.radius, initial=0.0))
+            if limit <= 0:
+                return True
+        return float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0)) > limit * limit
 
-    def build(self, position, time=0.0):
-        """Rebuild the candidate list from ``position`` (N, 2)."""
+    def build(self, position, time=0.0, radius=None):
+        """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""
+        if radius is not None:
+            self.radius = np.array(radius, dtype=float)
         n = len(self.radius)
         cutoff = 2.0 * float(self.radius.max(initial=0.0)) + self.skin
         if self.box.lees_edwards:

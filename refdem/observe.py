@@ -97,3 +97,87 @@ def frame_observables(state, table, law, area, mean_velocity=None) -> dict:
         "stress_kinetic": kinetic,
         "pressure": 0.5 * (stress[0, 0] + stress[1, 1]),
     }
+
+
+def velocity_profile(y, vx, y_low, y_high, bins):
+    """Mean v_x in ``bins`` equal slabs of [y_low, y_high) (NaN where a slab is empty): (centres, mean)."""
+    edges = np.linspace(y_low, y_high, bins + 1)
+    index = np.clip(np.searchsorted(edges, y, side="right") - 1, 0, bins - 1)
+    inside = (y >= y_low) & (y < y_high)
+    count = np.bincount(index[inside], minlength=bins)
+    total = np.bincount(index[inside], vx[inside], minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return 0.5 * (edges[1:] + edges[:-1]), mean
+
+
+#: number of slabs of the binned velocity profile written with every frame of a shear scene
+PROFILE_BINS = 32
+#: the bulk excludes this many mean diameters next to each wall
+BULK_MARGIN = 3.0
+
+
+def shear_observables(sim) -> dict:
+    r"""Observables of a shear scene (rough walls or Lees-Edwards), see ``docs/shear_cell.md``.
+
+    ``shear_stress_virial`` is :math:`-\sigma_{xy}` of the Love-Weber stress (compression
+    positive, so positive when resisting shear towards +x at the top); ``normal_stress`` is
+    :math:`\sigma_{yy}`. The kinetic part uses velocities relative to the binned mean profile.
+    ``inertial_number`` :math:`I = \dot\gamma \bar d/\sqrt{P/\rho}` uses the imposed shear rate
+    (walls: U/H) and the measured normal stress; ``savage_number`` is :math:`I^2`.
+    """
+    from .walls import disk_area_in_slab
+
+    s, walls, table = sim.state, sim.walls, sim.contacts
+    free = s.wall == 0
+    d_mean = float(2.0 * s.radius[free].mean())
+    rho = float(s.mass[free][0] / (np.pi * s.radius[free][0] ** 2))
+    Lx = sim.box.size[0]
+    if walls is not None:
+        y_low, y_high = walls.y_bottom, walls.y_bottom + walls.gap
+        gap = walls.gap
+        rate = walls.speed / gap
+        strain = walls.strain
+    else:
+        y_low, y_high = 0.0, sim.box.size[1]
+        gap = sim.box.size[1]
+        rate = sim.box.shear_rate
+        strain = 0.0 if sim.shear_start_step is None else rate * (s.time - sim.shear_start_step * sim.dt)
+    centres, profile = velocity_profile(s.position[free, 1], s.velocity[free, 0], y_low, y_high, PROFILE_BINS)
+    # per-particle mean flow from its slab (0 in empty slabs, which hold no particle anyway)
+    index = np.clip(((s.position[:, 1] - y_low) / (y_high - y_low) * PROFILE_BINS).astype(int), 0, PROFILE_BINS - 1)
+    mean_flow = np.zeros_like(s.velocity)
+    mean_flow[:, 0] = np.nan_to_num(profile)[index]
+    area = Lx * gap
+    stress, _, _ = stress_tensor(table.force_vectors(), table.separation, s.mass, s.velocity, area, free, mean_flow)
+    obs = {
+        "strain": strain,
+        "shear_rate": rate,
+        "gap": gap,
+        "shear_stress_virial": -stress[0, 1],
+        "normal_stress": stress[1, 1],
+        "kinetic_energy_fluct": kinetic_energy(s.mass, s.velocity, free, mean_flow),
+        "velocity_profile": profile,
+        "velocity_profile_y": centres,
+    }
+    z = contact_numbers(table.i, table.j, s.n)[free]
+    obs["rattler_fraction"] = float(np.count_nonzero(z < 2)) / max(len(z), 1)
+    obs["no_contact_fraction"] = float(np.count_nonzero(z == 0)) / max(len(z), 1)
+    if walls is not None:
+        obs.update(walls.stresses(s.force))
+        obs["shear_stress_wall"] = 0.5 * (obs["shear_stress_wall_top"] + obs["shear_stress_wall_bottom"])
+        low, high = y_low + BULK_MARGIN * d_mean, y_high - BULK_MARGIN * d_mean
+    else:
+        low, high = y_low, y_high
+    if high > low:
+        covered = disk_area_in_slab(s.position[free, 1], s.radius[free], low, high)
+        obs["area_fraction_bulk"] = exact_sum(covered) / (Lx * (high - low))
+    else:
+        obs["area_fraction_bulk"] = float("nan")
+    pressure = obs["normal_stress"] if walls is None else obs["normal_stress_top"]
+    inertial = rate * d_mean / math.sqrt(pressure / rho) if pressure > 0 else float("nan")
+    obs["inertial_number"] = inertial
+    obs["savage_number"] = inertial * inertial
+    obs["friction_coefficient"] = (obs["shear_stress_wall"] if walls is not None else obs["shear_stress_virial"]) / \
+        pressure if pressure > 0 else float("nan")
+    return obs

@@ -118,12 +118,16 @@ SCHEMA = {
     "domain": {"size", "periodic"},
     "particles": {
         "position", "velocity", "angular_velocity", "diameter", "density", "overlap_tolerance",
-        "count", "size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed",
+        "count", "size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed", "from",
     },
     "contact": {"kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension"},
     "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity"},
-    "output": {"every", "file", "contacts"},
+    "output": {"every", "file", "contacts", "observe_every"},
     "neighbours": {"skin"},
+    "walls": {"diameter", "spacing", "pressure", "mass"},
+    "shear": {"inertial_number", "savage_number", "shear_rate", "strain", "pressure"},
+    "prepare": {"kinetic_ratio", "kinetic_floor", "max_steps", "drag", "area_fraction", "growth_steps", "check_every",
+                "pressure_tolerance"},
 }
 
 
@@ -165,9 +169,46 @@ class TimeStepping:
 
 @dataclass(frozen=True)
 class Output:
+    """every : steps between frames.  observe_every : steps between observable rows (divides every).
+    file : default trajectory name.  contacts : write per-frame contact tables."""
+
     every: int
     file: str | None
     contacts: bool
+    observe_every: int = 0
+
+    def __post_init__(self):
+        if not self.observe_every:
+            object.__setattr__(self, "observe_every", self.every)
+
+
+@dataclass(frozen=True)
+class ShearSpec:
+    """Imposed shear. shear_rate : gdot (1/time), from ``inertial_number`` I = gdot d / sqrt(P / rho)
+    or ``savage_number`` Sa = I^2 if given so; strain : total strain of the shear stage (or None:
+    the run length is [time].steps)."""
+
+    shear_rate: float
+    strain: float | None
+    inertial_number: float | None
+
+
+@dataclass(frozen=True)
+class PrepareSpec:
+    """Preparation stage before the shear: compress (walls: under P; Lees-Edwards: by growing
+    the disks to ``area_fraction`` over ``growth_steps``) with viscous ``drag`` (1/time), until
+    the kinetic energy is below ``kinetic_ratio`` times the elastic energy or below
+    ``kinetic_floor`` per particle and (walls) the particles hold the top wall at P within
+    ``pressure_tolerance`` (relative), checked every ``check_every`` steps, at most ``max_steps``."""
+
+    kinetic_ratio: float
+    kinetic_floor: float
+    max_steps: int
+    drag: float
+    area_fraction: float | None
+    growth_steps: int
+    check_every: int
+    pressure_tolerance: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -187,6 +228,20 @@ class Scene:
     initial: State = field(repr=False)
     text: str = field(repr=False, default="")
     seed: int = 0
+    walls: "WallSpec | None" = None
+    shear: ShearSpec | None = None
+    prepare: PrepareSpec | None = None
+    #: restart data of the packing this scene starts from ([particles].from), or None
+    start: dict | None = field(repr=False, default=None)
+
+    @property
+    def density(self) -> float:
+        free = self.initial.wall == 0
+        return float(self.initial.mass[free][0] / (np.pi * self.initial.radius[free][0] ** 2))
+
+    @property
+    def mean_diameter(self) -> float:
+        return float(2.0 * self.initial.radius[self.initial.wall == 0].mean())
 
     @property
     def n(self) -> int:
@@ -200,26 +255,30 @@ class Scene:
 
 
 def load_scene(path) -> Scene:
-    """Read and validate a TOML scene file; raises :class:`InputError` naming the problem."""
+    """Read and validate a TOML scene file; raises :class:`InputError` naming the problem.
+
+    A relative ``[particles].from`` path is taken relative to the scene file."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise InputError(f"cannot read scene file {str(path)!r}: {exc.strerror}") from None
-    return scene_from_text(text, source=str(path))
+    return scene_from_text(text, source=str(path), base=path.parent)
 
 
-def scene_from_text(text: str, source="<scene>") -> Scene:
+def scene_from_text(text: str, source="<scene>", base=None) -> Scene:
     """Parse TOML text and validate it (see :func:`scene_from_dict`)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{source} is not valid TOML: {exc}") from None
-    return scene_from_dict(raw, text=text)
+    return scene_from_dict(raw, text=text, base=base)
 
 
-def scene_from_dict(raw: dict, text: str | None = None) -> Scene:
-    """Validate a scene given as nested dicts (the parsed TOML). The one place that checks input."""
+def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
+    """Validate a scene given as nested dicts (the parsed TOML). The one place that checks input.
+
+    ``base`` : folder against which a relative ``[particles].from`` is resolved."""
     _check_keys(raw)
     if text is None:
         text = _dump_toml(raw)
@@ -234,25 +293,36 @@ def scene_from_dict(raw: dict, text: str | None = None) -> Scene:
     if not (isinstance(periodic, list) and len(periodic) == 2 and all(isinstance(p, bool) for p in periodic)):
         raise InputError(f"[domain].periodic must be [true|false, true|false], got {periodic!r}")
     box = Box(size=(float(size[0]), float(size[1])), periodic=(periodic[0], periodic[1]))
+    walls = _walls(raw, box)
 
-    initial = _particles(raw, box, seed)
+    start = None
+    if "from" in raw.get("particles", {}):
+        initial, start = _particles_from_file(raw, box, walls, base)
+    else:
+        initial = _particles(raw, box, seed, walls)
     law = _contact_law(raw)
-    time = _time_stepping(raw, law, initial)
+    prepare = _prepare(raw, box, walls, initial)
+    shear = _shear(raw, box, walls, initial)
+    time = _time_stepping(raw, law, initial, shear)
 
     every = _number(_get(raw, "output", "every", max(1, time.steps // 100)), "[output].every", integer=True, positive=True)
     file = _get(raw, "output", "file", None)
     if file is not None:
         _string(file, "[output].file")
     contacts = _bool(_get(raw, "output", "contacts", True), "[output].contacts")
+    observe_every = _number(_get(raw, "output", "observe_every", every), "[output].observe_every", integer=True,
+                            positive=True)
+    if every % observe_every:
+        raise InputError(f"[output].observe_every = {observe_every} must divide [output].every = {every}")
     d_min = 2.0 * float(initial.radius.min())
     skin = _number(_get(raw, "neighbours", "skin", 0.3), "[neighbours].skin", positive=True) * d_min
     return Scene(
-        name=name, box=box, law=law, time=time, output=Output(every, file, contacts), skin=skin,
-        initial=initial, text=text, seed=seed,
+        name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every), skin=skin,
+        initial=initial, text=text, seed=seed, walls=walls, shear=shear, prepare=prepare, start=start,
     )
 
 
-def _particles(raw, box: Box, scene_seed: int) -> State:
+def _particles(raw, box: Box, scene_seed: int, walls=None) -> State:
     section = raw.get("particles")
     if section is None:
         raise InputError("missing section [particles]")
@@ -286,14 +356,148 @@ def _particles(raw, box: Box, scene_seed: int) -> State:
             if arr is not None and len(arr) != n:
                 raise InputError(f"[particles].{key} has {len(arr)} entries but [particles].position has {n}")
     else:
-        position, diameter, velocity, omega = _generate(section, box, scene_seed)
+        position, diameter, velocity, omega = _generate(section, box, scene_seed, walls)
     _check_inside(position, box)
-    state = disk_state(position, diameter, density, velocity, omega)
+    wall = None
+    if walls is not None:
+        position, diameter, velocity, omega, wall = _add_walls(position, diameter, velocity, omega, box, walls)
+    state = disk_state(position, diameter, density, velocity, omega, wall)
     _check_overlaps(state, box, tolerance)
     return state
 
 
-def _generate(section, box: Box, scene_seed):
+def _add_walls(position, diameter, velocity, omega, box, walls):
+    """Append the two wall rows (bottom at y = d_w/2, top at y = L_y - d_w/2) to the particles."""
+    from .walls import wall_rows
+
+    d_w = walls.diameter
+    free_y = position[:, 1]
+    low, high = d_w, box.size[1] - d_w
+    bad = np.nonzero((free_y - 0.5 * diameter < low - 1e-12) | (free_y + 0.5 * diameter > high + 1e-12))[0]
+    if bad.size:
+        k = int(bad[0])
+        raise InputError(f"[particles].position[{k}] overlaps a wall: with walls, particles must lie in "
+                         f"{low} < y +- r < {high}")
+    rows, label = wall_rows(walls, box.size[0], 0.5 * d_w, box.size[1] - 0.5 * d_w)
+    n, k = len(position), len(rows)
+    velocity = np.zeros((n, 2)) if velocity is None else velocity
+    omega = np.zeros(n) if omega is None else omega
+    return (np.vstack([position, rows]), np.concatenate([diameter, np.full(k, d_w)]),
+            np.vstack([velocity, np.zeros((k, 2))]), np.concatenate([omega, np.zeros(k)]),
+            np.concatenate([np.zeros(n, np.int8), label]))
+
+
+def _walls(raw, box: Box):
+    from .walls import WallSpec
+
+    if "walls" not in raw:
+        return None
+    if box.periodic != (True, False):
+        raise InputError("[walls] needs [domain].periodic = [true, false] (periodic along the flow x, walls along y)")
+    d = _number(_get(raw, "walls", "diameter", 1.0), "[walls].diameter", positive=True)
+    spacing = _number(_get(raw, "walls", "spacing", d), "[walls].spacing", positive=True)
+    pressure = _number(_get(raw, "walls", "pressure"), "[walls].pressure", positive=True)
+    mass = _get(raw, "walls", "mass", None)
+    if mass is not None:
+        mass = _number(mass, "[walls].mass", positive=True)
+    return WallSpec(diameter=d, spacing=spacing, pressure=pressure, mass=mass)
+
+
+def _shear(raw, box: Box, walls, state: State):
+    if "shear" not in raw:
+        return None
+    section = raw["shear"]
+    given = [k for k in ("inertial_number", "savage_number", "shear_rate") if k in section]
+    if len(given) != 1:
+        raise InputError("[shear] needs exactly one of inertial_number, savage_number or shear_rate")
+    if walls is None and not all(box.periodic):
+        raise InputError("[shear] needs [walls] (rough-wall shear) or a fully periodic box (Lees-Edwards)")
+    free = state.wall == 0
+    d_mean = float(2.0 * state.radius[free].mean())
+    rho = float(state.mass[free][0] / (np.pi * state.radius[free][0] ** 2))
+    inertial = None
+    if given[0] == "shear_rate":
+        rate = _number(section["shear_rate"], "[shear].shear_rate", positive=True)
+        if "pressure" in section:
+            raise InputError("[shear].pressure only converts an inertial or Savage number to a shear rate")
+    else:
+        if given[0] == "inertial_number":
+            inertial = _number(section["inertial_number"], "[shear].inertial_number", positive=True, maximum=1.0)
+        else:
+            inertial = math.sqrt(_number(section["savage_number"], "[shear].savage_number", positive=True, maximum=1.0))
+        if walls is not None:
+            if "pressure" in section:
+                raise InputError("[shear].pressure is not used with walls: the wall pressure [walls].pressure sets I")
+            pressure = walls.pressure
+        else:
+            pressure = _number(_get(raw, "shear", "pressure"), "[shear].pressure (the pressure that defines I under "
+                               "Lees-Edwards)", positive=True)
+        rate = inertial * math.sqrt(pressure / rho) / d_mean
+    strain = section.get("strain")
+    if strain is not None:
+        strain = _number(strain, "[shear].strain", nonnegative=True)
+    return ShearSpec(shear_rate=float(rate), strain=strain, inertial_number=inertial)
+
+
+def _prepare(raw, box: Box, walls, state: State):
+    if "prepare" not in raw:
+        return None
+    where = "[prepare]"
+    if walls is None and not all(box.periodic):
+        raise InputError(f"{where} needs [walls] (compression under P) or a fully periodic box (growth to an area fraction)")
+    phi = raw["prepare"].get("area_fraction")
+    growth_steps = _number(_get(raw, "prepare", "growth_steps", 20000), f"{where}.growth_steps", integer=True, positive=True)
+    if walls is not None and phi is not None:
+        raise InputError(f"{where}.area_fraction applies to Lees-Edwards boxes; with walls the pressure sets the density")
+    if walls is None:
+        if phi is None:
+            raise InputError(f"{where}.area_fraction is needed without walls (the disks grow to it)")
+        phi = _number(phi, f"{where}.area_fraction", positive=True, maximum=0.95)
+        phi_now = float(np.sum(np.pi * state.radius**2) / box.area)
+        if phi < phi_now:
+            raise InputError(f"{where}.area_fraction = {phi} is below the initial {phi_now:.4f}: growth only compresses")
+    return PrepareSpec(
+        kinetic_ratio=_number(_get(raw, "prepare", "kinetic_ratio", 1e-3), f"{where}.kinetic_ratio", positive=True),
+        kinetic_floor=_number(_get(raw, "prepare", "kinetic_floor", 1e-14), f"{where}.kinetic_floor", nonnegative=True),
+        max_steps=_number(_get(raw, "prepare", "max_steps", 500_000), f"{where}.max_steps", integer=True, positive=True),
+        drag=_number(_get(raw, "prepare", "drag", 0.0), f"{where}.drag", nonnegative=True),
+        area_fraction=phi, growth_steps=growth_steps,
+        check_every=_number(_get(raw, "prepare", "check_every", 100), f"{where}.check_every", integer=True, positive=True),
+        pressure_tolerance=_number(_get(raw, "prepare", "pressure_tolerance", 0.01), f"{where}.pressure_tolerance",
+                                   positive=True),
+    )
+
+
+def _particles_from_file(raw, box: Box, walls, base):
+    """Start from the last frame of a trajectory (a prepared packing): state, springs, wall state."""
+    from .io_h5md import Trajectory
+
+    section = raw["particles"]
+    allowed = {"from", "density"}
+    extra = sorted(set(section) - allowed)
+    if extra:
+        raise InputError(f"[particles].{extra[0]} cannot be combined with [particles].from (the packing is read from the file)")
+    path = _string(section["from"], "[particles].from")
+    path = Path(path) if base is None or Path(path).is_absolute() else Path(base) / path
+    with Trajectory(path) as traj:
+        data = traj.restart_data()
+        size = traj.box_size
+        periodic = traj.periodic
+        state = disk_state(data["position"], traj.particle_array("diameter"), 1.0, data["velocity"], data["omega"],
+                           traj.particle_array("wall"))
+        state.mass = np.array(traj.particle_array("mass"), dtype=float)
+        state.inertia = 0.5 * state.mass * state.radius**2
+    if tuple(float(v) for v in size) != box.size or tuple(periodic) != box.periodic:
+        raise InputError(f"[particles].from = {str(path)!r}: its box {tuple(size)} periodic {tuple(periodic)} differs "
+                         f"from [domain] {box.size} periodic {box.periodic}")
+    if (walls is None) != (not np.any(state.wall)):
+        raise InputError(f"[particles].from = {str(path)!r}: the packing {'has' if np.any(state.wall) else 'has no'} "
+                         "walls but the scene says otherwise")
+    data["source"] = str(path)
+    return state, data
+
+
+def _generate(section, box: Box, scene_seed, walls=None):
     """Particles from a size distribution, placed at random without overlaps (random sequential addition)."""
     where = "[particles]"
     count = _number(section["count"], f"{where}.count", integer=True, positive=True)
@@ -314,7 +518,8 @@ def _generate(section, box: Box, scene_seed):
         n_large = int(round(fraction * count))
         diameter = np.full(count, d_small)
         diameter[rng.permutation(count)[:n_large]] = d_small * ratio
-    phi_box = float(np.sum(np.pi * diameter**2 / 4) / box.area)
+    region = (0.0, box.size[1]) if walls is None else (walls.diameter, box.size[1] - walls.diameter)
+    phi_box = float(np.sum(np.pi * diameter**2 / 4) / (box.size[0] * (region[1] - region[0])))
     phi = section.get("area_fraction")
     if phi is not None:
         phi = _number(phi, f"{where}.area_fraction", positive=True, maximum=0.9)
@@ -328,7 +533,7 @@ def _generate(section, box: Box, scene_seed):
             f"{where}: {count} particles fill {phi_box:.3f} of the box; random placement without overlaps "
             "works up to about 0.55 (prepare denser packings by compression)"
         )
-    position = _place_without_overlaps(diameter, box, rng, f"{where}.count")
+    position = _place_without_overlaps(diameter, box, rng, f"{where}.count", region=region if walls else None)
     velocity = None
     speed = section.get("speed")
     if speed is not None:
@@ -339,7 +544,7 @@ def _generate(section, box: Box, scene_seed):
     return position, diameter, velocity, None
 
 
-def _place_without_overlaps(diameter, box: Box, rng, where, batch=64, max_batches=200):
+def _place_without_overlaps(diameter, box: Box, rng, where, batch=64, max_batches=200, region=None):
     """Random sequential addition, largest particles first.
 
     Each particle tries ``batch`` random positions at a time against the particles already
@@ -351,6 +556,8 @@ def _place_without_overlaps(diameter, box: Box, rng, where, batch=64, max_batche
     order = np.argsort(-diameter, kind="stable")
     lo = np.array([0.0 if p else 0.5 * diameter.max() for p in box.periodic])
     hi = np.array(box.size) - lo
+    if region is not None:  # keep clear of the wall rows
+        lo[1], hi[1] = region[0] + 0.5 * diameter.max(), region[1] - 0.5 * diameter.max()
     boxsize = box.boxsize if any(box.periodic) else None
     position = np.empty((len(diameter), 2))
     d_max = float(diameter.max())
@@ -462,7 +669,7 @@ def stiffest_pair(law: ContactLaw, state: State):
     return tc, math.sqrt(stiffness / m_eff)
 
 
-def _time_stepping(raw, law: ContactLaw, state: State) -> TimeStepping:
+def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeStepping:
     if "time" not in raw:
         raise InputError("missing section [time]")
     has_dt, has_frac = "dt" in raw["time"], "dt_over_tc" in raw["time"]
@@ -488,9 +695,14 @@ def _time_stepping(raw, law: ContactLaw, state: State) -> TimeStepping:
         warnings.warn(f"{where}: time step {dt:.4g} is above t_c/10 = {tc / 10:.4g}; collisions will be inaccurate",
                       stacklevel=3)
     has_steps, has_duration = "steps" in raw["time"], "duration" in raw["time"]
-    if has_steps == has_duration:
-        raise InputError("[time] needs exactly one of steps = N or duration = T")
-    if has_steps:
+    by_strain = shear is not None and shear.strain is not None
+    if by_strain and (has_steps or has_duration):
+        raise InputError("[shear].strain sets the length of the shear stage: drop [time].steps / [time].duration")
+    if not by_strain and has_steps == has_duration:
+        raise InputError("[time] needs exactly one of steps = N or duration = T (or [shear].strain)")
+    if by_strain:
+        steps = int(math.ceil(shear.strain / (shear.shear_rate * dt) - 1e-9))
+    elif has_steps:
         steps = _number(raw["time"]["steps"], "[time].steps", integer=True, nonnegative=True)
     else:
         duration = _number(raw["time"]["duration"], "[time].duration", nonnegative=True)

@@ -27,12 +27,21 @@ from __future__ import annotations
 
 import numpy as np
 
+import math
+import warnings
+from dataclasses import replace
+
 from . import integrate
+from .boundary import Box
 from .errors import InputError, SimulationError
 from .forces import ContactTable, dashpot_work, evaluate_contacts, pair_cache, particle_dissipation, particle_sums
 from .neighbours import VerletList
-from .observe import frame_observables
+from .observe import exact_sum, frame_observables, shear_observables
 from .state import State
+from .walls import Walls
+
+#: stages of a scene: "prepare" (compression), "shear", "run" (a scene without stages), "done"
+STAGES = ("prepare", "shear", "run", "done")
 
 
 #: contact-table columns stored in a restart (``image`` too, under Lees-Edwards)
@@ -63,6 +72,23 @@ class Simulation:
         self.inv_mass = np.where(glued, 0.0, 1.0 / s.mass)
         self.inv_inertia = np.where(glued, 0.0, 1.0 / s.inertia)
         self.frictional = self.law.frictional
+        self.walls = Walls(scene.walls, s, self.box.size[0]) if scene.walls is not None else None
+        self.stage = "prepare" if scene.prepare is not None else ("shear" if scene.shear is not None else "run")
+        self.stage_start_step = s.step
+        self.shear_start_step = None
+        self.final_radius = s.radius.copy()
+        fresh = state is None
+        restore = getattr(self, "_restore", None)
+        if restore is not None:
+            self._restore_stage(restore)
+            del self._restore
+        if fresh and scene.start is not None:
+            state, contacts = self._from_packing(scene.start)
+            s = self.state
+        if fresh and self.stage == "prepare" and scene.prepare.area_fraction is not None:
+            self._grow(0)
+        if fresh and self.stage == "shear":
+            self._start_shear()
         self.nlist = VerletList(self.box, s.radius, scene.skin, glued=glued)
         self.cache = None
         self.contacts = None
@@ -74,10 +100,91 @@ class Simulation:
                 self._seed_springs(contacts.i, contacts.j, contacts.spring_t)
             self.contacts = contacts
 
+    # ------------------------------------------------------------------ stages
+    def _from_packing(self, data):
+        """Take positions, velocities, springs and wall state from a prepared packing (its last frame)."""
+        s = self.state
+        for name in ("position", "velocity", "omega", "force", "torque"):
+            setattr(s, name, np.array(data[name], dtype=float))
+        s.dissipated = np.zeros(s.n)
+        table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
+        table.loss[:] = 0.0
+        if self.walls is not None:
+            self.walls.restore(data)
+            self.walls.speed = 0.0
+            self.walls.strain = 0.0
+        s.step, s.time = 0, 0.0
+        return s, table
+
+    def _grow(self, steps_done):
+        """Lees-Edwards preparation: disks grow linearly to the final diameters (masses stay final)."""
+        prep = self.scene.prepare
+        phi0 = float(np.sum(np.pi * self.final_radius**2) / self.box.area)
+        start = math.sqrt(phi0 / prep.area_fraction)
+        fraction = min(1.0, steps_done / prep.growth_steps)
+        scale = start + (1.0 - start) * fraction
+        self.state.radius = self.final_radius * scale
+
+    def _start_shear(self):
+        """Switch to the shear stage at the current step."""
+        s = self.state
+        self.stage = "shear"
+        self.stage_start_step = self.shear_start_step = s.step
+        rate = self.scene.shear.shear_rate
+        if self.walls is not None:
+            self.walls.speed = rate * self.walls.gap
+            self.walls.place(s.position, s.velocity)
+        else:
+            # Lees-Edwards: the images start sliding now; the particles get the mean profile
+            self.box = Box(self.box.size, self.box.periodic, shear_rate=rate, shear_start=s.time)
+            if hasattr(self, "nlist"):
+                self.nlist.box = self.box
+            s.velocity[:, 0] += rate * (s.position[:, 1] - 0.5 * self.box.size[1])
+
+    def _end_prepare(self, reason=""):
+        if reason:
+            warnings.warn(reason, stacklevel=3)
+        if self.scene.shear is not None:
+            self._start_shear()
+        else:
+            self.stage = "done"
+            self.stage_start_step = self.state.step
+
+    def _check_prepared(self):
+        prep, s = self.scene.prepare, self.state
+        done_steps = s.step - self.stage_start_step
+        if prep.area_fraction is not None and done_steps < prep.growth_steps:
+            return
+        free = ~self.glued
+        kinetic = exact_sum(0.5 * s.mass[free] * (s.velocity[free, 0] ** 2 + s.velocity[free, 1] ** 2))
+        elastic = exact_sum(0.5 * self.law.kn * self.contacts.overlap**2)
+        still = kinetic < prep.kinetic_ratio * elastic or kinetic < prep.kinetic_floor * np.count_nonzero(free)
+        if self.walls is not None:
+            target = self.walls.spec.pressure * self.walls.length_x
+            still = still and abs(self.walls.load(s.force) - target) < prep.pressure_tolerance * target
+        if still:
+            self._end_prepare()
+        elif done_steps >= prep.max_steps:
+            self._end_prepare(f"[prepare]: kinetic energy {kinetic:.3g} still above the threshold after "
+                              f"[prepare].max_steps = {prep.max_steps} steps; starting the next stage anyway")
+
+    def _apply_drag(self):
+        """Preparation damping: v *= exp(-drag dt) on free particles (and the top wall); the lost
+        kinetic energy is counted as dissipated."""
+        s, free = self.state, ~self.glued
+        factor = math.exp(-self.scene.prepare.drag * self.dt)
+        before = 0.5 * s.mass * (s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2) + 0.5 * s.inertia * s.omega**2
+        s.velocity[free] *= factor
+        s.omega[free] *= factor
+        s.dissipated[free] += (1.0 - factor * factor) * before[free]
+        if self.walls is not None:
+            self.walls.damp(factor)
+            self.walls.place(s.position, s.velocity)
+
     # ------------------------------------------------------------------ machinery
     def _rebuild(self):
         s = self.state
-        pair_i, pair_j = self.nlist.build(s.position, s.time)
+        pair_i, pair_j = self.nlist.build(s.position, s.time, s.radius)
         self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, old=self.cache, n=s.n)
 
     def _seed_springs(self, i, j, spring):
@@ -119,37 +226,79 @@ class Simulation:
 
     # ------------------------------------------------------------------ stepping
     def step(self):
-        """Advance one velocity-Verlet step (kick, drift, forces, kick)."""
-        s, dt = self.state, self.dt
+        """Advance one velocity-Verlet step (kick, drift, forces, kick), then the stage bookkeeping."""
+        s, dt, walls = self.state, self.dt, self.walls
         integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)
         if self.frictional:
             integrate.kick_rotation(s.omega, s.torque, self.inv_inertia, 0.5 * dt)
+        if walls is not None:
+            walls.kick(s.force, 0.5 * dt)
         integrate.drift(s.position, s.velocity, dt)
+        if walls is not None:
+            walls.drift(dt)
+            walls.place(s.position, s.velocity)
         s.step += 1
         s.time = s.step * dt
         self.box.wrap(s.position, s.velocity, s.time)
-        if self.nlist.needs_rebuild(s.position, s.time):
+        growing = self.stage == "prepare" and self.scene.prepare.area_fraction is not None and \
+            s.step - self.stage_start_step <= self.scene.prepare.growth_steps
+        if growing:
+            self._grow(s.step - self.stage_start_step)
+            self.cache.reach = s.radius[self.cache.pair_i] + s.radius[self.cache.pair_j]
+        if self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None):
             self._rebuild()
         self._compute_forces()
         integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)
         if self.frictional:
             integrate.kick_rotation(s.omega, s.torque, self.inv_inertia, 0.5 * dt)
+        if walls is not None:
+            walls.kick(s.force, 0.5 * dt)
+            walls.place(s.position, s.velocity)
         self._account_dissipation()
+        if self.stage == "prepare":
+            if self.scene.prepare.drag > 0:
+                self._apply_drag()
+            if (s.step - self.stage_start_step) % self.scene.prepare.check_every == 0:
+                self._check_prepared()
 
-    def run(self, steps: int, writer=None, progress=None, check_every: int = 100):
+    def shear_steps(self) -> int:
+        """Steps of the shear (or plain) stage: from [shear].strain or [time].steps."""
+        return self.scene.time.steps
+
+    def run_scene(self, writer=None, progress=None):
+        """Run the scene's whole protocol: preparation until it is done, then the shear (or plain) stage."""
+        if self.stage == "prepare":
+            limit = self.scene.prepare.max_steps + self.scene.prepare.growth_steps + 1
+            prep_progress = None if progress is None else progress("prepare", limit)
+            done = 0
+            while self.stage == "prepare":
+                self.run(1, writer=writer, final_frame=False)
+                done += 1
+                if prep_progress is not None:
+                    prep_progress(done, limit)
+            if writer is not None and self.state.step % self.scene.output.every != 0:
+                writer.write_frame(self, self.observables())
+        if self.stage in ("shear", "run"):
+            steps = self.shear_steps()
+            self.run(steps, writer=writer, progress=None if progress is None else progress(self.stage, steps))
+
+    def run(self, steps: int, writer=None, progress=None, check_every: int = 100, final_frame=True):
         """Advance ``steps`` steps; write a frame every ``scene.output.every`` steps (absolute step count).
 
         ``writer`` : a :class:`~refdem.io_h5md.TrajectoryWriter` or None. ``progress`` : a callable
         ``progress(done, total)`` or None. Every ``check_every`` steps the state is checked for
         NaN/inf; an unstable run raises :class:`SimulationError` naming the step and particles.
         """
-        every = self.scene.output.every
+        every, observe_every = self.scene.output.every, self.scene.output.observe_every
         for k in range(int(steps)):
             self.step()
             if k % check_every == 0 or k == steps - 1:
                 self.check_finite()
-            if writer is not None and (self.state.step % every == 0 or k == steps - 1):
-                writer.write_frame(self, self.observables())
+            if writer is not None:
+                if self.state.step % every == 0 or (final_frame and k == steps - 1):
+                    writer.write_frame(self, self.observables())
+                elif self.state.step % observe_every == 0:
+                    writer.write_observables(self, self.observables())
             if progress is not None:
                 progress(k + 1, steps)
 
@@ -166,13 +315,21 @@ class Simulation:
     # ------------------------------------------------------------------ output
     def observables(self) -> dict:
         """Observables of the current frame (see :mod:`refdem.observe`)."""
-        return frame_observables(self.state, self.contacts, self.law, self.box.area)
+        area = self.box.area if self.walls is None else self.box.size[0] * self.walls.gap
+        obs = frame_observables(self.state, self.contacts, self.law, area)
+        if self.walls is not None or self.scene.shear is not None or self.box.lees_edwards:
+            obs.update(shear_observables(self))
+        return obs
 
     def restart_data(self) -> dict:
         """Everything needed to continue bit for bit: the state, its last forces and contact table."""
         s, table = self.state, self.contacts
         data = {"step": int(s.step), "position": s.position, "velocity": s.velocity, "omega": s.omega,
-                "force": s.force, "torque": s.torque, "dissipated": s.dissipated}
+                "force": s.force, "torque": s.torque, "dissipated": s.dissipated, "radius": s.radius,
+                "stage": self.stage, "stage_start_step": int(self.stage_start_step),
+                "shear_start_step": -1 if self.shear_start_step is None else int(self.shear_start_step)}
+        if self.walls is not None:
+            data.update(self.walls.restart_data())
         # ``released`` was accounted for in the step that produced it; it is not state
         data.update({f"contact_{name}": value for name, value in vars(table).items()
                      if name != "released" and value is not None})
@@ -197,4 +354,24 @@ class Simulation:
             raise InputError(f"restart data is incomplete: {exc.args[0]!r} is missing") from None
         s.step = int(data["step"])
         s.time = s.step * scene.time.dt
-        return cls(scene, state=s, contacts=table)
+        if "radius" in data:
+            s.radius = np.array(data["radius"], dtype=float)
+        sim = cls.__new__(cls)
+        sim._restore = data
+        sim.__init__(scene, state=s, contacts=table)
+        return sim
+
+    def _restore_stage(self, data):
+        stage = data.get("stage", self.stage)
+        stage = stage.decode() if isinstance(stage, bytes) else str(stage)
+        if stage not in STAGES:
+            raise InputError(f"restart data has an unknown stage {stage!r}")
+        self.stage = stage
+        self.stage_start_step = int(data.get("stage_start_step", 0))
+        start = int(data.get("shear_start_step", -1))
+        self.shear_start_step = None if start < 0 else start
+        if self.walls is not None:
+            self.walls.restore(data)
+        if self.shear_start_step is not None and self.walls is None:
+            rate = self.scene.shear.shear_rate
+            self.box = Box(self.box.size, self.box.periodic, shear_rate=rate, shear_start=self.shear_start_step * self.dt)
