@@ -50,26 +50,33 @@ class Box:
         r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
         return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
 
-    def displacement(self, x_i, x_j, time=0.0):
-        r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None.
+    def minimum_image(self, d_x, d_y, time=0.0):
+        r"""Reduce separations (components, modified in place) to the minimum image.
 
-        The same operations on the same coordinates give the same bits on every rank.
-        The image index ``k`` (Lees-Edwards only) tells that j was taken from the image
-        ``k`` cells above, so its velocity is shifted by :math:`-k\dot\gamma L_y` relative to i.
+        Returns the y image index ``k`` (M,) under Lees-Edwards, else None: j was taken
+        from the image ``k`` cells above, so its velocity is shifted by
+        :math:`-k\dot\gamma L_y` relative to i. The same operations on the same coordinates
+        give the same bits on every rank.
         """
-        d = x_j - x_i
-        image_y = None
+        Lx, Ly = self.size
         if self.lees_edwards:
-            Lx, Ly = self.size
-            image_y = np.rint(d[:, 1] / Ly)
-            d[:, 1] -= image_y * Ly
-            d[:, 0] -= image_y * self.image_offset(time)
-            d[:, 0] -= Lx * np.rint(d[:, 0] / Lx)
-            return d, image_y
-        for axis in (0, 1):
-            if self.periodic[axis]:
-                L = self.size[axis]
-                d[:, axis] -= L * np.rint(d[:, axis] / L)
+            image_y = np.rint(d_y / Ly)
+            d_y -= image_y * Ly
+            d_x -= image_y * self.image_offset(time)
+            d_x -= Lx * np.rint(d_x / Lx)
+            return image_y
+        if self.periodic[0]:
+            d_x -= Lx * np.rint(d_x / Lx)
+        if self.periodic[1]:
+            d_y -= Ly * np.rint(d_y / Ly)
+        return None
+
+    def displacement(self, x_i, x_j, time=0.0):
+        r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None."""
+        d = x_j - x_i
+        d_x, d_y = d[:, 0].copy(), d[:, 1].copy()
+        image_y = self.minimum_image(d_x, d_y, time)
+        d[:, 0], d[:, 1] = d_x, d_y
         return d, image_y
 
     def wrap(self, position, velocity=None, time=0.0):

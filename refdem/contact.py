@@ -113,36 +113,25 @@ def binary_restitution(kn, m_eff, eta_n):
     return np.exp(-beta * binary_contact_time(kn, m_eff, eta_n))
 
 
-def contact_frame(separation, distance):
-    r"""Unit normal :math:`\mathbf{n}` (from i to j) and tangent :math:`\mathbf{t} = (-n_y, n_x)`.
-
-    ``separation`` (M, 2) is :math:`\mathbf{x}_j - \mathbf{x}_i`, ``distance`` (M,) its norm.
-    """
-    normal = separation / distance[:, None]
-    tangent = np.empty_like(normal)
-    tangent[:, 0] = -normal[:, 1]
-    tangent[:, 1] = normal[:, 0]
-    return normal, tangent
-
-
 def lever_arms(radius_i, radius_j, overlap):
     r"""Distances :math:`a_i = R_i - \delta/2`, :math:`a_j = R_j - \delta/2` from the centres to the contact point."""
     half = 0.5 * overlap
     return radius_i - half, radius_j - half
 
 
-def relative_velocities(normal, tangent, dv, omega_i, omega_j, arm_i, arm_j):
+def relative_velocities(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j):
     r"""Normal and tangential (contact-point slip) relative velocities of j with respect to i.
 
-    ``dv`` (M, 2) is :math:`\mathbf{v}_j - \mathbf{v}_i`; ``arm_*`` the lever arms
-    (:func:`lever_arms`). ``omega_*`` may be ``None`` for a
-    scene without rotation (frictionless): then :math:`v_t` is not needed and ``None`` is
-    returned for it.
+    ``n_x, n_y`` : unit normal components (from i to j); ``dv_x, dv_y`` : components of
+    :math:`\mathbf{v}_j - \mathbf{v}_i`; ``arm_*`` the lever arms (:func:`lever_arms`).
+    ``omega_*`` may be ``None`` for a scene without rotation (frictionless): then
+    :math:`v_t` is not needed and ``None`` is returned for it. With
+    :math:`\mathbf{t} = (-n_y, n_x)`, :math:`\mathbf{dv}\cdot\mathbf{t} = n_x\,dv_y - n_y\,dv_x`.
     """
-    v_n = dv[:, 0] * normal[:, 0] + dv[:, 1] * normal[:, 1]
+    v_n = dv_x * n_x + dv_y * n_y
     if omega_i is None:
         return v_n, None
-    v_t = dv[:, 0] * tangent[:, 0] + dv[:, 1] * tangent[:, 1] - (omega_i * arm_i + omega_j * arm_j)
+    v_t = dv_y * n_x - dv_x * n_y - (omega_i * arm_i + omega_j * arm_j)
     return v_n, v_t
 
 

@@ -13,30 +13,33 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contact import contact_frame, lever_arms, normal_force, relative_velocities, tangential_force
+from .contact import lever_arms, normal_force, relative_velocities, tangential_force
 
 
 @dataclass
 class ContactTable:
     """Touching pairs of one force evaluation, sorted by (i, j), i < j (global ids).
 
-    i, j (M,) int64; overlap (M,) = R_i + R_j - r > 0; normal (M, 2) unit vector from i to j;
-    separation (M, 2) = x_j - x_i (minimum image); force_n (M,) normal force on j along n;
-    force_t (M,) tangential force on j along t = (-n_y, n_x); spring_t (M,) tangential
-    spring after this step (0 for frictionless scenes); sliding (M,) bool (Coulomb cap hit);
-    loss (M,) energy dissipated by the contact in the step that produced the table
-    (Coulomb slip at force time; the dashpot work is added by :func:`dashpot_work` once
-    the full-step velocities are known). image (M,) Lees-Edwards image index of j, or None.
+    i, j (M,) int64; overlap (M,) = R_i + R_j - r > 0; normal_x, normal_y (M,) the unit
+    vector from i to j; sep_x, sep_y (M,) = x_j - x_i (minimum image); force_n (M,) normal
+    force on j along n; force_t (M,) tangential force on j along t = (-n_y, n_x); spring_t
+    (M,) tangential spring after this step (0 for frictionless scenes); sliding (M,) bool
+    (Coulomb cap hit); loss (M,) energy dissipated by the contact in the step that produced
+    the table (Coulomb slip at force time; the dashpot work is added by
+    :func:`dashpot_work` once the full-step velocities are known).
     released : (i, j, energy) of contacts that ended in this step: the tangential spring
     energy they still held, dissipated at separation (None for frictionless scenes).
-    Torques use the lever arms R - overlap/2 (:func:`refdem.contact.lever_arms`).
+    image (M,) Lees-Edwards image index of j, or None. arm_i, arm_j (M,) lever arms
+    R - overlap/2 (:func:`refdem.contact.lever_arms`), None for frictionless scenes.
     """
 
     i: np.ndarray
     j: np.ndarray
     overlap: np.ndarray
-    normal: np.ndarray
-    separation: np.ndarray
+    normal_x: np.ndarray
+    normal_y: np.ndarray
+    sep_x: np.ndarray
+    sep_y: np.ndarray
     force_n: np.ndarray
     force_t: np.ndarray
     spring_t: np.ndarray
@@ -44,15 +47,30 @@ class ContactTable:
     loss: np.ndarray
     released: tuple = None
     image: np.ndarray = None
+    arm_i: np.ndarray = None
+    arm_j: np.ndarray = None
 
     def __len__(self):
         return len(self.i)
 
+    @property
+    def normal(self):
+        """Unit normals (M, 2) from i to j."""
+        return np.column_stack([self.normal_x, self.normal_y])
+
+    @property
+    def separation(self):
+        """Branch vectors x_j - x_i (M, 2), minimum image."""
+        return np.column_stack([self.sep_x, self.sep_y])
+
+    def force_components(self):
+        """x and y components (M,) of the force on j, F_n n + F_t t with t = (-n_y, n_x)."""
+        return (self.force_n * self.normal_x - self.force_t * self.normal_y,
+                self.force_n * self.normal_y + self.force_t * self.normal_x)
+
     def force_vectors(self):
-        """Force on j (M, 2): F_n n + F_t t."""
-        n = self.normal
-        return np.column_stack([self.force_n * n[:, 0] - self.force_t * n[:, 1],
-                                self.force_n * n[:, 1] + self.force_t * n[:, 0]])
+        """Force on j (M, 2)."""
+        return np.column_stack(self.force_components())
 
 
 @dataclass
@@ -98,6 +116,11 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, old: PairCache | None =
                      np.broadcast_to(eta_t, len(pair_i)), spring)
 
 
+def take(array, index):
+    """``array[index]`` along the first axis (np.take: much faster than fancy indexing of (N, 2) arrays)."""
+    return np.take(array, index, axis=0)
+
+
 def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, law, dt, time,
                       dashpot_velocity=None, dashpot_omega=None):
     """One force evaluation over the candidate pairs: the contact table, springs updated in ``cache``.
@@ -107,60 +130,68 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     the velocities the dashpots see (default: the same half-step ones; refdem's default
     scheme passes a predicted full-step velocity, see :mod:`refdem.integrate`).
     ``omega`` is None for frictionless scenes (no tangential work at all).
+
+    Vectors are handled as x and y component arrays (contiguous: much faster than columns
+    of (M, 2) arrays); gathers use ``np.take``.
     """
     pi, pj = cache.pair_i, cache.pair_j
-    sep, image = box.displacement(position[pi], position[pj], time)
-    dist_sq = sep[:, 0] * sep[:, 0] + sep[:, 1] * sep[:, 1]
+    x, y = position[:, 0], position[:, 1]
+    d_x = take(x, pj) - take(x, pi)
+    d_y = take(y, pj) - take(y, pi)
+    image = box.minimum_image(d_x, d_y, time)
+    dist_sq = d_x * d_x + d_y * d_y
     reach = cache.reach
     touching = np.nonzero(dist_sq < reach * reach)[0]
-    ci, cj = pi[touching], pj[touching]
-    sep = sep[touching]
-    distance = np.sqrt(dist_sq[touching])
-    overlap = reach[touching] - distance
-    normal, tangent = contact_frame(sep, distance)
+    ci, cj = take(pi, touching), take(pj, touching)
+    d_x, d_y = take(d_x, touching), take(d_y, touching)
+    distance = np.sqrt(take(dist_sq, touching))
+    overlap = take(reach, touching) - distance
+    n_x, n_y = d_x / distance, d_y / distance
     frictional = omega is not None
-    arm_i, arm_j = lever_arms(radius[ci], radius[cj], overlap) if frictional else (None, None)
-    jump = None if image is None else image[touching] * (box.shear_rate * box.size[1])
+    arm_i, arm_j = lever_arms(take(radius, ci), take(radius, cj), overlap) if frictional else (None, None)
+    jump = None if image is None else take(image, touching) * (box.shear_rate * box.size[1])
 
     def relative(v, w):
-        dv = v[cj] - v[ci]
+        dv_x = take(v[:, 0], cj) - take(v[:, 0], ci)
         if jump is not None:
-            dv[:, 0] -= jump
-        return relative_velocities(normal, tangent, dv, w[ci] if frictional else None,
-                                   w[cj] if frictional else None, arm_i, arm_j)
+            dv_x -= jump
+        dv_y = take(v[:, 1], cj) - take(v[:, 1], ci)
+        if not frictional:
+            return relative_velocities(n_x, n_y, dv_x, dv_y, None, None, None, None)
+        return relative_velocities(n_x, n_y, dv_x, dv_y, take(w, ci), take(w, cj), arm_i, arm_j)
 
     v_n, v_t = relative(velocity, omega)
     if dashpot_velocity is None:
         vd_n, vd_t = v_n, v_t
     else:
         vd_n, vd_t = relative(dashpot_velocity, dashpot_omega)
-    eta_n = cache.eta_n[touching]
+    eta_n = take(cache.eta_n, touching)
     force_n = normal_force(overlap, vd_n, law.kn, eta_n, law.clip_tension)
     loss = np.zeros(len(touching))
     if frictional:
-        spring_old = cache.spring[touching]
+        spring_old = take(cache.spring, touching)
         spring_trial = spring_old + v_t * dt
-        eta_t = cache.eta_t[touching]
+        eta_t = take(cache.eta_t, touching)
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, law.kt, eta_t, law.friction)
         # slip work of a Coulomb reset with the step-averaged spring force,
         # (1/2) kt (xi_old + xi_new) (xi_trial - xi_new): zero while sticking
         loss += 0.5 * law.kt * (spring_old + spring_t) * (spring_trial - spring_t)
         # a contact that ended takes its spring energy with it: that energy is dissipated
-        ended = cache.spring.copy()
-        ended[touching] = 0.0
-        gone = np.nonzero(ended)[0]
-        released = (pi[gone], pj[gone], 0.5 * law.kt * ended[gone] ** 2)
-        cache.spring[:] = 0.0
-        cache.spring[touching] = spring_t
+        springs = cache.spring
+        springs[touching] = 0.0
+        gone = np.nonzero(springs)[0]
+        released = (take(pi, gone), take(pj, gone), 0.5 * law.kt * take(springs, gone) ** 2)
+        springs[gone] = 0.0
+        springs[touching] = spring_t
     else:
         force_t = spring_t = np.zeros(len(touching))
         sliding = np.zeros(len(touching), dtype=bool)
         released = None
-    return ContactTable(ci, cj, overlap, normal, sep, force_n, force_t, spring_t, sliding, loss, released,
-                        None if image is None else image[touching])
+    return ContactTable(ci, cj, overlap, n_x, n_y, d_x, d_y, force_n, force_t, spring_t, sliding, loss, released,
+                        None if image is None else take(image, touching), arm_i, arm_j)
 
 
-def dashpot_work(table: ContactTable, box, velocity, omega, radius, law, dt):
+def dashpot_work(table: ContactTable, box, velocity, omega, law, dt):
     r"""Energy taken by the dashpots in the step (M,), from the full-step velocities.
 
     In velocity Verlet the force :math:`\mathbf{F}_{n+1}` does exactly the work
@@ -170,49 +201,51 @@ def dashpot_work(table: ContactTable, box, velocity, omega, radius, law, dt):
     velocities at :math:`t_{n+1}`.
     """
     ci, cj = table.i, table.j
-    dv = velocity[cj] - velocity[ci]
+    dv_x = take(velocity[:, 0], cj) - take(velocity[:, 0], ci)
     if table.image is not None:
-        dv[:, 0] -= table.image * (box.shear_rate * box.size[1])
-    frictional = omega is not None
-    arm_i, arm_j = lever_arms(radius[ci], radius[cj], table.overlap) if frictional else (None, None)
-    normal = table.normal
-    tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-    v_n, v_t = relative_velocities(normal, tangent, dv, omega[ci] if frictional else None,
-                                   omega[cj] if frictional else None, arm_i, arm_j)
-    work = (table.force_n - law.kn * table.overlap) * v_n
-    if frictional:
-        work += (table.force_t + law.kt * table.spring_t) * v_t
+        dv_x -= table.image * (box.shear_rate * box.size[1])
+    dv_y = take(velocity[:, 1], cj) - take(velocity[:, 1], ci)
+    if omega is None:
+        v_n, _ = relative_velocities(table.normal_x, table.normal_y, dv_x, dv_y, None, None, None, None)
+        return -(table.force_n - law.kn * table.overlap) * v_n * dt
+    v_n, v_t = relative_velocities(table.normal_x, table.normal_y, dv_x, dv_y, take(omega, ci), take(omega, cj),
+                                   table.arm_i, table.arm_j)
+    work = (table.force_n - law.kn * table.overlap) * v_n + (table.force_t + law.kt * table.spring_t) * v_t
     return -work * dt
+
+
+def sum_by(index, weights, n):
+    """``np.bincount(index, weights, minlength=n)`` as float64 (bincount gives int64 for no entries)."""
+    return np.bincount(index, weights, minlength=n).astype(np.float64, copy=False)
 
 
 def particle_sums(table: ContactTable, radius, n, frictional=True):
     """Per-particle force (n, 2) and torque (n,) (None if frictionless) from a contact table.
 
-    Sums run over the table in its (i, j) order: first the contacts where the particle is
-    i, then those where it is j.
+    Each sum is (contributions where the particle is i, in table order) + (contributions
+    where it is j, in table order): two ``np.bincount`` passes whose order does not depend
+    on anything but the sorted table.
     """
-    index = np.concatenate([table.i, table.j])
-    f = table.force_vectors()
+    i, j = table.i, table.j
+    f_x, f_y = table.force_components()
     force = np.empty((n, 2))
-    force[:, 0] = np.bincount(index, np.concatenate([-f[:, 0], f[:, 0]]), minlength=n)
-    force[:, 1] = np.bincount(index, np.concatenate([-f[:, 1], f[:, 1]]), minlength=n)
+    force[:, 0] = sum_by(j, f_x, n) - sum_by(i, f_x, n)
+    force[:, 1] = sum_by(j, f_y, n) - sum_by(i, f_y, n)
+    torque = None
     if frictional:
-        arm_i, arm_j = lever_arms(radius[table.i], radius[table.j], table.overlap)
-        torque = np.bincount(index, np.concatenate([-table.force_t * arm_i, -table.force_t * arm_j]), minlength=n)
-    else:
-        torque = None
+        torque = -(sum_by(i, table.force_t * table.arm_i, n) + sum_by(j, table.force_t * table.arm_j, n))
     return force, torque
 
 
 def particle_dissipation(table: ContactTable, n):
-    """Energy dissipated per particle (n,) in the step: half of each contact's loss to each
-    partner, and half of the spring energy of each contact that ended."""
-    index = np.concatenate([table.i, table.j])
-    half_loss = 0.5 * table.loss
+    """Energy dissipated per particle (n,) in the step.
+
+    Each contact's loss is booked on its particle i (the lower id), and so is the spring
+    energy of a contact that ended. Only the sum over particles is physical; booking on one
+    partner keeps it a single pass, and the owner of i always holds the contact.
+    """
+    dissipated = sum_by(table.i, table.loss, n)
     if table.released is not None and len(table.released[0]):
-        end_i, end_j, energy = table.released
-        index = np.concatenate([index, end_i, end_j])
-        half_loss = np.concatenate([half_loss, half_loss, 0.5 * energy, 0.5 * energy])
-    else:
-        half_loss = np.concatenate([half_loss, half_loss])
-    return np.bincount(index, half_loss, minlength=n)
+        end_i, _, energy = table.released
+        dissipated += sum_by(end_i, energy, n)
+    return dissipated

@@ -79,12 +79,12 @@ def stress_tensor(force_on_j, separation, mass, velocity, area, free=None, mean_
     return contact + kinetic, contact, kinetic
 
 
-def frame_observables(state, table, law, area, mean_velocity=None) -> dict:
+def frame_observables(state, table, law, area, mean_velocity=None, track_dissipation=True) -> dict:
     """The standard observables of a frame (see the module docstring) as a dict of floats/arrays."""
     free = state.free
     stress, contact, kinetic = stress_tensor(table.force_vectors(), table.separation, state.mass, state.velocity,
                                              area, free, mean_velocity)
-    return {
+    observables = {
         "kinetic_energy": kinetic_energy(state.mass, state.velocity, free),
         "rotational_energy": rotational_energy(state.inertia, state.omega, free),
         "elastic_energy": elastic_energy(table.overlap),
@@ -97,6 +97,9 @@ def frame_observables(state, table, law, area, mean_velocity=None) -> dict:
         "stress_kinetic": kinetic,
         "pressure": 0.5 * (stress[0, 0] + stress[1, 1]),
     }
+    if not track_dissipation:
+        del observables["dissipated_energy"]
+    return observables
 
 
 def velocity_profile(y, vx, y_low, y_high, bins):

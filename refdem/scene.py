@@ -43,6 +43,8 @@ from .state import State, disk_state
 
 #: largest overlap allowed in a listed initial configuration, as a fraction of the smaller diameter
 DEFAULT_OVERLAP_TOLERANCE = 0.1
+#: area fraction at which disks are placed before they grow to a denser [prepare].area_fraction
+PLACEMENT_FRACTION = 0.45
 #: velocities the dashpots see (see :mod:`refdem.integrate`); the first is the default
 DASHPOT_VELOCITIES = ("predicted", "half-step")
 
@@ -122,7 +124,7 @@ SCHEMA = {
     },
     "contact": {"kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension"},
     "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity"},
-    "output": {"every", "file", "contacts", "observe_every"},
+    "output": {"every", "file", "contacts", "observe_every", "dissipation"},
     "neighbours": {"skin"},
     "walls": {"diameter", "spacing", "pressure", "mass"},
     "shear": {"inertial_number", "savage_number", "shear_rate", "strain", "pressure"},
@@ -170,12 +172,15 @@ class TimeStepping:
 @dataclass(frozen=True)
 class Output:
     """every : steps between frames.  observe_every : steps between observable rows (divides every).
-    file : default trajectory name.  contacts : write per-frame contact tables."""
+    file : default trajectory name.  contacts : write per-frame contact tables.
+    dissipation : track the dissipated energy every step (off: no ``dissipated_energy``)."""
 
     every: int
     file: str | None
     contacts: bool
     observe_every: int = 0
+    #: track the dissipated energy (one more pass over the contacts per step)
+    dissipation: bool = True
 
     def __post_init__(self):
         if not self.observe_every:
@@ -209,6 +214,8 @@ class PrepareSpec:
     growth_steps: int
     check_every: int
     pressure_tolerance: float = 0.01
+    #: final / initial diameter of the growing disks (1 with walls)
+    growth_factor: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -302,6 +309,11 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
         initial = _particles(raw, box, seed, walls)
     law = _contact_law(raw)
     prepare = _prepare(raw, box, walls, initial)
+    if prepare is not None and prepare.growth_factor != 1.0:
+        # masses are those of the grown disks from the start (the growth only closes the gaps)
+        final = initial.radius * prepare.growth_factor
+        initial.mass = initial.mass * prepare.growth_factor**2
+        initial.inertia = 0.5 * initial.mass * final**2
     shear = _shear(raw, box, walls, initial)
     time = _time_stepping(raw, law, initial, shear)
 
@@ -312,12 +324,13 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
     contacts = _bool(_get(raw, "output", "contacts", True), "[output].contacts")
     observe_every = _number(_get(raw, "output", "observe_every", every), "[output].observe_every", integer=True,
                             positive=True)
+    dissipation = _bool(_get(raw, "output", "dissipation", True), "[output].dissipation")
     if every % observe_every:
         raise InputError(f"[output].observe_every = {observe_every} must divide [output].every = {every}")
     d_min = 2.0 * float(initial.radius.min())
     skin = _number(_get(raw, "neighbours", "skin", 0.3), "[neighbours].skin", positive=True) * d_min
     return Scene(
-        name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every), skin=skin,
+        name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every, dissipation), skin=skin,
         initial=initial, text=text, seed=seed, walls=walls, shear=shear, prepare=prepare, start=start,
     )
 
@@ -356,7 +369,8 @@ def _particles(raw, box: Box, scene_seed: int, walls=None) -> State:
             if arr is not None and len(arr) != n:
                 raise InputError(f"[particles].{key} has {len(arr)} entries but [particles].position has {n}")
     else:
-        position, diameter, velocity, omega = _generate(section, box, scene_seed, walls)
+        grow_to = raw.get("prepare", {}).get("area_fraction") if walls is None else None
+        position, diameter, velocity, omega = _generate({**section, "_grow_to": grow_to}, box, scene_seed, walls)
     _check_inside(position, box)
     wall = None
     if walls is not None:
@@ -456,12 +470,15 @@ def _prepare(raw, box: Box, walls, state: State):
         phi_now = float(np.sum(np.pi * state.radius**2) / box.area)
         if phi < phi_now:
             raise InputError(f"{where}.area_fraction = {phi} is below the initial {phi_now:.4f}: growth only compresses")
+        growth_factor = math.sqrt(phi / phi_now)
+    else:
+        growth_factor = 1.0
     return PrepareSpec(
         kinetic_ratio=_number(_get(raw, "prepare", "kinetic_ratio", 1e-3), f"{where}.kinetic_ratio", positive=True),
         kinetic_floor=_number(_get(raw, "prepare", "kinetic_floor", 1e-14), f"{where}.kinetic_floor", nonnegative=True),
         max_steps=_number(_get(raw, "prepare", "max_steps", 500_000), f"{where}.max_steps", integer=True, positive=True),
         drag=_number(_get(raw, "prepare", "drag", 0.0), f"{where}.drag", nonnegative=True),
-        area_fraction=phi, growth_steps=growth_steps,
+        area_fraction=phi, growth_steps=growth_steps, growth_factor=growth_factor,
         check_every=_number(_get(raw, "prepare", "check_every", 100), f"{where}.check_every", integer=True, positive=True),
         pressure_tolerance=_number(_get(raw, "prepare", "pressure_tolerance", 0.01), f"{where}.pressure_tolerance",
                                    positive=True),
@@ -528,6 +545,11 @@ def _generate(section, box: Box, scene_seed, walls=None):
                 f"{where}.area_fraction = {phi} but {count} particles in a {box.size[0]} x {box.size[1]} box "
                 f"fill {phi_box:.4f}; change [domain].size or count"
             )
+    grow_to = section.get("_grow_to")
+    if grow_to is not None and phi_box > PLACEMENT_FRACTION:
+        # Lees-Edwards preparation: place smaller disks; they grow to these diameters in [prepare]
+        diameter = diameter * math.sqrt(PLACEMENT_FRACTION / phi_box)
+        phi_box = PLACEMENT_FRACTION
     if phi_box > 0.55:
         raise InputError(
             f"{where}: {count} particles fill {phi_box:.3f} of the box; random placement without overlaps "

@@ -45,7 +45,10 @@ STAGES = ("prepare", "shear", "run", "done")
 
 
 #: contact-table columns stored in a restart (``image`` too, under Lees-Edwards)
-RESTART_TABLE_FIELDS = ("i", "j", "overlap", "normal", "separation", "force_n", "force_t", "spring_t", "sliding", "loss")
+RESTART_TABLE_FIELDS = ("i", "j", "overlap", "normal_x", "normal_y", "sep_x", "sep_y", "force_n", "force_t", "spring_t",
+                        "sliding", "loss")
+#: optional columns (Lees-Edwards image; lever arms of frictional scenes)
+RESTART_TABLE_OPTIONAL = ("image", "arm_i", "arm_j")
 
 
 class Simulation:
@@ -72,11 +75,13 @@ class Simulation:
         self.inv_mass = np.where(glued, 0.0, 1.0 / s.mass)
         self.inv_inertia = np.where(glued, 0.0, 1.0 / s.inertia)
         self.frictional = self.law.frictional
+        #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
+        self.track_dissipation = scene.output.dissipation
         self.walls = Walls(scene.walls, s, self.box.size[0]) if scene.walls is not None else None
         self.stage = "prepare" if scene.prepare is not None else ("shear" if scene.shear is not None else "run")
         self.stage_start_step = s.step
         self.shear_start_step = None
-        self.final_radius = s.radius.copy()
+        self.start_radius = scene.initial.radius
         fresh = state is None
         restore = getattr(self, "_restore", None)
         if restore is not None:
@@ -108,6 +113,9 @@ class Simulation:
             setattr(s, name, np.array(data[name], dtype=float))
         s.dissipated = np.zeros(s.n)
         table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
+        for name in RESTART_TABLE_OPTIONAL:
+            if f"contact_{name}" in data:
+                setattr(table, name, np.array(data[f"contact_{name}"]))
         table.loss[:] = 0.0
         if self.walls is not None:
             self.walls.restore(data)
@@ -119,11 +127,8 @@ class Simulation:
     def _grow(self, steps_done):
         """Lees-Edwards preparation: disks grow linearly to the final diameters (masses stay final)."""
         prep = self.scene.prepare
-        phi0 = float(np.sum(np.pi * self.final_radius**2) / self.box.area)
-        start = math.sqrt(phi0 / prep.area_fraction)
         fraction = min(1.0, steps_done / prep.growth_steps)
-        scale = start + (1.0 - start) * fraction
-        self.state.radius = self.final_radius * scale
+        self.state.radius = self.start_radius * (1.0 + (prep.growth_factor - 1.0) * fraction)
 
     def _start_shear(self):
         """Switch to the shear stage at the current step."""
@@ -220,8 +225,9 @@ class Simulation:
     def _account_dissipation(self):
         """Add this step's dashpot work (needs the full-step velocities) and sum losses per particle."""
         s, table = self.state, self.contacts
-        table.loss += dashpot_work(table, self.box, s.velocity, s.omega if self.frictional else None, s.radius,
-                                   self.law, self.dt)
+        if not self.track_dissipation:
+            return
+        table.loss += dashpot_work(table, self.box, s.velocity, s.omega if self.frictional else None, self.law, self.dt)
         s.dissipated += particle_dissipation(table, s.n)
 
     # ------------------------------------------------------------------ stepping
@@ -316,7 +322,7 @@ class Simulation:
     def observables(self) -> dict:
         """Observables of the current frame (see :mod:`refdem.observe`)."""
         area = self.box.area if self.walls is None else self.box.size[0] * self.walls.gap
-        obs = frame_observables(self.state, self.contacts, self.law, area)
+        obs = frame_observables(self.state, self.contacts, self.law, area, track_dissipation=self.track_dissipation)
         if self.walls is not None or self.scene.shear is not None or self.box.lees_edwards:
             obs.update(shear_observables(self))
         return obs
@@ -348,8 +354,9 @@ class Simulation:
                     raise InputError(f"restart data {name!r} has shape {value.shape}, expected {shape}")
                 setattr(s, name, value)
             table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
-            if "contact_image" in data:
-                table.image = np.array(data["contact_image"])
+            for name in RESTART_TABLE_OPTIONAL:
+                if f"contact_{name}" in data:
+                    setattr(table, name, np.array(data[f"contact_{name}"]))
         except KeyError as exc:
             raise InputError(f"restart data is incomplete: {exc.args[0]!r} is missing") from None
         s.step = int(data["step"])
