@@ -127,7 +127,42 @@ def cmd_run(args) -> int:
         writer.close()
     if not args.quiet:
         print(run_summary(sim, output, bars[-1] if bars else None))
+        if sim.scene.shear is not None:
+            print(shear_summary(output))
     return 0
+
+
+def shear_summary(path) -> str:
+    """One screen on the shear stage of a trajectory: area fraction, mu, coordination, slips."""
+    import numpy as np
+
+    from . import stickslip
+    from .io_h5md import Trajectory
+
+    with Trajectory(path) as traj:
+        names = set(traj.observable_names())
+        _, time, strain = traj.observable("strain")
+        sheared = strain > 0
+        if np.count_nonzero(sheared) < 8:
+            return "  shear stage: too few rows to summarise"
+        get = {name: traj.observable(name)[2][sheared] for name in
+               ("area_fraction_bulk", "coordination", "elastic_energy", "kinetic_energy", "shear_stress_virial",
+                "inertial_number") if name in names}
+        tau = traj.observable("shear_stress_wall")[2][sheared] if "shear_stress_wall" in names else \
+            get["shear_stress_virial"]
+        pressure = traj.observable("normal_stress_top")[2][sheared] if "normal_stress_top" in names else \
+            traj.observable("normal_stress")[2][sheared]
+    t = time[sheared]
+    slips = stickslip.slip_events(t, get["elastic_energy"], tau, get["kinetic_energy"])
+    corr = stickslip.stress_energy_correlation(t, get["elastic_energy"], tau)
+    return "\n".join([
+        f"  shear stage to strain {strain[-1]:.3g} ({np.count_nonzero(sheared)} rows), time averages:",
+        f"    bulk area fraction {get['area_fraction_bulk'].mean():.4f}, mu = tau/P {tau.mean() / pressure.mean():.3f}, "
+        f"coordination {get['coordination'].mean():.3f}, inertial number {get['inertial_number'].mean():.3g}",
+        f"    slip events {len(slips.events)} (stick fraction {slips.stick_fraction:.2f}), "
+        f"stress-energy Pearson r {corr.levels:.2f}",
+        f"    next: refdem analyze {path} --json ; refdem plot {path} --kind series -o series.png",
+    ])
 
 
 def run_summary(sim, output, progress=None) -> str:
@@ -139,7 +174,8 @@ def run_summary(sim, output, progress=None) -> str:
         f"  coordination {obs['coordination']:.3f}, pressure {obs['pressure']:.6g}, contacts {int(obs['contacts'])}",
     ]
     if progress is not None:
-        lines.append(f"  speed {progress.rate(progress.total) / 1e6:.2f} M particle-steps/s")
+        lines.append(f"  speed {progress.rate() / 1e6:.2f} M particle-steps/s ({progress.done} steps, "
+                     f"{progress.elapsed:.1f} s)")
     lines.append(f"  trajectory: {output}")
     return "\n".join(lines)
 

@@ -15,7 +15,7 @@ from .errors import InputError
 #: defaults of the generated shear cell (docs/shear_cell.md explains each choice)
 DEFAULTS = dict(n=2000, pressure=1.0, stiffness=1e4, friction=0.5, restitution=0.7, seed=1, boundary="walls",
                 area_fraction=0.80, strain=2.0, inertial_number=1e-2, size_ratio=1.4, aspect=2.0,
-                fill_fraction=0.45, dt_over_tc=0.04, frames_per_strain=200, observe_per_frame=10)
+                fill_fraction=0.5, dt_over_tc=0.04, frames_per_strain=200, observe_per_frame=10)
 
 
 def register(sub):
@@ -133,7 +133,7 @@ def shear_cell_toml(args) -> str:
     if not args.from_packing:
         lines += ["[prepare]                       # fill, then compress with damping until static"]
         if walls:
-            lines += ["drag = 0.5                      # viscous damping rate during preparation (1/time)",
+            lines += ["drag = 0.1                      # viscous damping rate during preparation (1/time)",
                       "kinetic_ratio = 1e-3            # done when KE < 1e-3 * elastic energy and the wall holds P"]
         else:
             lines += [f"area_fraction = {args.area_fraction!r}",

@@ -117,8 +117,9 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, old: PairCache | None =
 
 
 def take(array, index):
-    """``array[index]`` along the first axis (np.take: much faster than fancy indexing of (N, 2) arrays)."""
-    return np.take(array, index, axis=0)
+    """``array[index]`` for the 1D arrays of the hot path (vectors are split into x and y
+    components: gathering rows of an (N, 2) array is many times slower)."""
+    return array[index]
 
 
 def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, law, dt, time,

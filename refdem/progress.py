@@ -22,13 +22,17 @@ class ProgressBar:
         self.last_decile = -1
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.shown = False
+        self.done = 0
+        self.elapsed = 0.0
 
-    def rate(self, done):
-        elapsed = time.perf_counter() - self.start
-        return done * self.particles / elapsed if elapsed > 0 else 0.0
+    def rate(self, done=None):
+        """Particle-steps per second so far (or for ``done`` steps)."""
+        done = self.done if done is None else done
+        return done * self.particles / self.elapsed if self.elapsed > 0 else 0.0
 
     def __call__(self, done: int, total: int | None = None):
         now = time.perf_counter()
+        self.done, self.elapsed = done, now - self.start
         elapsed = now - self.start
         if elapsed < self.delay and done < self.total:
             return

@@ -68,10 +68,10 @@ class Walls:
     def __init__(self, spec: WallSpec, state, length_x: float):
         self.spec = spec
         self.length_x = float(length_x)
-        self.bottom = np.nonzero(state.wall == BOTTOM_WALL)[0]
-        self.top = np.nonzero(state.wall == TOP_WALL)[0]
+        self.bottom = _as_slice(np.nonzero(state.wall == BOTTOM_WALL)[0])
+        self.top = _as_slice(np.nonzero(state.wall == TOP_WALL)[0])
         self.base_top = state.position[self.top].copy()
-        self.y_bottom = float(state.position[self.bottom, 1].mean()) if len(self.bottom) else 0.0
+        self.y_bottom = float(state.position[self.bottom, 1].mean()) if np.any(state.wall == BOTTOM_WALL) else 0.0
         self.mass = float(spec.mass) if spec.mass is not None else float(np.sum(state.mass[self.top]))
         self.x_top = 0.0
         self.y_top = 0.0
@@ -83,7 +83,7 @@ class Walls:
     @property
     def gap(self) -> float:
         """Distance H between the centre lines of the two wall rows."""
-        return float(self.base_top[0, 1] + self.y_top - self.y_bottom) if len(self.top) else 0.0
+        return float(self.base_top[0, 1] + self.y_top - self.y_bottom) if len(self.base_top) else 0.0
 
     def load(self, force) -> float:
         """Exact y force of the particles on the top wall."""
@@ -134,6 +134,13 @@ class Walls:
         self.strain = float(data["wall_strain"])
         self.base_top = np.array(data["wall_base_top"], dtype=float)
         self.y_bottom = float(data["wall_y_bottom"])
+
+
+def _as_slice(index):
+    """A slice for a contiguous run of indices (cheap in-place updates), else the index array."""
+    if len(index) and np.all(np.diff(index) == 1):
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
 
 
 def disk_area_in_slab(y, radius, y_low, y_high):
