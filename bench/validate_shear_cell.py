@@ -43,13 +43,13 @@ def main(argv=None):
             sys.exit(f"validate: only {np.count_nonzero(keep)} rows beyond strain {args.skip_strain}")
         get = {name: steady(traj, name, keep) for name in (
             "area_fraction_bulk", "shear_stress_wall", "shear_stress_wall_top", "shear_stress_wall_bottom",
-            "shear_stress_virial", "normal_stress", "normal_stress_top", "elastic_energy", "kinetic_energy",
+            "shear_stress_virial", "normal_stress", "normal_stress_top", "elastic_energy", "kinetic_energy_fluct",
             "coordination", "rattler_fraction", "no_contact_fraction", "inertial_number", "gap")}
         t = time[keep]
         n_free = int(np.count_nonzero(traj.particle_array("wall") == 0))
         dt = float(traj.file["parameters"].attrs["dt"])
     tau_wall, tau_virial = get["shear_stress_wall"].mean(), get["shear_stress_virial"].mean()
-    catalogue = stickslip.slip_events(t, get["elastic_energy"], get["shear_stress_wall"], get["kinetic_energy"])
+    catalogue = stickslip.slip_events(t, get["elastic_energy"], get["shear_stress_wall"], get["kinetic_energy_fluct"])
     corr = stickslip.stress_energy_correlation(t, get["elastic_energy"], get["shear_stress_wall"])
     ke_ratios = [e.ke_peak_ratio for e in catalogue.events]
     report = {

@@ -146,14 +146,14 @@ def shear_summary(path) -> str:
         if np.count_nonzero(sheared) < 8:
             return "  shear stage: too few rows to summarise"
         get = {name: traj.observable(name)[2][sheared] for name in
-               ("area_fraction_bulk", "coordination", "elastic_energy", "kinetic_energy", "shear_stress_virial",
+               ("area_fraction_bulk", "coordination", "elastic_energy", "kinetic_energy_fluct", "shear_stress_virial",
                 "inertial_number") if name in names}
         tau = traj.observable("shear_stress_wall")[2][sheared] if "shear_stress_wall" in names else \
             get["shear_stress_virial"]
         pressure = traj.observable("normal_stress_top")[2][sheared] if "normal_stress_top" in names else \
             traj.observable("normal_stress")[2][sheared]
     t = time[sheared]
-    slips = stickslip.slip_events(t, get["elastic_energy"], tau, get["kinetic_energy"])
+    slips = stickslip.slip_events(t, get["elastic_energy"], tau, get["kinetic_energy_fluct"])
     corr = stickslip.stress_energy_correlation(t, get["elastic_energy"], tau)
     return "\n".join([
         f"  shear stage to strain {strain[-1]:.3g} ({np.count_nonzero(sheared)} rows), time averages:",
