@@ -16,5 +16,17 @@ from .scene import Scene, load_scene, scene_from_dict, scene_from_text  # noqa: 
 from .simulate import Simulation  # noqa: E402
 from .state import State  # noqa: E402
 
-__all__ = ["InputError", "SimulationError", "Scene", "Simulation", "State", "load_scene", "scene_from_dict",
-           "scene_from_text", "__version__"]
+
+def default_scene() -> Scene:
+    """The built-in default scene of ``refdem run`` (a 500-disk shear cell, see docs/shear_cell.md).
+
+    >>> scene = default_scene()
+    >>> scene.name, scene.walls is not None, int((scene.initial.wall == 0).sum())
+    ('demo-shear-cell', True, 500)
+    """
+    from .cli import default_scene_path
+
+    return load_scene(default_scene_path())
+
+__all__ = ["InputError", "SimulationError", "Scene", "Simulation", "State", "default_scene", "load_scene",
+           "scene_from_dict", "scene_from_text", "__version__"]

@@ -718,3 +718,50 @@ def test_contacts_from_disks_against_all_pairs(offset):
     dist = np.hypot(*(x[None] - x[:, None]).transpose(2, 0, 1))
     a, b = np.nonzero(np.triu(r[:, None] + r[None, :] - dist > 0, 1))
     assert i.tolist() == a.tolist() and j.tolist() == b.tolist()
+
+
+# ---------------------------------------------------------------------------------------
+# real frames from the refdem engine (a sheared Lees-Edwards packing, a wall cell)
+# ---------------------------------------------------------------------------------------
+def refdem_frames():
+    import argparse
+
+    import refdem
+    from refdem.cli_scene import DEFAULTS, shear_cell_toml
+
+    def args(**kw):
+        base = dict(DEFAULTS, inertial_number=0.05, savage_number=None, width=None, from_packing=None,
+                    prepare_only=False)
+        base.update(kw)
+        return argparse.Namespace(**base)
+
+    frames = []
+    text = shear_cell_toml(args(n=400, boundary="lees-edwards", area_fraction=0.84, strain=0.05))
+    sim = refdem.Simulation(refdem.scene_from_text(text.replace("growth_steps = 20000", "growth_steps = 1500")
+                                                   .replace("[prepare]", "[prepare]\nmax_steps = 500")))
+    sim.run(2500)
+    assert sim.stage == "shear"
+    frames.append((sim.state.n, sim.contacts.i, sim.contacts.j, sim.state.wall))
+    # the same frame with a slab of particles held fixed, as walls would be
+    slab = np.where(sim.state.position[:, 1] < 2.0, 1, 0).astype(np.int8)
+    frames.append((sim.state.n, sim.contacts.i, sim.contacts.j, slab))
+    return frames
+
+
+@pytest.fixture(scope="module")
+def engine_frames():
+    return refdem_frames()
+
+
+@pytest.mark.parametrize("rule", cascade.RULES)
+def test_refdem_engine_frames_against_reference(engine_frames, rule):
+    """Every seed of a real sheared DEM frame (and with a fixed slab) equals the per-seed breadth-first reference."""
+    for n, i, j, wall in engine_frames:
+        g = network.contact_graph(n, i, j)
+        assert g.n_contacts > n // 2
+        fixed = np.flatnonzero(wall != 0).tolist()
+        edges = list(zip(g.i.tolist(), g.j.tolist()))
+        for z_iso in (3, 4):
+            sizes = cascade.fragile_cluster_sizes(g, z_iso, fixed=fixed or None, rule=rule)
+            expected = [0 if s in set(fixed) else len(ref_cluster(n, edges, z_iso, fixed, rule, s)) for s in range(n)]
+            np.testing.assert_array_equal(sizes, expected)
