@@ -59,7 +59,7 @@ here is nevertheless exact for every seed, from three facts:
 
 The number of cascades run (``spanning_closures`` in the JSON) is at most the number of
 distinct clusters above the size bound; on the 300-disk shear cell of docs/analysis.md it
-is 0-20 per frame.
+is 3-16 per frame under "stable" and about 2 under "literal" (instead of 300).
 """
 
 from __future__ import annotations
@@ -97,6 +97,11 @@ __all__ = [
     "split_frames",
     "fragile_frame",
     "frame_graph",
+    "frame_box",
+    "spanning_mode_of",
+    "seed_spanning",
+    "spanning_size_bound",
+    "spanning_flags",
     "stick_slip",
     "StickSlip",
     "write_hdf5",
@@ -482,7 +487,8 @@ def shear_start_frame(traj: Trajectory) -> tuple[int, str]:
     return 0, "first frame of the file"
 
 
-def _spanning_mode(wall: np.ndarray, periodic: tuple) -> str:
+def spanning_mode_of(wall: np.ndarray, periodic: tuple) -> str:
+    """"walls" (bottom and top wall particles), else "wrap-y" (periodic y), else "none"."""
     if np.any(wall == 1) and np.any(wall == 2):
         return "walls"
     if periodic[1]:
@@ -491,8 +497,12 @@ def _spanning_mode(wall: np.ndarray, periodic: tuple) -> str:
 
 
 def plan_analysis(traj, options: AnalysisOptions | None = None) -> AnalysisPlan:
-    """Resolve ``options`` against a trajectory: frames, z_iso, spanning mode (validated)."""
-    traj = open_trajectory(traj)
+    """Resolve ``options`` against a trajectory (a path or a Trajectory): frames, z_iso, spanning mode."""
+    with trajectory_context(traj) as opened:
+        return _plan(opened, options)
+
+
+def _plan(traj: Trajectory, options) -> AnalysisPlan:
     opts = AnalysisOptions() if options is None else options
     if opts.rule not in cascade.RULES:
         raise InputError(f"rule must be one of {', '.join(cascade.RULES)}; got {opts.rule!r}")
@@ -534,7 +544,7 @@ def plan_analysis(traj, options: AnalysisOptions | None = None) -> AnalysisPlan:
     diameter = np.asarray(traj.particle_array("diameter"), dtype=float)
     periodic = tuple(bool(p) for p in traj.periodic)
     return AnalysisPlan(options=opts, frames=frames, z_iso=z_iso, z_iso_source=source,
-                        spanning_mode=_spanning_mode(wall, periodic), n_particles=int(ids.size),
+                        spanning_mode=spanning_mode_of(wall, periodic), n_particles=int(ids.size),
                         free_ids=np.flatnonzero(wall == 0).astype(np.int64), wall=wall, diameter=diameter,
                         box=tuple(float(v) for v in traj.box_size), periodic=periodic,
                         first_frame_reason=reason, path=str(traj.path))
@@ -560,7 +570,7 @@ def frame_graph(traj: Trajectory, k: int, n_particles: int, tolerance: float = 0
         raise InputError(f"{str(traj.path)!r} frame {k}: bad contact table: {exc}") from None
 
 
-def _box_at(traj: Trajectory, k: int, default):
+def frame_box(traj: Trajectory, k: int, default):
     """Box edges at frame k: the observable ``box_edges`` when the box changes (imports), else the box."""
     if "box_edges" in traj.file["observables"]:
         step, _, value = traj.observable("box_edges")
@@ -570,51 +580,72 @@ def _box_at(traj: Trajectory, k: int, default):
     return default
 
 
-def _span_bound(plan: AnalysisPlan, position: np.ndarray, box) -> float:
-    """Largest size that provably cannot span (module docstring), as a float."""
-    free = plan.wall == 0
-    d_max = float(plan.diameter[free].max()) + max(0.0, -float(plan.options.tolerance))
-    r = 0.5 * plan.diameter
-    if plan.spanning_mode == "walls":
-        bottom, top = plan.wall == 1, plan.wall == 2
-        gap = float((position[top, 1] - r[top]).min() - (position[bottom, 1] + r[bottom]).max())
-    elif plan.spanning_mode == "wrap-y":
+def spanning_size_bound(mode: str, wall_label, diameter, positions=None, box=None, tolerance: float = 0.0) -> float:
+    """Largest cluster size that provably cannot span (module docstring); inf for mode "none".
+
+    mode : "walls" (needs positions, wall_label) or "wrap-y" (needs box);
+    diameter : (N,) of all particles (the largest free one enters).
+    """
+    wall = np.asarray(wall_label)
+    diameter = np.asarray(diameter, dtype=float)
+    free = wall == 0
+    if mode == "none" or not np.any(free):
+        return math.inf
+    d_max = float(diameter[free].max()) + max(0.0, -float(tolerance))
+    if mode == "walls":
+        x = np.asarray(positions, dtype=float)
+        r = 0.5 * diameter
+        bottom, top = wall == 1, wall == 2
+        gap = float((x[top, 1] - r[top]).min() - (x[bottom, 1] + r[bottom]).max())
+    elif mode == "wrap-y":
         gap = float(box[1])
     else:
-        return math.inf
+        raise InputError(f"spanning mode must be 'walls', 'wrap-y' or 'none', got {mode!r}")
     return max(0.0, _BOUND_MARGIN * gap / d_max)
 
 
-def _spanning_flags(plan, members, graph, position, box):
-    if plan.spanning_mode == "walls":
-        return cascade.spanning(members, graph, wall_label=plan.wall)
-    return cascade.spanning(members, graph, positions=position, box=box)
+def spanning_flags(mode: str, members, graph, wall_label=None, positions=None, box=None):
+    """:func:`refdem.cascade.spanning` for a spanning mode ("walls" or "wrap-y")."""
+    if mode == "walls":
+        return cascade.spanning(members, graph, wall_label=wall_label)
+    return cascade.spanning(members, graph, positions=positions, box=box)
 
 
-def _seed_spanning(plan, graph, sizes_all, fixed, position, box):
-    """(N,) bool spanning flag of every seed's cluster, exact (module docstring), and closures run."""
-    n = plan.n_particles
+def seed_spanning(graph, z_iso: int, wall_label, diameter, mode: str, rule: str = cascade.DEFAULT_RULE,
+                  positions=None, box=None, tolerance: float = 0.0, sizes=None):
+    """Spanning flag of every seed's fragile cluster, exact, and the number of cascades run.
+
+    Returns ``(flags (N,) bool, closures int)``; fixed (wall) seeds are False. ``sizes``:
+    the output of :func:`refdem.cascade.fragile_cluster_sizes` for this graph and rule, if
+    already known. The shortcut (size bound, subset lemma, decreasing size) is described
+    in the module docstring; ``tests/test_analysis.py`` checks it against a cascade per seed.
+    """
+    wall = np.asarray(wall_label)
+    fixed = wall != 0
+    n = graph.n_particles
     flags = np.zeros(n, dtype=bool)
-    if plan.spanning_mode == "none" or not plan.options.seed_spanning:
+    if mode == "none":
         return flags, 0
-    bound = _span_bound(plan, position, box)
-    cand = np.flatnonzero((sizes_all > bound) & ~fixed)
+    if sizes is None:
+        sizes = cascade.fragile_cluster_sizes(graph, z_iso, fixed=fixed, rule=rule)
+    bound = spanning_size_bound(mode, wall, diameter, positions, box, tolerance)
+    cand = np.flatnonzero((sizes > bound) & ~fixed)
     if cand.size == 0:
         return flags, 0
-    order = cand[np.lexsort((cand, -sizes_all[cand]))]
+    order = cand[np.lexsort((cand, -sizes[cand]))]
     resolved = np.zeros(n, dtype=bool)
     closures = 0
     for a in order.tolist():
         if resolved[a]:
             continue
-        members = cascade.fragile_cluster(graph, a, plan.z_iso, fixed=fixed, rule=plan.rule)
+        members = cascade.fragile_cluster(graph, a, z_iso, fixed=fixed, rule=rule)
         closures += 1
-        if _spanning_flags(plan, members, graph, position, box):
-            same = members[sizes_all[members] == sizes_all[a]]
+        if spanning_flags(mode, members, graph, wall, positions, box):
+            same = members[sizes[members] == sizes[a]]   # S(B) within S(A), equal size: S(B) = S(A)
             flags[same] = True
             resolved[same] = True
         else:
-            resolved[members] = True
+            resolved[members] = True                      # S(B) within S(A), which does not span
         resolved[a] = True
     return flags, closures
 
@@ -625,9 +656,13 @@ def _analyse_one(traj, plan: AnalysisPlan, k: int, cache: dict) -> FrameAnalysis
     tol = float(plan.options.tolerance)
     graph = cache.pop(k) if k in cache else frame_graph(traj, k, n, tol)
     position = traj.position(k)
-    box = _box_at(traj, k, plan.box)
+    box = frame_box(traj, k, plan.box)
     sizes_all = cascade.fragile_cluster_sizes(graph, plan.z_iso, fixed=fixed, rule=plan.rule)
-    flags, closures = _seed_spanning(plan, graph, sizes_all, fixed, position, box)
+    if plan.options.seed_spanning:
+        flags, closures = seed_spanning(graph, plan.z_iso, plan.wall, plan.diameter, plan.spanning_mode,
+                                        rule=plan.rule, positions=position, box=box, tolerance=tol, sizes=sizes_all)
+    else:
+        flags, closures = np.zeros(n, dtype=bool), 0
     free = plan.free_ids
     z_free = graph.degree[free]
     nxt = plan.successor(k)
@@ -638,7 +673,8 @@ def _analyse_one(traj, plan: AnalysisPlan, k: int, cache: dict) -> FrameAnalysis
         bi, bj = network.broken_contacts(graph.i, graph.j, graph_next.i, graph_next.j)
         res = cascade.cascade_from_broken(graph, bi, bj, plan.z_iso, fixed=fixed, rule=plan.rule)
         if plan.spanning_mode != "none" and res.n_clusters:
-            span = np.asarray(_spanning_flags(plan, res.members, graph, position, box), dtype=bool)
+            span = np.asarray(spanning_flags(plan.spanning_mode, res.members, graph, plan.wall, position, box),
+                              dtype=bool)
         else:
             span = np.zeros(res.n_clusters, dtype=bool)
         t0, t1 = float(traj.times[k]), float(traj.times[nxt])
@@ -659,16 +695,25 @@ def analyse_frames(traj, frames, plan: AnalysisPlan, progress=None) -> PartialAn
     ``progress(done, total)`` is called after each frame (e.g. a
     :class:`refdem.progress.ProgressBar`). The result goes to :func:`combine`.
     """
-    traj = open_trajectory(traj)
+    with trajectory_context(traj) as opened:
+        return _analyse_frames(opened, frames, plan, progress)
+
+
+def _analyse_frames(traj: Trajectory, frames, plan: AnalysisPlan, progress) -> PartialAnalysis:
     selected = set(plan.frames)
     frames = [int(k) for k in frames]
     bad = [k for k in frames if k not in selected]
     if bad:
         raise InputError(f"frame {bad[0]} is not one of the frames of the analysis plan")
+    frames = sorted(frames)
     cache: dict = {}
     out = []
-    for done, k in enumerate(sorted(frames), start=1):
+    for done, k in enumerate(frames, start=1):
         out.append(_analyse_one(traj, plan, k, cache))
+        # keep the successor's graph only if it is the next frame of this part
+        upcoming = frames[done] if done < len(frames) else None
+        for key in [key for key in cache if key != upcoming]:
+            del cache[key]
         if progress is not None:
             progress(done, len(frames))
     return PartialAnalysis(fingerprint=plan.fingerprint(), frames=tuple(out))
@@ -694,13 +739,17 @@ def stick_slip(traj, t_start: float | None = None, t_end: float | None = None,
     restart may repeat the frame it started from). Default thresholds of
     :func:`refdem.stickslip.slip_events` (4 robust spreads of dE/dt, hysteresis).
     """
-    traj = open_trajectory(traj)
+    with trajectory_context(traj) as opened:
+        return _stick_slip(opened, t_start, t_end, threshold_scale)
+
+
+def _stick_slip(traj: Trajectory, t_start, t_end, threshold_scale) -> StickSlip:
     notes = []
     energy = _observable_or_none(traj, "elastic_energy")
     empty = np.zeros(0)
     if energy is None:
         return StickSlip(empty, empty, None, None, None, None, None, None,
-                         (f"no elastic_energy observable: no slip events",))
+                         ("no elastic_energy observable: no slip events",))
     step, time, e = energy
     keep = np.ones(time.size, dtype=bool)
     if t_start is not None:
@@ -807,7 +856,11 @@ def combine(traj, partials, plan: AnalysisPlan) -> Analysis:
     Every frame of ``plan.frames`` must appear exactly once over ``partials``. The
     bootstrap and the permutation test are run here, seeded with ``plan.options.seed``.
     """
-    traj = open_trajectory(traj)
+    with trajectory_context(traj) as opened:
+        return _combine(opened, partials, plan)
+
+
+def _combine(traj: Trajectory, partials, plan: AnalysisPlan) -> Analysis:
     opts = plan.options
     by_frame = {}
     for part in partials:
@@ -837,7 +890,7 @@ def combine(traj, partials, plan: AnalysisPlan) -> Analysis:
     c_sizes = np.concatenate([c.sizes for c in cascades]) if cascades else np.zeros(0, np.int64)
     cascade_fit, _ = _fit_or_none(c_sizes, opts, xmax, "cascade sizes", notes)
     t_start, t_end = frames[0].time, frames[-1].time
-    slips = stick_slip(traj, t_start, t_end, threshold_scale=opts.threshold_scale)
+    slips = _stick_slip(traj, t_start, t_end, opts.threshold_scale)
     notes.extend(slips.notes)
     coin = scoin = None
     if plan.spanning_mode == "none":
@@ -854,10 +907,10 @@ def combine(traj, partials, plan: AnalysisPlan) -> Analysis:
 
 def analyse(traj, options: AnalysisOptions | None = None, progress=None) -> Analysis:
     """The whole analysis in one process (see the module docstring)."""
-    traj = open_trajectory(traj)
-    plan = plan_analysis(traj, options)
-    part = analyse_frames(traj, plan.frames, plan, progress=progress)
-    return combine(traj, [part], plan)
+    with trajectory_context(traj) as opened:
+        plan = _plan(opened, options)
+        part = _analyse_frames(opened, plan.frames, plan, progress)
+        return _combine(opened, [part], plan)
 
 
 # ----------------------------------------------------------------------------- one frame
@@ -896,7 +949,11 @@ class FrameFragile:
 def fragile_frame(traj, frame: int, rule: str = cascade.DEFAULT_RULE, z_iso=None,
                   tolerance: float = 0.0) -> FrameFragile:
     """Fragile-cluster size of every non-wall particle of one frame."""
-    traj = open_trajectory(traj)
+    with trajectory_context(traj) as opened:
+        return _fragile_frame(opened, frame, rule, z_iso, tolerance)
+
+
+def _fragile_frame(traj: Trajectory, frame, rule, z_iso, tolerance) -> FrameFragile:
     if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
         raise InputError(f"frame must be an integer, got {frame!r}")
     if not -traj.n_frames <= frame < traj.n_frames:
@@ -904,7 +961,7 @@ def fragile_frame(traj, frame: int, rule: str = cascade.DEFAULT_RULE, z_iso=None
     frame = int(frame) % traj.n_frames
     opts = AnalysisOptions(rule=rule, z_iso=z_iso, tolerance=tolerance, start=frame, stop=frame + 1,
                            seed_spanning=False)
-    plan = plan_analysis(traj, opts)
+    plan = _plan(traj, opts)
     fixed = plan.wall != 0
     graph = frame_graph(traj, frame, plan.n_particles, tolerance)
     sizes = cascade.fragile_cluster_sizes(graph, plan.z_iso, fixed=fixed, rule=rule)

@@ -71,6 +71,11 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print("refdem: interrupted; every completed frame is in the file", file=sys.stderr)
             return 130
+        except BrokenPipeError:  # e.g. `refdem info OUT.h5 | head`
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):

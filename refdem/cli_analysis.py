@@ -103,8 +103,10 @@ def _rule_arguments(p):
                    help="pairs with overlap <= tolerance are no contacts (default 0)")
 
 
-def _dumps(obj) -> str:
-    return json.dumps(obj, indent=1, allow_nan=False)
+def _dumps(obj: dict) -> str:
+    """JSON with one top-level key per line (values compact), no NaN."""
+    lines = [f" {json.dumps(key)}: {json.dumps(value, allow_nan=False)}" for key, value in obj.items()]
+    return "{\n" + ",\n".join(lines) + "\n}"
 
 
 def frame_progress(total: int, label: str):
@@ -146,7 +148,8 @@ def cmd_fragile(args) -> int:
     sizes = result.sizes
     print(f"{args.trajectory}: frame {data['frame']} (step {data['step']}, t = {data['time']:.6g}), "
           f"rule {data['rule']}, z_iso {data['z_iso']} ({data['z_iso_source']})")
-    print(f"  {data['particles']} non-wall particles, {data['contacts']} contacts, mean z {data['mean_coordination']:.3f}, "
+    print(f"  {data['particles']} non-wall particles, {data['contacts']} contacts, "
+          f"mean z {data['mean_coordination']:.3f}, "
           f"{data['rattlers']} with z < z_iso")
     if sizes.size:
         print(f"  cluster size: mean {data['mean_size']:.3f}, max {data['max_size']} (seed {data['largest_seed']}), "
@@ -194,17 +197,22 @@ def _fmt(value, spec=".4g"):
 
 
 def analysis_summary(data: dict, path: str) -> str:
+    """A few lines for a human: the numbers of ``--json`` that matter most."""
+    d = {k: ("n/a" if v is None else v) for k, v in data.items()}
+    if data["alpha"] is None:
+        fit = "no power-law fit"
+    else:
+        fit = (f"power law alpha = {_fmt(data['alpha'])} +- {_fmt(data['alpha_stderr'], '.2g')} for s >= {d['xmin']} "
+               f"(n = {d['n_tail']}), KS {_fmt(data['ks'], '.3g')}, p = {_fmt(data['p_value'], '.3g')}")
     lines = [
-        f"{path}: {data['frames']} frames ({data['first_frame']}..{data['last_frame']} every {data['every']}; "
-        f"{data['first_frame_reason']}), {data['particles']} particles, rule {data['rule']}, z_iso {data['z_iso']}",
-        f"  seed clusters: {data['samples']} samples, mean {_fmt(data['mean_size'])}, max {data['max_size']}; "
-        f"power law alpha = {_fmt(data['alpha'])} +- {_fmt(data['alpha_stderr'], '.2g')} for s >= {data['xmin']} "
-        f"(n = {data['n_tail']}), KS {_fmt(data['ks'], '.3g')}, p = {_fmt(data['p_value'], '.3g')}",
-        f"  broken-contact cascades: {data['transitions']} transitions, {data['cascade_clusters']} clusters, "
-        f"mean {_fmt(data['cascade_mean_size'])}, max {data['cascade_max_size']}; spanning ({data['spanning']}) "
+        f"{path}: {d['frames']} frames ({d['first_frame']}..{d['last_frame']} every {d['every']}; "
+        f"{d['first_frame_reason']}), {d['particles']} particles, rule {d['rule']}, z_iso {d['z_iso']}",
+        f"  seed clusters: {d['samples']} samples, mean {_fmt(data['mean_size'])}, max {d['max_size']}; {fit}",
+        f"  broken-contact cascades: {d['transitions']} transitions, {d['cascade_clusters']} clusters, "
+        f"mean {_fmt(data['cascade_mean_size'])}, max {d['cascade_max_size']}; spanning ({d['spanning']}) "
         f"in {_fmt(data['spanning_fraction'], '.1%')} of transitions",
-        f"  slips: {data['slip_events']} events, stick fraction {_fmt(data['stick_fraction'], '.3f')}, "
-        f"stress-energy r = {_fmt(data['stress_energy_r'], '.3f')} ({data['stress_observable']}); "
+        f"  slips: {d['slip_events']} events, stick fraction {_fmt(data['stick_fraction'], '.3f')}, "
+        f"stress-energy r = {_fmt(data['stress_energy_r'], '.3f')} ({d['stress_observable']}); "
         f"spanning in slip: enrichment {_fmt(data['spanning_in_slip_enrichment'], '.3g')}, "
         f"p = {_fmt(data['spanning_in_slip_p'], '.3g')}",
     ]

@@ -89,10 +89,14 @@ class PairCache:
     spring: np.ndarray
 
 
-def pair_cache(pair_i, pair_j, radius, mass, glued, law, old: PairCache | None = None, n=None) -> PairCache:
-    """Constants of the candidate pairs; tangential springs carried over from ``old`` by (i, j) key.
+def pair_cache(pair_i, pair_j, radius, mass, glued, law, springs=None, ids=None) -> PairCache:
+    """Constants of the candidate pairs (row indices ``pair_i < pair_j``, sorted by id pair).
 
-    A glued (wall) particle moves rigidly, so it counts as infinitely heavy in m_eff.
+    ``springs`` : (id_i, id_j, spring_t) of the tangential springs to carry over, keyed by
+    the global ids of the pair (never by a slot in a list), so they survive rebuilds,
+    restarts and migration between ranks. ``ids`` : global id of each row (default: the row
+    index, as in a serial run). A glued (wall) particle moves rigidly, so it counts as
+    infinitely heavy in m_eff.
     """
     from .neighbours import pair_key
 
@@ -102,16 +106,18 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, old: PairCache | None =
         m_eff = np.where(np.isinf(m_i), m_j, np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j)))
     eta_n, eta_t = law.damping(m_eff)
     spring = np.zeros(len(pair_i))
-    if old is not None and law.frictional and np.any(old.spring):
-        n = len(radius) if n is None else n
-        carried = np.nonzero(old.spring)[0]
-        old_key = pair_key(old.pair_i[carried], old.pair_j[carried], n)
-        new_key = pair_key(pair_i, pair_j, n)
-        where = np.searchsorted(new_key, old_key)
-        where = np.minimum(where, len(new_key) - 1)
+    if springs is not None and law.frictional and len(springs[0]) and len(pair_i):
+        id_i, id_j, values = (np.asarray(a) for a in springs)
+        keep = values != 0.0
+        id_i, id_j, values = id_i[keep], id_j[keep], values[keep]
+        row_ids = np.arange(len(radius), dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
+        n_ids = int(max(row_ids.max(initial=0), id_j.max(initial=0))) + 1
+        new_key = pair_key(row_ids[pair_i], row_ids[pair_j], n_ids)
+        old_key = pair_key(id_i, id_j, n_ids)
+        where = np.minimum(np.searchsorted(new_key, old_key), len(new_key) - 1)
         found = new_key[where] == old_key
-        # a pair in contact is always within the skin, so every carried spring is found
-        spring[where[found]] = old.spring[carried[found]]
+        # a pair in contact is always within the skin, so every spring of a candidate is found
+        spring[where[found]] = values[found]
     return PairCache(pair_i, pair_j, radius[pair_i] + radius[pair_j], np.broadcast_to(eta_n, len(pair_i)),
                      np.broadcast_to(eta_t, len(pair_i)), spring)
 

@@ -89,7 +89,10 @@ class TrajectoryWriter:
         box = particles.create_group("box")
         box.attrs["dimension"] = 2
         box.attrs["boundary"] = np.array(["periodic" if p else "none" for p in scene.box.periodic], dtype="S8")
-        box.attrs["shear_rate"] = scene.box.shear_rate
+        # Lees-Edwards: the shear rate of the shear stage (0 for walls and plain periodic boxes);
+        # the image offset of each row is the observable image_offset
+        lees_edwards = scene.shear is not None and scene.walls is None and all(scene.box.periodic)
+        box.attrs["shear_rate"] = scene.shear.shear_rate if lees_edwards else 0.0
         box.create_dataset("edges", data=np.array(scene.box.size))
         n = state.n
         for name, data in (("id", state.id), ("diameter", 2.0 * state.radius), ("mass", state.mass),
@@ -207,7 +210,8 @@ class Trajectory:
         try:
             self.file = h5py.File(self.path, "r")
         except OSError:
-            raise InputError(f"{str(self.path)!r} is not a readable HDF5 file (truncated or not HDF5)") from None
+            raise InputError(f"{str(self.path)!r} is not a readable HDF5 file (truncated, not HDF5, or still open "
+                             "for writing by a running job)") from None
         for required in ("h5md", "particles/all/position/value", "contacts/offset", "parameters/scene"):
             if required not in self.file:
                 raise InputError(f"{str(self.path)!r} is not a refdem trajectory: /{required} is missing")

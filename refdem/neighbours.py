@@ -10,6 +10,8 @@ copies of the particles near the y boundary.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -49,24 +51,31 @@ class VerletList:
         self.pair_i = self.pair_j = None
 
     def needs_rebuild(self, position, time=0.0, radius=None) -> bool:
-        """True when some particle moved more than skin/2 since the last build.
+        """True when some particle moved more than skin/2 since the last build (see :meth:`excess`)."""
+        return self.excess(position, time, radius) > 0.0
 
-        When disks grow (``radius`` given and larger than at the build) the growth uses up
-        the skin too: the test becomes max displacement + max growth > skin/2.
+    def excess(self, position, time=0.0, radius=None) -> float:
+        """How far the largest displacement since the build is beyond what the skin allows (> 0: rebuild).
 
-        Under Lees-Edwards a particle that crossed the sheared boundary is compared with the
-        reference through the current image offset: the mismatch is the relative motion of
-        the images since the crossing, which only makes the test conservative.
+        The list stays complete while any two particles approached by less than the skin:
+        each moved less than skin/2. Growing disks (``radius`` larger than at the build)
+        use up the skin too, and so does, under Lees-Edwards, the slide of the images since
+        the build, |gdot L_y (t - t_build)|: a pair across the sheared boundary approaches by
+        up to the sum of the two displacements plus that slide. The test is on particles'
+        own displacements, so its maximum over ranks (an order-free reduction) decides a
+        rebuild for all of them at once.
         """
         if self.reference is None:
-            return True
+            return np.inf
         d, _ = self.box.displacement(self.reference, position, time)
         limit = 0.5 * self.skin
         if radius is not None and radius is not self.radius:
             limit -= float(np.max(radius - self.radius, initial=0.0))
-            if limit <= 0:
-                return True
-        return float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0)) > limit * limit
+        if self.box.lees_edwards:
+            limit -= 0.5 * abs(self.box.shear_rate * self.box.size[1] * (time - self.reference_time))
+        if limit <= 0:
+            return np.inf
+        return math.sqrt(float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0))) - limit
 
     def build(self, position, time=0.0, radius=None):
         """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""

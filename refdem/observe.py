@@ -163,6 +163,8 @@ def shear_observables(sim) -> dict:
         "velocity_profile": profile,
         "velocity_profile_y": centres,
     }
+    if walls is None:
+        obs["image_offset"] = sim.box.image_offset(s.time)
     z = contact_numbers(table.i, table.j, s.n)[free]
     obs["rattler_fraction"] = float(np.count_nonzero(z < 2)) / max(len(z), 1)
     obs["no_contact_fraction"] = float(np.count_nonzero(z == 0)) / max(len(z), 1)

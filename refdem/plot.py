@@ -42,10 +42,23 @@ def require_matplotlib():
     return plt
 
 
-def _save(fig, path, plt):
+def _save(fig, path, plt, palette: bool = False):
+    """Write the figure; ``palette``: a PNG with at most 256 colours (a third of the bytes for packings)."""
     path = Path(path)
+    png = path.suffix.lower() == ".png"
     try:
-        fig.savefig(path, dpi=fig.dpi)
+        if palette and png:
+            import io
+
+            from PIL import Image
+
+            buffer = io.BytesIO()
+            fig.savefig(buffer, dpi=fig.dpi, format="png")
+            buffer.seek(0)
+            with Image.open(buffer) as image:
+                image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+        else:
+            fig.savefig(path, dpi=fig.dpi, **({"pil_kwargs": {"optimize": True}} if png else {}))
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot write {str(path)!r}: {exc}") from None
     finally:
@@ -58,12 +71,12 @@ def plot_series(traj, path, start: int | None = None, threshold_scale: float = 4
     """Stress, elastic and kinetic energy vs strain (or time), slip events shaded. Returns the path."""
     plt = require_matplotlib()
     with analysis.trajectory_context(traj) as tr:
+        if tr.n_frames == 0:
+            raise InputError(f"{str(tr.path)!r} has no complete frame")
         if start is None:
             start, _ = analysis.shear_start_frame(tr)
         elif not 0 <= start < tr.n_frames:
             raise InputError(f"start frame {start} is out of range: {str(tr.path)!r} has {tr.n_frames} frames")
-        if tr.n_frames == 0:
-            raise InputError(f"{str(tr.path)!r} has no complete frame")
         t0, t1 = float(tr.times[start]), float(tr.times[-1])
         slips = analysis.stick_slip(tr, t0, t1, threshold_scale=threshold_scale)
         name = Path(str(tr.path)).name
@@ -179,12 +192,12 @@ def plot_fragile(traj, path, frame: int | None = None, seed: int | None = None,
         k = tr.n_frames - 1 if frame is None else frame
         ff = analysis.fragile_frame(tr, k, rule=rule, z_iso=z_iso, tolerance=tolerance)
         position = np.asarray(tr.position(ff.frame), dtype=float)
-        box = tuple(float(v) for v in analysis._box_at(tr, ff.frame, tr.box_size))
+        box = tuple(float(v) for v in analysis.frame_box(tr, ff.frame, tr.box_size))
         periodic = tr.periodic
         wall = np.asarray(tr.particle_array("wall"))
         diameter = np.asarray(tr.particle_array("diameter"), dtype=float)
         name = Path(str(tr.path)).name
-        plan_mode = analysis._spanning_mode(wall, periodic)
+        plan_mode = analysis.spanning_mode_of(wall, periodic)
     n = wall.size
     if seed is None:
         if ff.sizes.size == 0:
@@ -228,26 +241,29 @@ def plot_fragile(traj, path, frame: int | None = None, seed: int | None = None,
     height = y_hi - y_lo
     width_in = 6.4
     fig_h = min(9.0, max(2.5, width_in * height / lx + 0.9))
-    fig, ax = plt.subplots(figsize=(width_in, fig_h), dpi=110)
+    fig, ax = plt.subplots(figsize=(width_in, fig_h), dpi=100)
     ax.add_collection(EllipseCollection(diameter[rows], diameter[rows], np.zeros(rows.size), units="xy",
                                         offsets=xy, offset_transform=ax.transData, facecolors=colours,
                                         edgecolors="#404040", linewidths=0.3))
     # contacts between cluster members (minimum image, drawn from the first particle)
     gi, gj = ff.graph.i, ff.graph.j
     both = in_cluster[gi] & in_cluster[gj]
-    d = x[gj[both]] - x[gi[both]]
+    gi, gj = gi[both], gj[both]
+    d = x[gj] - x[gi]
     for axis, (length, per) in enumerate(zip(box, periodic)):
         if per:
             d[:, axis] -= length * np.round(d[:, axis] / length)
-    seg = np.stack([x[gi[both]], x[gi[both]] + d], axis=1)
+    # a Lees-Edwards pair across y has an x offset the file does not give: not drawn
+    short = np.hypot(d[:, 0], d[:, 1]) <= 1.05 * (r[gi] + r[gj])
+    seg = np.stack([x[gi[short]], x[gi[short]] + d[short]], axis=1)
     ax.add_collection(LineCollection(seg, colors="#3b1000", linewidths=0.6))
     ax.set_xlim(0, lx)
     ax.set_ylim(y_lo, y_hi)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=8)
     span_text = "" if spans is None else (", spanning" if spans else ", not spanning")
-    ax.set_title(f"{name} frame {ff.frame}: fragile cluster of particle {seed} ({members.size} particles{span_text})\n"
+    ax.set_title(f"{name} frame {ff.frame}: fragile cluster of particle {seed} ({members.size} particle{'' if members.size == 1 else 's'}{span_text})\n"
                  f"rule {rule!r}, z_iso {ff.z_iso}; walls grey, seed dark, contacts in the cluster drawn",
                  fontsize=8.5)
     fig.tight_layout()
-    return _save(fig, path, plt)
+    return _save(fig, path, plt, palette=True)

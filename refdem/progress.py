@@ -34,8 +34,8 @@ class ProgressBar:
         now = time.perf_counter()
         self.done, self.elapsed = done, now - self.start
         elapsed = now - self.start
-        if elapsed < self.delay and done < self.total:
-            return
+        if elapsed < self.delay and not self.shown:
+            return  # short runs stay quiet, even when they finish
         if self.tty:
             if now - self.last_draw < 0.25 and done < self.total:
                 return

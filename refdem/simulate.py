@@ -71,6 +71,8 @@ class Simulation:
         s = self.state
         glued = s.wall != 0
         self.glued = glued
+        #: rows of ``state`` this process integrates (all of them in a serial run)
+        self.owned = np.ones(s.n, dtype=bool)
         # wall particles move rigidly with their wall: zero inverse mass makes the kick a no-op
         self.inv_mass = np.where(glued, 0.0, 1.0 / s.mass)
         self.inv_inertia = np.where(glued, 0.0, 1.0 / s.inertia)
@@ -104,6 +106,26 @@ class Simulation:
             if self.frictional:
                 self._seed_springs(contacts.i, contacts.j, contacts.spring_t)
             self.contacts = contacts
+
+    # ------------------------------------------------------------------ hooks a distributed run replaces
+
+    def total(self, terms) -> float:
+        """Exact, order-independent sum of per-particle or per-contact terms over the whole system."""
+        return exact_sum(terms)
+
+    def booked(self):
+        """Contacts of the table this process accounts for (each contact once over all processes)."""
+        return slice(None)
+
+    def rebuild_due(self, growing) -> bool:
+        """Whether the neighbour list must be rebuilt (the same answer on every process)."""
+        s = self.state
+        return self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None)
+
+    @property
+    def n_free(self) -> int:
+        """Number of free (not glued) particles in the whole system."""
+        return int(np.count_nonzero(self.scene.initial.wall == 0))
 
     # ------------------------------------------------------------------ stages
     def _from_packing(self, data):
@@ -160,10 +182,10 @@ class Simulation:
         done_steps = s.step - self.stage_start_step
         if prep.area_fraction is not None and done_steps < prep.growth_steps:
             return
-        free = ~self.glued
-        kinetic = exact_sum(0.5 * s.mass[free] * (s.velocity[free, 0] ** 2 + s.velocity[free, 1] ** 2))
-        elastic = exact_sum(0.5 * self.law.kn * self.contacts.overlap**2)
-        still = kinetic < prep.kinetic_ratio * elastic or kinetic < prep.kinetic_floor * np.count_nonzero(free)
+        free = ~self.glued & self.owned
+        kinetic = self.total(0.5 * s.mass[free] * (s.velocity[free, 0] ** 2 + s.velocity[free, 1] ** 2))
+        elastic = self.total(0.5 * self.law.kn * self.contacts.overlap[self.booked()] ** 2)
+        still = kinetic < prep.kinetic_ratio * elastic or kinetic < prep.kinetic_floor * self.n_free
         if self.walls is not None:
             target = self.walls.spec.pressure * self.walls.length_x
             still = still and abs(self.walls.load(s.force) - target) < prep.pressure_tolerance * target
@@ -190,14 +212,22 @@ class Simulation:
     def _rebuild(self):
         s = self.state
         pair_i, pair_j = self.nlist.build(s.position, s.time, s.radius)
-        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, old=self.cache, n=s.n)
+        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, springs=self.carried_springs(),
+                                ids=s.id)
+
+    def carried_springs(self):
+        """(id_i, id_j, spring_t) of the current nonzero springs, by global ids (None before the first build)."""
+        if self.cache is None:
+            return None
+        ids, cache = self.state.id, self.cache
+        live = np.nonzero(cache.spring)[0]
+        return ids[cache.pair_i[live]], ids[cache.pair_j[live]], cache.spring[live]
 
     def _seed_springs(self, i, j, spring):
-        from .forces import PairCache
-
-        old = PairCache(np.asarray(i, np.int64), np.asarray(j, np.int64), None, None, None, np.asarray(spring, float))
-        self.cache = pair_cache(self.cache.pair_i, self.cache.pair_j, self.state.radius, self.state.mass, self.glued,
-                                self.law, old=old, n=self.state.n)
+        """Give the candidate pairs the springs (i, j, spring) of a restarted contact table (global ids)."""
+        s = self.state
+        self.cache = pair_cache(self.cache.pair_i, self.cache.pair_j, s.radius, s.mass, self.glued, self.law,
+                                springs=(i, j, spring), ids=s.id)
 
     def _evaluate(self):
         s = self.state
@@ -251,7 +281,7 @@ class Simulation:
         if growing:
             self._grow(s.step - self.stage_start_step)
             self.cache.reach = s.radius[self.cache.pair_i] + s.radius[self.cache.pair_j]
-        if self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None):
+        if self.rebuild_due(growing):
             self._rebuild()
         self._compute_forces()
         integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)

@@ -68,26 +68,48 @@ class Walls:
     def __init__(self, spec: WallSpec, state, length_x: float):
         self.spec = spec
         self.length_x = float(length_x)
-        self.bottom = _as_slice(np.nonzero(state.wall == BOTTOM_WALL)[0])
-        self.top = _as_slice(np.nonzero(state.wall == TOP_WALL)[0])
-        self.base_top = state.position[self.top].copy()
-        self.y_bottom = float(state.position[self.bottom, 1].mean()) if np.any(state.wall == BOTTOM_WALL) else 0.0
-        self.mass = float(spec.mass) if spec.mass is not None else float(np.sum(state.mass[self.top]))
+        top = state.wall == TOP_WALL
+        #: initial position of every top-wall disk, by particle id (rows of other particles unused)
+        self.base_by_id = np.zeros((int(state.id.max()) + 1, 2))
+        self.base_by_id[state.id[top]] = state.position[top]
+        self.y_bottom = float(state.position[state.wall == BOTTOM_WALL, 1].mean()) if np.any(state.wall == BOTTOM_WALL) \
+            else 0.0
+        self.y_base_top = float(state.position[top, 1][0]) if np.any(top) else 0.0
+        self.mass = float(spec.mass) if spec.mass is not None else float(np.sum(state.mass[top]))
+        #: exact, order-independent sum of a list of floats (a distributed run sums over all ranks)
+        self.total = math.fsum
+        self.attach(state)
         self.x_top = 0.0
         self.y_top = 0.0
         self.v_top = 0.0
         self.speed = 0.0
         self.strain = 0.0
 
+    def attach(self, state, owned=None):
+        """Find the wall disks among the rows of ``state`` (again after particles changed rows).
+
+        ``owned`` (bool per row, default all): the rows whose forces this process sums into
+        the wall load and stresses; every row of a wall disk is placed by :meth:`place`.
+        """
+        self.bottom = _as_slice(np.nonzero(state.wall == BOTTOM_WALL)[0])
+        self.top = _as_slice(np.nonzero(state.wall == TOP_WALL)[0])
+        if owned is None:
+            self.top_sum, self.bottom_sum = self.top, self.bottom
+        else:
+            self.top_sum = np.nonzero((state.wall == TOP_WALL) & owned)[0]
+            self.bottom_sum = np.nonzero((state.wall == BOTTOM_WALL) & owned)[0]
+        self.top_ids = state.id[self.top]
+        self.base_top = self.base_by_id[self.top_ids]
+
     # --------------------------------------------------------------- geometry
     @property
     def gap(self) -> float:
         """Distance H between the centre lines of the two wall rows."""
-        return float(self.base_top[0, 1] + self.y_top - self.y_bottom) if len(self.base_top) else 0.0
+        return float(self.y_base_top + self.y_top - self.y_bottom)
 
     def load(self, force) -> float:
         """Exact y force of the particles on the top wall."""
-        return math.fsum(force[self.top, 1].tolist())
+        return self.total(force[self.top_sum, 1].tolist())
 
     # --------------------------------------------------------------- dynamics
     def kick(self, force, half_dt):
@@ -115,16 +137,16 @@ class Walls:
         """Wall shear stresses (positive when resisting the imposed shear) and the normal stress."""
         Lx = self.length_x
         return {
-            "shear_stress_wall_top": -math.fsum(force[self.top, 0].tolist()) / Lx,
-            "shear_stress_wall_bottom": math.fsum(force[self.bottom, 0].tolist()) / Lx,
+            "shear_stress_wall_top": -self.total(force[self.top_sum, 0].tolist()) / Lx,
+            "shear_stress_wall_bottom": self.total(force[self.bottom_sum, 0].tolist()) / Lx,
             "normal_stress_top": self.load(force) / Lx,
-            "normal_stress_bottom": -math.fsum(force[self.bottom, 1].tolist()) / Lx,
+            "normal_stress_bottom": -self.total(force[self.bottom_sum, 1].tolist()) / Lx,
         }
 
     def restart_data(self) -> dict:
         return {"wall_x_top": self.x_top, "wall_y_top": self.y_top, "wall_v_top": self.v_top,
-                "wall_speed": self.speed, "wall_strain": self.strain, "wall_base_top": self.base_top,
-                "wall_y_bottom": self.y_bottom}
+                "wall_speed": self.speed, "wall_strain": self.strain, "wall_base_by_id": self.base_by_id,
+                "wall_y_bottom": self.y_bottom, "wall_y_base_top": self.y_base_top}
 
     def restore(self, data: dict):
         self.x_top = float(data["wall_x_top"])
@@ -132,8 +154,10 @@ class Walls:
         self.v_top = float(data["wall_v_top"])
         self.speed = float(data["wall_speed"])
         self.strain = float(data["wall_strain"])
-        self.base_top = np.array(data["wall_base_top"], dtype=float)
+        self.base_by_id = np.array(data["wall_base_by_id"], dtype=float)
         self.y_bottom = float(data["wall_y_bottom"])
+        self.y_base_top = float(data["wall_y_base_top"])
+        self.base_top = self.base_by_id[self.top_ids]
 
 
 def _as_slice(index):

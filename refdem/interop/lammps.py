@@ -570,7 +570,8 @@ def import_dump(dump, output, fixed_types=(), box_periodic=None, friction=None, 
                         else np.zeros((ids0.size, 2)))
             omega = frame.column("omegaz")[order] if has_w else np.zeros(ids0.size)
             try:
-                ci, cj, overlap = _geometric_contacts(position, radius0, tuple(box), periodic, frame.tilt)
+                ci, cj, overlap = _geometric_contacts(position, radius0, tuple(float(v) for v in box), periodic,
+                                                      frame.tilt)
             except InputError as exc:
                 raise InputError(f"{where}: {exc}") from None
             m = ci.size
