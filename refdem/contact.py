@@ -161,10 +161,15 @@ def tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
     trial = -kt * spring_t - eta_t * v_t
     limit = friction * np.abs(force_n)
     sliding = np.abs(trial) > limit
-    if not sliding.any():
+    slide = np.nonzero(sliding)[0]
+    if not slide.size:
         return trial, spring_t, sliding
-    force_t = np.where(sliding, np.copysign(limit, trial), trial)
-    spring_t = np.where(sliding, -(force_t + eta_t * v_t) / kt, spring_t)
+    # only the sliding contacts change (usually a minority): update them in place
+    force_t, spring_t = trial, spring_t.copy()
+    capped = np.copysign(limit[slide], trial[slide])
+    force_t[slide] = capped
+    eta = eta_t[slide] if np.ndim(eta_t) else eta_t
+    spring_t[slide] = -(capped + eta * v_t[slide]) / kt
     return force_t, spring_t, sliding
 
 

@@ -88,6 +88,13 @@ class PairCache:
     eta_t: np.ndarray
     spring: np.ndarray
 
+    @property
+    def reach_sq(self):
+        """(R_i + R_j)^2, computed once per build (and again when disks grow)."""
+        if getattr(self, "_reach_sq_of", None) is not self.reach:
+            self._reach_sq, self._reach_sq_of = self.reach * self.reach, self.reach
+        return self._reach_sq
+
 
 def pair_cache(pair_i, pair_j, radius, mass, glued, law, springs=None, ids=None) -> PairCache:
     """Constants of the candidate pairs (row indices ``pair_i < pair_j``, sorted by id pair).
@@ -148,7 +155,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     image = box.minimum_image(d_x, d_y, time)
     dist_sq = d_x * d_x + d_y * d_y
     reach = cache.reach
-    touching = np.nonzero(dist_sq < reach * reach)[0]
+    touching = np.nonzero(dist_sq < cache.reach_sq)[0]
     ci, cj = take(pi, touching), take(pj, touching)
     d_x, d_y = take(d_x, touching), take(d_y, touching)
     distance = np.sqrt(take(dist_sq, touching))
@@ -167,11 +174,12 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             return relative_velocities(n_x, n_y, dv_x, dv_y, None, None, None, None)
         return relative_velocities(n_x, n_y, dv_x, dv_y, take(w, ci), take(w, cj), arm_i, arm_j)
 
-    v_n, v_t = relative(velocity, omega)
     if dashpot_velocity is None:
-        vd_n, vd_t = v_n, v_t
+        vd_n, vd_t = v_n, v_t = relative(velocity, omega)
     else:
         vd_n, vd_t = relative(dashpot_velocity, dashpot_omega)
+        # the half-step slip velocity only increments the springs: not needed without friction
+        v_t = relative(velocity, omega)[1] if frictional else None
     eta_n = take(cache.eta_n, touching)
     force_n = normal_force(overlap, vd_n, law.kn, eta_n, law.clip_tension)
     loss = np.zeros(len(touching))

@@ -25,14 +25,14 @@ are incremented with the half-step slip velocity (midpoint rule). The dashpots s
 from __future__ import annotations
 
 
-def kick(velocity, force, inv_mass, half_dt):
-    """v += (dt/2) F / m in place; ``inv_mass`` is 0 for particles moved by their wall."""
-    velocity += (half_dt * inv_mass)[:, None] * force
+def kick(velocity, force, half_dt_over_mass):
+    """v += (dt/2) F / m in place; ``half_dt_over_mass`` (N, 1) is dt/(2m), 0 for particles moved by their wall."""
+    velocity += half_dt_over_mass * force
 
 
-def kick_rotation(omega, torque, inv_inertia, half_dt):
-    """omega += (dt/2) tau / I in place."""
-    omega += (half_dt * inv_inertia) * torque
+def kick_rotation(omega, torque, half_dt_over_inertia):
+    """omega += (dt/2) tau / I in place (``half_dt_over_inertia`` (N,) = dt/(2I))."""
+    omega += half_dt_over_inertia * torque
 
 
 def drift(position, velocity, dt):
@@ -40,11 +40,11 @@ def drift(position, velocity, dt):
     position += dt * velocity
 
 
-def predicted_velocity(velocity, force, inv_mass, half_dt):
+def predicted_velocity(velocity, force, half_dt_over_mass):
     """Predicted full-step velocity v_{n+1/2} + (dt/2) F_n / m (a new array)."""
-    return velocity + (half_dt * inv_mass)[:, None] * force
+    return velocity + half_dt_over_mass * force
 
 
-def predicted_omega(omega, torque, inv_inertia, half_dt):
+def predicted_omega(omega, torque, half_dt_over_inertia):
     """Predicted full-step angular velocity (a new array)."""
-    return omega + (half_dt * inv_inertia) * torque
+    return omega + half_dt_over_inertia * torque

@@ -67,7 +67,9 @@ class VerletList:
         """
         if self.reference is None:
             return np.inf
-        d, _ = self.box.displacement(self.reference, position, time)
+        d_x = position[:, 0] - self.reference_x
+        d_y = position[:, 1] - self.reference_y
+        self.box.minimum_image(d_x, d_y, time)
         limit = 0.5 * self.skin
         if radius is not None and radius is not self.radius:
             limit -= float(np.max(radius - self.radius, initial=0.0))
@@ -75,7 +77,7 @@ class VerletList:
             limit -= 0.5 * abs(self.box.shear_rate * self.box.size[1] * (time - self.reference_time))
         if limit <= 0:
             return np.inf
-        return math.sqrt(float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0))) - limit
+        return math.sqrt(float(np.max(d_x * d_x + d_y * d_y, initial=0.0))) - limit
 
     def build(self, position, time=0.0, radius=None):
         """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""
@@ -98,6 +100,8 @@ class VerletList:
         order = np.argsort(pair_key(i, j, n), kind="stable")
         self.pair_i, self.pair_j = i[order], j[order]
         self.reference = position.copy()
+        self.reference_x = self.reference[:, 0].copy()
+        self.reference_y = self.reference[:, 1].copy()
         self.reference_time = time
         self.builds += 1
         return self.pair_i, self.pair_j

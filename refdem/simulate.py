@@ -76,6 +76,9 @@ class Simulation:
         # wall particles move rigidly with their wall: zero inverse mass makes the kick a no-op
         self.inv_mass = np.where(glued, 0.0, 1.0 / s.mass)
         self.inv_inertia = np.where(glued, 0.0, 1.0 / s.inertia)
+        #: the kick factors dt / (2 m) (N, 1) and dt / (2 I) (N,), computed once
+        self.half_dt_over_mass = (0.5 * self.dt * self.inv_mass)[:, None]
+        self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
         self.frictional = self.law.frictional
         #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
         self.track_dissipation = scene.output.dissipation
@@ -234,9 +237,9 @@ class Simulation:
         omega = s.omega if self.frictional else None
         dashpot_v = dashpot_w = None
         if self.scene.time.dashpot_velocity == "predicted":
-            dashpot_v = integrate.predicted_velocity(s.velocity, s.force, self.inv_mass, 0.5 * self.dt)
+            dashpot_v = integrate.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
             if self.frictional:
-                dashpot_w = integrate.predicted_omega(s.omega, s.torque, self.inv_inertia, 0.5 * self.dt)
+                dashpot_w = integrate.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
         return evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law, self.dt,
                                  s.time, dashpot_v, dashpot_w)
 
@@ -264,9 +267,9 @@ class Simulation:
     def step(self):
         """Advance one velocity-Verlet step (kick, drift, forces, kick), then the stage bookkeeping."""
         s, dt, walls = self.state, self.dt, self.walls
-        integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)
+        integrate.kick(s.velocity, s.force, self.half_dt_over_mass)
         if self.frictional:
-            integrate.kick_rotation(s.omega, s.torque, self.inv_inertia, 0.5 * dt)
+            integrate.kick_rotation(s.omega, s.torque, self.half_dt_over_inertia)
         if walls is not None:
             walls.kick(s.force, 0.5 * dt)
         integrate.drift(s.position, s.velocity, dt)
@@ -284,9 +287,9 @@ class Simulation:
         if self.rebuild_due(growing):
             self._rebuild()
         self._compute_forces()
-        integrate.kick(s.velocity, s.force, self.inv_mass, 0.5 * dt)
+        integrate.kick(s.velocity, s.force, self.half_dt_over_mass)
         if self.frictional:
-            integrate.kick_rotation(s.omega, s.torque, self.inv_inertia, 0.5 * dt)
+            integrate.kick_rotation(s.omega, s.torque, self.half_dt_over_inertia)
         if walls is not None:
             walls.kick(s.force, 0.5 * dt)
             walls.place(s.position, s.velocity)
