@@ -194,7 +194,7 @@ def cmd_info(args) -> int:
         print(f"{args.file}: refdem trajectory, {n} particles, {traj.n_frames} frames")
         if traj.n_frames:
             print(f"  steps {int(traj.steps[0])} .. {int(traj.steps[-1])}, time {traj.times[0]:.6g} .. {traj.times[-1]:.6g}")
-        print(f"  box {traj.box_size}, periodic {traj.periodic}")
+        print(f"  box {tuple(float(v) for v in traj.box_size)}, periodic {tuple(bool(p) for p in traj.periodic)}")
         offset = traj.file["contacts/offset"][: traj.n_frames + 1]
         print(f"  contacts: {int(offset[-1])} rows in all, {int(offset[-1]) / max(traj.n_frames, 1):.1f} per frame")
         print("  observables (last frame):")

@@ -248,11 +248,11 @@ class Trajectory:
 
     @property
     def box_size(self):
-        return tuple(self.file["particles/all/box/edges"][()])
+        return tuple(float(v) for v in self.file["particles/all/box/edges"][()])
 
     @property
     def periodic(self):
-        return tuple(b == b"periodic" for b in self.file["particles/all/box"].attrs["boundary"])
+        return tuple(bool(b == b"periodic") for b in self.file["particles/all/box"].attrs["boundary"])
 
     def particle_array(self, name):
         return self.file["particles/all"][name][()]

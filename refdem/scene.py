@@ -96,7 +96,7 @@ def _array(value, where, shape_tail, *, positive=False):
         raise InputError(f"{where}[{bad}] is not finite (NaN or inf)")
     if positive and np.any(flat <= 0):
         bad = int(np.argwhere(flat <= 0)[0][0])
-        raise InputError(f"{where}[{bad}] must be > 0, got {flat.ravel()[bad]!r}")
+        raise InputError(f"{where}[{bad}] must be > 0, got {float(flat.ravel()[bad])!r}")
     return flat
 
 
@@ -329,6 +329,11 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
         raise InputError(f"[output].observe_every = {observe_every} must divide [output].every = {every}")
     d_min = 2.0 * float(initial.radius.min())
     skin = _number(_get(raw, "neighbours", "skin", 0.3), "[neighbours].skin", positive=True) * d_min
+    cutoff = 2.0 * float(initial.radius.max()) * (prepare.growth_factor if prepare is not None else 1.0) + skin
+    for axis, name in ((0, "L_x"), (1, "L_y")):
+        if box.periodic[axis] and box.size[axis] <= 2.0 * cutoff:
+            raise InputError(f"[domain].size: the periodic {name} = {box.size[axis]:g} is too small: it must exceed twice the largest "
+                             f"diameter plus skin ({2.0 * cutoff:g}) so that each pair has one nearest image")
     return Scene(
         name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every, dissipation), skin=skin,
         initial=initial, text=text, seed=seed, walls=walls, shear=shear, prepare=prepare, start=start,
@@ -369,6 +374,10 @@ def _particles(raw, box: Box, scene_seed: int, walls=None) -> State:
             if arr is not None and len(arr) != n:
                 raise InputError(f"[particles].{key} has {len(arr)} entries but [particles].position has {n}")
     else:
+        for key in ("velocity", "angular_velocity"):
+            if key in section:
+                raise InputError(f"[particles].{key} only applies to listed particles (position = [[x, y], ...]); "
+                                 "generated particles take [particles].speed")
         grow_to = raw.get("prepare", {}).get("area_fraction") if walls is None else None
         position, diameter, velocity, omega = _generate({**section, "_grow_to": grow_to}, box, scene_seed, walls)
     _check_inside(position, box)
@@ -490,7 +499,7 @@ def _particles_from_file(raw, box: Box, walls, base):
     from .io_h5md import Trajectory
 
     section = raw["particles"]
-    allowed = {"from", "density"}
+    allowed = {"from"}
     extra = sorted(set(section) - allowed)
     if extra:
         raise InputError(f"[particles].{extra[0]} cannot be combined with [particles].from (the packing is read from the file)")
@@ -562,7 +571,9 @@ def _generate(section, box: Box, scene_seed, walls=None):
         speed = _number(speed, f"{where}.speed", nonnegative=True)
         angle = rng.uniform(0.0, 2.0 * np.pi, count)
         velocity = speed * np.column_stack([np.cos(angle), np.sin(angle)])
-        velocity -= velocity.mean(axis=0)  # zero total momentum (equal masses per size class aside)
+        # zero total momentum: subtract the mass-weighted mean (mass ~ diameter^2 at one density)
+        weight = diameter**2
+        velocity -= (weight[:, None] * velocity).sum(axis=0) / weight.sum()
     return position, diameter, velocity, None
 
 

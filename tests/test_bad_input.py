@@ -49,6 +49,11 @@ CASES = {
     "missing section": (scene_text(contact=None), "missing section [contact]"),
     "friction without spring": (scene_text(contact="kn = 10.0\nrestitution = 0.8\nfriction = 0.5\nkt_over_kn = 0.0"),
                                 "kt_over_kn must be > 0"),
+    "velocity with generated particles": (scene_text(particles="count = 5\nvelocity = [[1.0, 0.0]]"),
+                                          "[particles].velocity only applies to listed particles"),
+    "periodic box too small": (scene_text(domain="size = [2.5, 10.0]\nperiodic = [true, true]",
+                                          particles="position = [[0.5, 2.0], [1.8, 5.0]]\ndiameter = 1.0"),
+                               "is too small"),
     "bad scheme": (scene_text(time='dt_over_tc = 0.02\nsteps = 10\ndashpot_velocity = "full"'),
                    "[time].dashpot_velocity"),
 }

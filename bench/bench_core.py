@@ -1,0 +1,869 @@
+"""Accuracy and speed of the refdem core engine (contact law, velocity Verlet, neighbour list).
+
+Every number in ``docs/physics.md`` and ``docs/performance.md`` ("Core engine") comes from one
+of these subcommands (run from the repository root)::
+
+    /tmp/venv/bin/python bench/bench_core.py collisions [--phases 16] [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py stability  [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py energy     [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py throughput [--large] [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py profile    [--n 10000] [--lines]
+    /tmp/venv/bin/python bench/bench_core.py micro      [--n 10000] [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py skin       [--n 10000] [--json FILE]
+    /tmp/venv/bin/python bench/bench_core.py locality   [--n 100000] [--state jammed] [--json FILE]
+
+Units are the scenes' (small diameter 1, density 1 = mass per area, kn = force per length).
+
+* ``collisions``: head-on binary collisions of two unit disks (relative speed 1) against the
+  exact solution of the linear spring-dashpot (``refdem.contact``). For each scheme
+  (``[time].dashpot_velocity`` = "predicted" and "half-step"), each t_c/dt in
+  {10, 20, 50, 100, 200}, each e in {0.3, 0.5, 0.7, 0.9} and each impact phase p = k/P
+  (the contact starts a fraction p into a step), the measured restitution is
+  (v_1x - v_0x) after separation. Reported: the worst |e_meas - e|/e over e and the 8
+  phases k/8, and over the 16 phases k/16; the worst contact-time error in steps,
+  |n_contact dt - t_c|/dt. Plus the peers' one-phase case of SCIENCE.md section 3
+  (e = 0.6075, phase 0).
+* ``energy``: the damped frictional gas of ``tests/test_conservation.py`` (200 bidisperse
+  disks 1 : 1.4, area fraction 0.55, e = 0.6, mu = 0.5 or 0, kt/kn = 2/7, speed 1, seed 1)
+  run for the same physical time, 400 t_c, at each t_c/dt. Reported: the worst
+  |E(t) + D(t) - E(0)| / E(0) over 40 equally spaced samples (E = translational + rotational
+  kinetic + 1/2 kn sum delta^2 + 1/2 kt sum xi^2, D = dissipated energy), the final D/E(0),
+  and the worst linear-momentum change |P(t) - P(0)| / sum_p m_p |v_p(0)|.
+* ``throughput``: particle-steps per second of ``Simulation.run`` (no output) on one core for
+  a dense periodic packing at area fraction 0.80 (see :func:`dense_packing`), frictional and
+  frictionless, N = 10^3 and 10^4 (10^5 with ``--large``), with a per-function breakdown
+  of the time per step from a separate cProfile run.
+* ``profile``: cProfile (and, with ``--lines``, line_profiler if installed) of one of those
+  runs, printed in full.
+* ``micro``: microbenchmarks of alternatives to the hot spots the profile shows (evidence for
+  the suggestions in docs/performance.md; nothing in refdem is changed).
+
+Dense packings are cached as ``.npz`` files in ``--cache`` (default: the system temporary
+directory); delete them to rebuild.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import refdem  # noqa: E402
+from refdem import forces, integrate, neighbours, simulate  # noqa: E402
+from refdem.observe import exact_sum  # noqa: E402
+
+RATIOS = (10, 20, 50, 100, 200)
+RESTITUTIONS = (0.3, 0.5, 0.7, 0.9)
+SIZE_RATIO = 1.4
+MEAN_DISK_AREA = 0.5 * (1.0 + SIZE_RATIO**2) * math.pi / 4  # 50:50 bidisperse, small diameter 1
+
+
+def git_state():
+    """Commit of the working tree and whether refdem/ has uncommitted changes (numbers depend on both)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "refdem"], cwd=root, capture_output=True,
+                               text=True).stdout.strip()
+    except OSError:
+        return {"commit": None, "refdem_modified": None}
+    return {"commit": head or None, "refdem_modified": bool(dirty)}
+
+
+def machine():
+    return {"git": git_state(), "python": platform.python_version(), "numpy": np.__version__, "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None}
+
+
+def quiet_scene(raw, text="# built by bench/bench_core.py\n"):
+    """scene_from_dict without the t_c/10 warning (the coarse steps are measured on purpose)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return refdem.scene_from_dict(raw, text=text)
+
+
+def markdown_table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+# =========================================================================== collisions
+def pair_scene(restitution, ratio, gap, scheme, kn=1e4):
+    """Two unit disks 1 apart plus ``gap``, approaching head-on at relative speed 1, frictionless."""
+    raw = {
+        "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
+        "particles": {"position": [[4.0, 5.0], [5.0 + gap, 5.0]], "velocity": [[0.5, 0.0], [-0.5, 0.0]],
+                      "diameter": 1.0},
+        "contact": {"kn": kn, "restitution": restitution},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, "dashpot_velocity": scheme},
+        "output": {"every": 1},
+    }
+    return quiet_scene(raw)
+
+
+def collide(restitution, ratio, phase, scheme):
+    """One collision; the contact starts ``phase`` of a step into step 1, at t = phase dt.
+
+    Returns (measured e, steps that ended with a contact, measured contact duration, exact t_c, dt).
+    The measured duration ends where the overlap 1 - |x_1 - x_0|, linearly interpolated
+    between the last step with a contact and the first without, crosses zero."""
+    dt = pair_scene(restitution, ratio, 0.0, scheme).time.dt
+    # after the drift of step 1 the gap has shrunk by dt (relative speed 1)
+    scene = pair_scene(restitution, ratio, phase * dt + 1e-13, scheme)
+    sim = refdem.Simulation(scene)
+    in_contact, touched, previous, end = 0, False, None, None
+    for _ in range(int(4 * ratio) + 20):
+        sim.step()
+        overlap = 1.0 - abs(sim.state.position[1, 0] - sim.state.position[0, 0])
+        if len(sim.contacts):
+            in_contact += 1
+            touched = True
+        elif touched:
+            end = sim.state.time - dt + dt * previous / (previous - overlap)
+            break
+        previous = overlap
+    if end is None or len(sim.contacts):
+        raise RuntimeError(f"collision e={restitution} t_c/dt={ratio} phase={phase} did not complete")
+    v = sim.state.velocity
+    return float(v[1, 0] - v[0, 0]), in_contact, end - phase * dt, scene.time.tc_min, dt
+
+
+def cmd_collisions(args):
+    if args.phases % 8:
+        raise SystemExit("--phases must be a multiple of 8")
+    phases = np.arange(args.phases) / args.phases
+    results = {"locked": {}, "independent": {}}
+
+    # A. integer t_c/dt (as in tests/test_collision.py): the contact lasts a whole number of
+    #    steps, so it ends at the same phase of a step as it started
+    rows = []
+    for scheme in ("predicted", "half-step"):
+        for ratio in RATIOS:
+            worst8 = worst_all = worst_time = 0.0
+            per_e, counts = {}, []
+            for e in RESTITUTIONS:
+                signed, time_errors = [], []
+                for k, phase in enumerate(phases):
+                    measured, n_contact, duration, tc, dt = collide(e, ratio, float(phase), scheme)
+                    rel = (measured - e) / e
+                    signed.append(rel)
+                    time_errors.append((duration - tc) / dt)
+                    counts.append(n_contact - ratio)
+                    if (k * 8) % args.phases == 0:
+                        worst8 = max(worst8, abs(rel))
+                    worst_all = max(worst_all, abs(rel))
+                    worst_time = max(worst_time, abs(time_errors[-1]))
+                per_e[str(e)] = {"worst_relative_error": max(map(abs, signed)), "signed_relative_error": signed,
+                                 "contact_time_error_steps": time_errors}
+            results["locked"][f"{scheme}/{ratio}"] = {
+                "scheme": scheme, "tc_over_dt": ratio, "worst_8_phases": worst8, f"worst_{args.phases}_phases": worst_all,
+                "worst_contact_time_error_steps": worst_time, "steps_in_contact_minus_tc_over_dt": [min(counts), max(counts)],
+                "per_restitution": per_e}
+            rows.append((scheme, ratio, f"{worst8:.2e}", f"{worst_all:.2e}", f"{worst_time:.3f}",
+                         f"{min(counts):+d} .. {max(counts):+d}",
+                         " / ".join(f"{per_e[str(e)]['worst_relative_error']:.1e}" for e in RESTITUTIONS)))
+    print(f"A. t_c/dt an integer (end phase = start phase): worst |e_meas - e|/e over e in {RESTITUTIONS} "
+          f"and the start phases k/8 and k/{args.phases}")
+    print(markdown_table(("scheme", "t_c/dt", "worst, 8 phases", f"worst, {args.phases} phases",
+                          "worst contact-time error [steps]", "steps in contact - t_c/dt",
+                          "worst for e = 0.3 / 0.5 / 0.7 / 0.9"), rows))
+
+    # B. t_c/dt = ratio + j/8: start phase k/8 and end phase sampled independently (8 x 8)
+    rows = []
+    for scheme in ("predicted", "half-step"):
+        for ratio in RATIOS:
+            per_e, worst, worst_time = {}, 0.0, 0.0
+            for e in RESTITUTIONS:
+                signed = []
+                for j in range(8):
+                    for k in range(8):
+                        measured, _, duration, tc, dt = collide(e, ratio + j / 8, k / 8, scheme)
+                        signed.append((measured - e) / e)
+                        worst_time = max(worst_time, abs(duration - tc) / dt)
+                per_e[str(e)] = {"worst_relative_error": max(map(abs, signed)), "mean_relative_error": float(np.mean(signed))}
+                worst = max(worst, per_e[str(e)]["worst_relative_error"])
+            results["independent"][f"{scheme}/{ratio}"] = {"scheme": scheme, "tc_over_dt": ratio, "worst": worst,
+                                                           "worst_contact_time_error_steps": worst_time,
+                                                           "per_restitution": per_e}
+            rows.append((scheme, ratio, f"{worst:.2e}",
+                         " / ".join(f"{per_e[str(e)]['mean_relative_error']:+.1e}" for e in RESTITUTIONS),
+                         f"{worst_time:.3f}"))
+    print("\nB. t_c/dt = ratio + j/8, j = 0..7, start phases k/8 (64 collisions per e): worst |e_meas - e|/e "
+          "and the phase-averaged (systematic) error")
+    print(markdown_table(("scheme", "t_c/dt", "worst", "mean (e_meas - e)/e for e = 0.3 / 0.5 / 0.7 / 0.9",
+                          "worst contact-time error [steps]"), rows))
+
+    # C. the peers' single case (SCIENCE.md section 3): e = 0.6075, one impact phase
+    peer_rows, peer = [], {}
+    for ratio in (10, 20, 50, 100, 1000):
+        row = [ratio]
+        for scheme in ("predicted", "half-step"):
+            measured = collide(0.6075, ratio, 0.0, scheme)[0]
+            rel = abs(measured - 0.6075) / 0.6075
+            peer[f"{scheme}/{ratio}"] = rel
+            row.append(f"{rel:.2e}")
+        peer_rows.append(row)
+    print("\nC. e = 0.6075, impact phase 0 (the peers' single case, SCIENCE.md section 3)")
+    print(markdown_table(("t_c/dt", "predicted", "half-step"), peer_rows))
+    results["peer_case_e0.6075_phase0"] = peer
+    return {"collisions": results}
+
+
+def cmd_stability(args):
+    """Restitution of one head-on collision against omega_0 dt, up to the validator's limit 2."""
+    from refdem.contact import restitution_damping_factor
+
+    steps_w0 = (0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 1.95)
+    rows, results = [], {}
+    for e in (0.01, 0.1, 0.3, 0.7):
+        c = restitution_damping_factor(e)
+        tc_w0 = math.pi / math.sqrt(1 - c * c)  # t_c omega_0
+        for scheme in ("predicted", "half-step"):
+            row = [e, scheme, f"{tc_w0 / 10:.2f}"]
+            for w0dt in steps_w0:
+                sim = refdem.Simulation(pair_scene(e, tc_w0 / w0dt, 0.0, scheme))
+                with np.errstate(all="ignore"):
+                    for _ in range(400):
+                        sim.step()
+                        if not np.all(np.isfinite(sim.state.velocity)) or np.abs(sim.state.velocity).max() > 1e3:
+                            break
+                v = sim.state.velocity
+                if not (np.all(np.isfinite(v)) and np.abs(v).max() < 1e3):
+                    measured, text = None, "diverged"
+                elif len(sim.contacts):
+                    measured, text = None, "stuck"
+                else:
+                    measured = float(v[1, 0] - v[0, 0])
+                    text = f"{measured:.3f}"
+                results[f"{e}/{scheme}/{w0dt}"] = text if measured is None else measured
+                row.append(text)
+            rows.append(row)
+    print("measured restitution of a head-on collision against omega_0 dt (the validator accepts omega_0 dt < 2;\n"
+          "it warns above t_c/10, the third column); 'diverged': |v| > 1e3 or non-finite; 'stuck': still in contact "
+          "after 400 steps")
+    print(markdown_table(["e", "scheme", "w0 dt at t_c/10"] + [f"w0 dt = {w}" for w in steps_w0], rows))
+    return {"stability": results}
+
+
+# =========================================================================== energy balance
+def gas_scene(n=200, area_fraction=0.55, friction=0.5, restitution=0.6, ratio=50, scheme="predicted", steps=1,
+              speed=1.0, seed=1, kn=1e4):
+    """The damped gas of tests/test_conservation.py (conftest.packing_scene) at dt = t_c/ratio."""
+    side = float(np.sqrt(n * MEAN_DISK_AREA / area_fraction))
+    raw = {
+        "domain": {"size": [side, side], "periodic": [True, True]},
+        "particles": {"count": n, "size_ratio": SIZE_RATIO, "speed": speed, "seed": seed},
+        "contact": {"kn": kn, "restitution": restitution, "friction": friction,
+                    "kt_over_kn": 2 / 7 if friction > 0 else 0.0},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": steps, "dashpot_velocity": scheme},
+    }
+    return quiet_scene(raw)
+
+
+def energy_terms(sim):
+    obs = sim.observables()
+    return obs["kinetic_energy"] + obs["rotational_energy"] + obs["elastic_energy_physical"], obs["dissipated_energy"]
+
+
+def momentum(sim):
+    s = sim.state
+    return np.array([exact_sum(s.mass * s.velocity[:, a]) for a in (0, 1)])
+
+
+def energy_run(friction, ratio, scheme, duration_tc=400.0, samples=40):
+    scene = gas_scene(friction=friction, ratio=ratio, scheme=scheme)
+    sim = refdem.Simulation(scene)
+    s = sim.state
+    e0, d0 = energy_terms(sim)
+    p0 = momentum(sim)
+    p_scale = exact_sum(s.mass * np.hypot(s.velocity[:, 0], s.velocity[:, 1]))
+    total_steps = int(round(duration_tc * ratio))
+    worst = worst_p = 0.0
+    done = 0
+    t0 = time.perf_counter()
+    for k in range(1, samples + 1):
+        target = (k * total_steps) // samples
+        sim.run(target - done)
+        done = target
+        e, d = energy_terms(sim)
+        worst = max(worst, abs(e + d - e0 - d0) / e0)
+        worst_p = max(worst_p, float(np.max(np.abs(momentum(sim) - p0))) / p_scale)
+    e, d = energy_terms(sim)
+    return {"friction": friction, "tc_over_dt": ratio, "scheme": scheme, "steps": total_steps,
+            "worst_balance_error": worst, "final_balance_error": (e + d - e0) / e0, "dissipated_fraction": d / e0,
+            "worst_momentum_error": worst_p, "seconds": time.perf_counter() - t0}
+
+
+def oblique_scene(ratio, gap, friction, offset_y=0.4):
+    """Two unit disks meeting obliquely (centre offset 0.4 across the x motion), e = 0.6, kt/kn = 2/7."""
+    raw = {"domain": {"size": [10.0, 10.0]},
+           "particles": {"position": [[4.0, 5.0], [4.0 + math.sqrt(1 - offset_y**2) + gap, 5.0 + offset_y]],
+                         "velocity": [[0.5, 0.0], [-0.5, 0.0]], "diameter": 1.0},
+           "contact": {"kn": 1e4, "restitution": 0.6, "friction": friction,
+                       "kt_over_kn": 2 / 7 if friction > 0 else 0.0},
+           "time": {"dt_over_tc": 1.0 / ratio, "steps": 1}}
+    return quiet_scene(raw)
+
+
+def oblique_balance(ratio, friction, phases=8):
+    """(E + D - E0)/E0 after one oblique collision, for each start phase k/phases."""
+    cos = math.sqrt(1 - 0.4**2)  # approach speed along the normal at first touch
+    dt = oblique_scene(ratio, 0.0, friction).time.dt
+    errors = []
+    for k in range(phases):
+        sim = refdem.Simulation(oblique_scene(ratio, (k / phases) * dt * cos + 1e-13, friction))
+        e0 = sum(energy_terms(sim))
+        touched = False
+        for _ in range(20 * ratio):
+            sim.step()
+            if len(sim.contacts):
+                touched = True
+            elif touched:
+                break
+        errors.append((sum(energy_terms(sim)) - e0) / e0)
+    return errors
+
+
+def cmd_energy(args):
+    results, rows = [], []
+    schemes = ("predicted", "half-step") if not args.predicted_only else ("predicted",)
+    for friction in (0.5, 0.0):
+        for scheme in schemes:
+            for ratio in RATIOS:
+                r = energy_run(friction, ratio, scheme)
+                results.append(r)
+                rows.append((friction, scheme, ratio, r["steps"], f"{r['worst_balance_error']:.2e}",
+                             f"{r['final_balance_error']:+.2e}", f"{r['dissipated_fraction']:.3f}",
+                             f"{r['worst_momentum_error']:.1e}"))
+                print(f"  mu={friction} {scheme} t_c/dt={ratio}: {r['worst_balance_error']:.2e} "
+                      f"({r['seconds']:.1f} s)", file=sys.stderr)
+    print("energy balance of a damped gas (200 disks, phi 0.55, e 0.6), 400 t_c, 40 samples")
+    print(markdown_table(("mu", "scheme", "t_c/dt", "steps", "worst abs(E+D-E0)/E0", "final (E+D-E0)/E0",
+                          "D/E0 at the end", "worst abs(dP) / sum m abs(v)"), rows))
+    oblique, rows = [], []
+    for friction in (100.0, 0.5, 0.0):
+        for ratio in (25, 50, 100, 200):
+            errors = oblique_balance(ratio, friction)
+            oblique.append({"friction": friction, "tc_over_dt": ratio, "errors": errors})
+            rows.append((friction, ratio, f"{min(errors):+.2e}", f"{max(errors):+.2e}", f"{np.mean(errors):+.2e}"))
+    print("\none oblique collision (offset 0.4 d, e 0.6, kt/kn 2/7; mu = 100: never slides), "
+          "(E + D - E0)/E0 after separation over 8 start phases")
+    print(markdown_table(("mu", "t_c/dt", "min", "max", "mean"), rows))
+    return {"energy": results, "oblique": oblique}
+
+
+# =========================================================================== dense packings
+def relax(position, diameter, box, steps, seed, ratio=20, restitution=0.1):
+    """Run the engine on a listed packing: frictionless, strongly damped, starting at rest."""
+    raw = {
+        "domain": {"size": list(box), "periodic": [True, True]},
+        "particles": {"position": position.tolist(), "diameter": diameter.tolist(), "overlap_tolerance": 1.0},
+        "contact": {"kn": 1e4, "restitution": restitution},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": steps},
+        "seed": seed,
+    }
+    sim = refdem.Simulation(quiet_scene(raw))
+    sim.run(steps)
+    overlap = sim.contacts.overlap
+    return sim.state.position.copy(), (float(overlap.max()) if len(overlap) else 0.0), len(overlap)
+
+
+def dense_packing(n, area_fraction=0.80, seed=1, cache=None, log=sys.stderr):
+    """A random periodic packing of n bidisperse disks (1 : 1.4, 50:50) at ``area_fraction``.
+
+    Made with refdem only: the built-in generator places the disks at random without
+    overlaps at area fraction 0.5 (random sequential addition); then the coordinates and the
+    box are shrunk affinely in stages (0.55, 0.60, ..., 0.75, 0.78, 0.80, 0.82, 0.84, up to the
+    target), each stage followed
+    by 300 steps of the engine itself (frictionless, e = 0.1, dt = t_c/20, starting at rest)
+    to push the overlaps apart, and 1000 more steps at the end. For n >= 50000 the packing of
+    n/4 disks is tiled 2 x 2 (the generator needs about 1 ms per disk).
+
+    Returns (position (n, 2), diameter (n,), box (2,), info dict).
+    """
+    path = None
+    if cache is not None:
+        path = Path(cache) / f"refdem_dense_{n}_{area_fraction:.3f}_{seed}.npz"
+        if path.exists():
+            data = np.load(path)
+            return data["position"], data["diameter"], tuple(data["box"]), json.loads(str(data["info"]))
+    t0 = time.perf_counter()
+    if n >= 50_000:
+        if n % 4:
+            raise ValueError("tiled packings need n divisible by 4")
+        tile, d_tile, box_tile, info = dense_packing(n // 4, area_fraction, seed, cache, log)
+        lx, ly = box_tile
+        position = np.concatenate([tile + np.array([a * lx, b * ly]) for a in (0, 1) for b in (0, 1)])
+        diameter = np.tile(d_tile, 4)
+        box = (2 * lx, 2 * ly)
+        position, worst, contacts = relax(position, diameter, box, 1000, seed)
+        info = dict(info, tiled="2x2 copies of the n/4 packing, then 1000 relaxation steps")
+    else:
+        side = float(np.sqrt(n * MEAN_DISK_AREA / 0.5))
+        raw = {"domain": {"size": [side, side]},
+               "particles": {"count": n, "size_ratio": SIZE_RATIO, "seed": seed},
+               "contact": {"kn": 1e4, "restitution": 0.1}, "time": {"dt_over_tc": 0.05, "steps": 1}}
+        initial = quiet_scene(raw).initial
+        position, diameter = initial.position.copy(), 2.0 * initial.radius
+        box = (side, side)
+        phi = 0.5
+        stages = [phi for phi in (0.55, 0.60, 0.65, 0.70, 0.75, 0.78, 0.80, 0.82, 0.84) if phi < area_fraction - 1e-9]
+        for target in stages + [area_fraction]:
+            scale = math.sqrt(phi / target)
+            box = (box[0] * scale, box[1] * scale)
+            position = np.mod(position * scale, box)  # rounding can land exactly on the edge
+            position[position >= np.array(box)] = 0.0
+            phi = target
+            position, worst, contacts = relax(position, diameter, box, 300 if target < area_fraction else 1300, seed)
+            print(f"    n={n} phi={target:.2f}: largest overlap {worst:.3g}, {contacts} contacts", file=log)
+        info = {"made": "random sequential addition at 0.5, affine compression in stages, engine relaxation"}
+    info.update(n=n, area_fraction=float(np.sum(np.pi * diameter**2 / 4) / (box[0] * box[1])),
+                largest_overlap_after_relaxation=worst, contacts_after_relaxation=contacts,
+                seconds=time.perf_counter() - t0)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, position=position, diameter=diameter, box=np.array(box), info=json.dumps(info))
+    return position, diameter, box, info
+
+
+def dense_scene(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, restitution=0.7):
+    """The benchmark scene: the packing with random velocities of magnitude ``speed`` (zero
+    total momentum), e = 0.7, kn = 1e4, dt = t_c/50, skin 0.3 (the defaults of refdem's
+    default scene), frictional (mu = 0.5, kt/kn = 2/7) or frictionless."""
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(0.0, 2.0 * np.pi, len(diameter))
+    velocity = speed * np.column_stack([np.cos(angle), np.sin(angle)])
+    mass = diameter**2
+    velocity -= (mass[:, None] * velocity).sum(axis=0) / mass.sum()
+    raw = {
+        "domain": {"size": list(box), "periodic": [True, True]},
+        "particles": {"position": position.tolist(), "diameter": diameter.tolist(), "velocity": velocity.tolist(),
+                      "overlap_tolerance": 1.0},
+        "contact": {"kn": 1e4, "restitution": restitution, "friction": friction,
+                    "kt_over_kn": 2 / 7 if friction > 0 else 0.0},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1},
+    }
+    return quiet_scene(raw)
+
+
+#: functions whose cumulative time makes the per-step breakdown (module, name, label)
+BREAKDOWN = (
+    (forces, "evaluate_contacts", "contact law over candidate pairs (evaluate_contacts)"),
+    (forces, "particle_sums", "per-particle force/torque sums (particle_sums)"),
+    (forces, "dashpot_work", "dashpot work (dashpot_work)"),
+    (forces, "particle_dissipation", "per-particle dissipation (particle_dissipation)"),
+    (neighbours.VerletList, "needs_rebuild", "rebuild test (needs_rebuild)"),
+    (neighbours.VerletList, "build", "neighbour-list build (VerletList.build)"),
+    (forces, "pair_cache", "pair constants + spring carry-over (pair_cache)"),
+    (integrate, "kick", "kicks (kick)"),
+    (integrate, "kick_rotation", "rotation kicks (kick_rotation)"),
+    (integrate, "drift", "drift"),
+    (integrate, "predicted_velocity", "predicted velocity"),
+    (integrate, "predicted_omega", "predicted omega"),
+    (refdem.boundary.Box, "wrap", "periodic wrap (Box.wrap)"),
+    (simulate.Simulation, "check_finite", "NaN check (check_finite)"),
+)
+
+
+def profile_run(sim, steps):
+    """cProfile of ``sim.run(steps)``: (pstats.Stats, wall seconds)."""
+    profiler = cProfile.Profile()
+    t0 = time.perf_counter()
+    profiler.enable()
+    sim.run(steps)
+    profiler.disable()
+    return pstats.Stats(profiler), time.perf_counter() - t0
+
+
+def breakdown(stats, steps):
+    """Cumulative milliseconds per step of the BREAKDOWN functions (none of them calls another)
+    and the rest of ``Simulation.run``, and the profiled total per step."""
+    by_name = {}
+    for (filename, _, name), (_, _, tottime, cumtime, _) in stats.stats.items():
+        if "refdem" in filename:
+            by_name[name] = by_name.get(name, 0.0) + cumtime
+    total = by_name.get("run", 0.0) / steps
+    parts = {label: by_name[name] / steps for _, name, label in BREAKDOWN if name in by_name}
+    parts["rest (Python glue in step/run, small arrays)"] = max(total - sum(parts.values()), 0.0)
+    return total, parts
+
+
+def measure_throughput(scene, steps, warmup, profile_steps, repeats=3):
+    """Time ``steps`` steps in ``repeats`` equal chunks after ``warmup`` steps; the rate of the
+    fastest chunk is the reported one (the least disturbed by other processes), the mean is kept too."""
+    sim = refdem.Simulation(scene)
+    sim.run(warmup)
+    contacts0 = len(sim.contacts)
+    builds0 = sim.nlist.builds
+    chunk = max(1, steps // repeats)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.run(chunk)
+        times.append(time.perf_counter() - t0)
+    n = scene.n
+    steps = chunk * repeats
+    out = {"n": n, "steps": steps, "chunk_seconds": times, "particle_steps_per_s": n * chunk / min(times),
+           "particle_steps_per_s_mean": n * steps / sum(times), "ms_per_step": 1e3 * min(times) / chunk,
+           "contacts_per_particle_start": contacts0 / n, "contacts_per_particle_end": len(sim.contacts) / n,
+           "candidate_pairs_per_particle": len(sim.cache.pair_i) / n, "rebuilds": sim.nlist.builds - builds0,
+           "sliding_fraction_end": float(np.mean(sim.contacts.sliding)) if len(sim.contacts) else 0.0}
+    # the breakdown from a separate profiled run continuing the same simulation
+    stats, profiled_wall = profile_run(sim, profile_steps)
+    per_step, parts = breakdown(stats, profile_steps)
+    out.update(profiled_ms_per_step=1e3 * profiled_wall / profile_steps,
+               breakdown_ms_per_step={k: 1e3 * v for k, v in parts.items()})
+    return out
+
+
+#: the benchmark states: (label, area fraction, initial speed)
+STATES = (("gas", 0.80, 1.0), ("jammed", 0.85, 0.01))
+
+
+def cmd_throughput(args):
+    sizes = [1000, 10_000] + ([100_000] if args.large else [])
+    results = []
+    for label, phi, speed in STATES:
+        for n in sizes:
+            position, diameter, box, info = dense_packing(n, phi, cache=args.cache)
+            print(f"packing n={n}: phi = {info['area_fraction']:.4f}, {info['seconds']:.1f} s to make "
+                  f"(largest overlap left {info['largest_overlap_after_relaxation']:.3g})", file=sys.stderr)
+            for friction in (0.5, 0.0):
+                scene = dense_scene(position, diameter, box, friction, speed=speed)
+                steps = max(args.min_steps, int(args.particle_steps / n))
+                r = measure_throughput(scene, steps, warmup=args.warmup, profile_steps=max(200, steps // 5))
+                r.update(state=label, area_fraction=phi, speed=speed, friction=friction, packing=info)
+                results.append(r)
+                print(f"  {label} n={n} mu={friction}: {r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s "
+                      f"({r['ms_per_step']:.3f} ms/step)", file=sys.stderr)
+    rows = [(r["state"], r["n"], r["friction"], f"{r['particle_steps_per_s'] / 1e6:.2f}",
+             f"{r['particle_steps_per_s_mean'] / 1e6:.2f}", f"{r['ms_per_step']:.3f}",
+             f"{r['contacts_per_particle_start']:.2f} -> {r['contacts_per_particle_end']:.2f}",
+             f"{r['candidate_pairs_per_particle']:.2f}", r["rebuilds"], r["steps"]) for r in results]
+    print(f"throughput on one core (Simulation.run, no output), e 0.7, dt = t_c/50, skin 0.3, "
+          f"after {args.warmup} warm-up steps;\n" + "; ".join(f"{label}: phi {phi}, initial speed {speed}"
+                                                            for label, phi, speed in STATES))
+    print(markdown_table(("state", "N", "mu", "M particle-steps/s (best of 3)", "(mean)", "ms/step", "contacts/particle",
+                          "pairs/particle",
+                          "rebuilds", "steps"), rows))
+    labels = list(results[0]["breakdown_ms_per_step"])
+    print("\nbreakdown (cProfile, cumulative ms per step; profiled ms/step in the last row)")
+    header = ["part"] + [f"{r['state']} {r['n']} mu={r['friction']}" for r in results]
+    body = [[label] + [f"{r['breakdown_ms_per_step'].get(label, 0.0):.3f}" for r in results] for label in labels]
+    body.append(["total (profiled)"] + [f"{r['profiled_ms_per_step']:.3f}" for r in results])
+    print(markdown_table(header, body))
+    return {"throughput": results}
+
+
+def warmed_up(args, friction):
+    """The benchmark simulation of ``--state`` at ``--n`` after ``--warmup`` steps."""
+    _, phi, speed = next(state for state in STATES if state[0] == args.state)
+    position, diameter, box, _ = dense_packing(args.n, phi, cache=args.cache)
+    sim = refdem.Simulation(dense_scene(position, diameter, box, friction, speed=speed))
+    sim.run(args.warmup)
+    return sim
+
+
+def cmd_profile(args):
+    sim = warmed_up(args, args.friction)
+    steps = max(200, int(args.particle_steps / args.n))
+    stats, wall = profile_run(sim, steps)
+    buffer = io.StringIO()
+    stats.stream = buffer
+    stats.sort_stats("cumulative").print_stats(30)
+    print(f"cProfile of {steps} steps, {args.state}, n={args.n}, mu={args.friction}: "
+          f"{1e3 * wall / steps:.3f} ms/step (profiled)")
+    print(buffer.getvalue())
+    stats.stream = buffer = io.StringIO()
+    stats.sort_stats("tottime").print_stats(25)
+    print(buffer.getvalue())
+    if args.lines:
+        try:
+            from line_profiler import LineProfiler
+        except ImportError:
+            print("line_profiler is not installed (/tmp/venv/bin/pip install line_profiler)")
+            return {}
+        lp = LineProfiler(forces.evaluate_contacts, forces.dashpot_work, forces.particle_sums,
+                          simulate.Simulation.step, simulate.Simulation._evaluate, forces.particle_dissipation,
+                          forces.tangential_force, neighbours.VerletList.needs_rebuild)
+        lp.runcall(sim.run, steps)
+        lp.print_stats(output_unit=1e-3)
+    return {}
+
+
+# =========================================================================== microbenchmarks
+def best_time(fn, repeat=7, number=20):
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / number)
+    return best
+
+
+def cmd_micro(args):
+    """Alternatives to the hot spots, on the state of a warmed-up benchmark run.
+
+    Each alternative is checked to give the same numbers as the operation it would replace
+    (bit for bit where it says so). Nothing in refdem is changed."""
+    sim = warmed_up(args, args.friction)
+    s, cache, box = sim.state, sim.cache, sim.box
+    pi, pj = cache.pair_i, cache.pair_j
+    table = sim.contacts
+    ci, cj = table.i, table.j
+    n, m, c = s.n, len(pi), len(table)
+    L = np.array(box.size)
+    rows, results = [], {}
+
+    def compare(title, variants):
+        """variants: list of (label, fn); the first is what refdem does now."""
+        base = None
+        for label, fn in variants:
+            us = best_time(fn) * 1e6
+            base = us if base is None else base
+            results[f"{title}: {label}"] = us
+            rows.append((title, label, f"{us:.1f}", f"{base / us:.2f}x"))
+
+    # 1. gathers: refdem gathers from strided column views (position[:, 0]) with forces.take;
+    #    np.take copies a non-contiguous source to a contiguous buffer first (N elements)
+    x_view = s.position[:, 0]
+    x_contiguous = np.ascontiguousarray(x_view)
+    assert np.array_equal(np.take(x_view, pj), x_contiguous.take(pj))
+    compare(f"gather over the {m} candidate pairs", [
+        ("forces.take(position[:, 0], pair_j) (now)", lambda: forces.take(x_view, pj)),
+        ("np.take(position[:, 0], pair_j)", lambda: np.take(x_view, pj)),
+        ("np.take(x, pair_j), x contiguous", lambda: np.take(x_contiguous, pj)),
+        ("x.take(pair_j) (method, no wrapper)", lambda: x_contiguous.take(pj)),
+        ("x[pair_j]", lambda: x_contiguous[pj]),
+    ])
+    v_view = s.velocity[:, 0]
+    v_contiguous = np.ascontiguousarray(v_view)
+    compare(f"gather over the {c} contacts", [
+        ("forces.take(velocity[:, 0], j) (now)", lambda: forces.take(v_view, cj)),
+        ("np.take(velocity[:, 0], j)", lambda: np.take(v_view, cj)),
+        ("np.take(vx, j), vx contiguous", lambda: np.take(v_contiguous, cj)),
+        ("vx.take(j) (method, no wrapper)", lambda: v_contiguous.take(cj)),
+    ])
+    compare("one contiguous copy of a column", [
+        ("np.ascontiguousarray(position[:, 0])", lambda: np.ascontiguousarray(x_view)),
+    ])
+
+    # 2. the rebuild test, every step
+    nlist = sim.nlist
+    reference = nlist.reference
+    ref_x, ref_y = np.ascontiguousarray(reference[:, 0]), np.ascontiguousarray(reference[:, 1])
+    pos_x, pos_y = np.ascontiguousarray(s.position[:, 0]), np.ascontiguousarray(s.position[:, 1])
+    d_x, d_y = np.empty(n), np.empty(n)
+
+    def displacement_in_place(d_x=d_x, d_y=d_y):
+        # component arrays (as the state would hold them as structure of arrays), preallocated
+        np.subtract(pos_x, ref_x, out=d_x)
+        np.subtract(pos_y, ref_y, out=d_y)
+        box.minimum_image(d_x, d_y, s.time)
+        np.multiply(d_x, d_x, out=d_x)
+        d_x += d_y * d_y
+        return float(d_x.max()) > (0.5 * nlist.skin) ** 2
+
+    def speed_bound():
+        # a conservative alternative: accumulate dt * max|v| and test exactly only when it passes skin/2
+        return float(np.max(s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2))
+
+    assert displacement_in_place() == nlist.needs_rebuild(s.position, s.time)
+    compare(f"rebuild test over {n} particles", [
+        ("VerletList.needs_rebuild (now)", lambda: nlist.needs_rebuild(s.position, s.time)),
+        ("x, y component arrays, preallocated buffers", displacement_in_place),
+        ("max of vx^2 + vy^2 only (for a running bound dt * max speed)", speed_bound),
+    ])
+
+    # 3. finding the contacts that ended: nonzero over all candidate springs vs over last step's contacts
+    springs = cache.spring.copy()
+    touching = np.nonzero(springs)[0]  # the pairs in contact now (frictional scenes: spring != 0)
+    previous = touching.copy()
+
+    scratch = springs.copy()
+
+    def ended_now():
+        # what evaluate_contacts does: zero the springs of the pairs touching now, nonzero over all pairs
+        scratch[touching] = 0.0
+        return np.nonzero(scratch)[0]
+
+    def ended_from_previous():
+        mask = np.zeros(m, dtype=bool)
+        mask[touching] = True
+        return previous[~mask[previous]]
+
+    def ended_sorted():
+        return previous[~np.isin(previous, touching, assume_unique=True)]
+
+    assert np.array_equal(ended_now(), ended_from_previous())  # both empty here: no contact ended
+    compare(f"ended contacts ({m} pairs, {len(touching)} springs)", [
+        ("zero the touching springs + np.nonzero over all pairs (now)", ended_now),
+        ("boolean mask, test only last step's contacts", ended_from_previous),
+        ("np.isin(previous, touching)", ended_sorted),
+    ])
+
+    # 5. the per-particle sums (bincount) and Python-level call overhead
+    f_x = table.force_n * table.normal_x
+    compare(f"per-particle sum over {c} contacts", [
+        ("np.bincount(i, w, minlength=n)", lambda: np.bincount(ci, f_x, minlength=n)),
+        ("np.add.at (slower, unbuffered)", lambda: np.add.at(np.zeros(n), ci, f_x)),
+    ])
+    tiny = np.arange(8.0)
+    compare("fixed cost of one numpy call (8 elements)", [
+        ("np.take(a, idx)", lambda: np.take(tiny, ci[:4] % 8)),
+        ("a * 2.0", lambda: tiny * 2.0),
+    ])
+
+    # 6. the contact law over all contacts at once vs in blocks that stay in cache (the same
+    #    elementwise operations, so the same bits), on 200 000 synthetic contacts with a
+    #    controlled fraction of sliding ones (the Coulomb branch costs extra passes)
+    from refdem.contact import normal_force, tangential_force
+
+    rng = np.random.default_rng(0)
+    big = 200_000
+    overlap, v_n, eta = rng.random(big) * 0.01, rng.normal(size=big) * 0.01, np.full(big, 0.1)
+    v_t = rng.normal(size=big) * 0.01
+
+    def law_pass(overlap, v_n, v_t, eta, spring):
+        f_n = normal_force(overlap, v_n, 1e4, eta, False)
+        f_t, xi, sliding = tangential_force(spring + v_t * 1e-4, v_t, f_n, 2857.0, 0.5 * eta, 0.5)
+        return f_n, f_t, xi, sliding
+
+    def blocked(arrays, block=8192):
+        parts = [law_pass(*(a[k:k + block] for a in arrays)) for k in range(0, len(arrays[0]), block)]
+        return tuple(np.concatenate(p) for p in zip(*parts))
+
+    for spread in (0.01, 0.3):
+        arrays = (overlap, v_n, v_t, eta, rng.normal(size=big) * spread)
+        whole = law_pass(*arrays)
+        assert all(np.array_equal(x, y) for x, y in zip(whole, blocked(arrays)))
+        compare(f"normal + tangential force, {big} contacts, {whole[3].mean():.0%} sliding", [
+            ("all at once (now)", lambda arrays=arrays: law_pass(*arrays)),
+            ("in blocks of 8192 contacts", lambda arrays=arrays: blocked(arrays)),
+        ])
+
+    print(f"microbenchmarks: {args.state}, n={n}, mu={args.friction}, {m} candidate pairs, {c} contacts "
+          f"(best of 7 x 20 calls, microseconds per call; speed-up relative to the first row of each group)")
+    print(markdown_table(("operation", "variant", "us", "speed-up"), rows))
+    return {"micro": {"state": args.state, "n": n, "pairs": m, "contacts": c, "microseconds": results}}
+
+
+def cell_order(position, box, cell=2.0):
+    """Permutation that numbers the particles cell by cell (row-major cells of side ``cell``)."""
+    nx = max(1, int(box[0] // cell))
+    ny = max(1, int(box[1] // cell))
+    cx = np.minimum((position[:, 0] / box[0] * nx).astype(np.int64), nx - 1)
+    cy = np.minimum((position[:, 1] / box[1] * ny).astype(np.int64), ny - 1)
+    # serpentine rows keep consecutive cells adjacent
+    cx = np.where(cy % 2 == 1, nx - 1 - cx, cx)
+    return np.lexsort((cx, cy))
+
+
+def cmd_locality(args):
+    """The same packing numbered as made (random in space) and numbered cell by cell."""
+    _, phi, speed = next(state for state in STATES if state[0] == args.state)
+    position, diameter, box, _ = dense_packing(args.n, phi, cache=args.cache)
+    rows, results = [], {}
+    order = cell_order(position, box)
+    for label, perm in (("as made (ids random in space)", np.arange(args.n)), ("numbered cell by cell", order)):
+        scene = dense_scene(position[perm], diameter[perm], box, args.friction, speed=speed)
+        steps = max(args.min_steps, int(args.particle_steps / args.n))
+        r = measure_throughput(scene, steps, warmup=args.warmup, profile_steps=max(50, steps // 5))
+        results[label] = r
+        rows.append((label, f"{r['particle_steps_per_s'] / 1e6:.2f}", f"{r['ms_per_step']:.3f}",
+                     f"{r['breakdown_ms_per_step']['contact law over candidate pairs (evaluate_contacts)']:.3f}",
+                     f"{r['contacts_per_particle_end']:.2f}", r["steps"]))
+        print(f"  {label}: {r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s", file=sys.stderr)
+    print(f"particle numbering and memory locality: {args.state}, n={args.n}, mu={args.friction}")
+    print(markdown_table(("numbering", "M particle-steps/s (best of 3)", "ms/step", "evaluate_contacts ms/step (profiled)",
+                          "contacts/particle", "steps"), rows))
+    return {"locality": results}
+
+
+def cmd_skin(args):
+    """Whole-run throughput against the skin (a scene parameter: [neighbours].skin)."""
+    _, phi, speed = next(state for state in STATES if state[0] == args.state)
+    position, diameter, box, _ = dense_packing(args.n, phi, cache=args.cache)
+    rows, results = [], []
+    for skin in (0.05, 0.1, 0.2, 0.3, 0.5):
+        raw_scene = dense_scene(position, diameter, box, args.friction, speed=speed)
+        scene = replace(raw_scene, skin=skin * 2.0 * float(raw_scene.initial.radius.min()))
+        steps = max(args.min_steps, int(args.particle_steps / args.n))
+        r = measure_throughput(scene, steps, warmup=args.warmup, profile_steps=200)
+        r.update(skin=skin)
+        results.append(r)
+        rows.append((skin, f"{r['particle_steps_per_s'] / 1e6:.2f}", f"{r['ms_per_step']:.3f}",
+                     f"{r['candidate_pairs_per_particle']:.2f}", r["rebuilds"], r["steps"]))
+        print(f"  skin {skin}: {r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s", file=sys.stderr)
+    print(f"throughput vs [neighbours].skin (units of the small diameter): {args.state}, n={args.n}, mu={args.friction}")
+    print(markdown_table(("skin", "M particle-steps/s (best of 3)", "ms/step", "pairs/particle", "rebuilds", "steps"),
+                         rows))
+    return {"skin": results}
+
+
+# =========================================================================== main
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("collisions", help="restitution and contact-time errors of binary collisions")
+    p.add_argument("--phases", type=int, default=16, help="impact phases k/P (a multiple of 8; default 16)")
+    p.set_defaults(func=cmd_collisions)
+    p = sub.add_parser("stability", help="restitution of one collision against omega_0 dt up to the stability limit")
+    p.set_defaults(func=cmd_stability)
+    p = sub.add_parser("energy", help="energy balance and momentum of a damped gas vs t_c/dt")
+    p.add_argument("--predicted-only", action="store_true", help="skip the half-step scheme")
+    p.set_defaults(func=cmd_energy)
+    for name, func, helptext in (("throughput", cmd_throughput, "particle-steps per second, dense packing"),
+                                 ("profile", cmd_profile, "cProfile / line_profiler of a dense run"),
+                                 ("micro", cmd_micro, "microbenchmarks of alternatives to the hot spots"),
+                                 ("skin", cmd_skin, "whole-run throughput against the neighbour-list skin"),
+                                 ("locality", cmd_locality, "throughput with particles numbered in space order")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--cache", default=tempfile.gettempdir(), help="directory for cached packings")
+        p.add_argument("--particle-steps", type=float, default=3e7, help="work per measurement (default 3e7)")
+        p.set_defaults(func=func)
+        if name in ("throughput", "skin", "locality"):
+            p.add_argument("--min-steps", type=int, default=2000, help="steps per measurement at least (default 2000)")
+        if name == "throughput":
+            p.add_argument("--large", action="store_true", help="also N = 10^5")
+            p.add_argument("--warmup", type=int, default=2000, help="steps run before timing (default 2000)")
+        else:
+            p.add_argument("--n", type=int, default=10_000)
+            p.add_argument("--state", choices=[state[0] for state in STATES], default="gas")
+            p.add_argument("--warmup", type=int, default=2000, help="steps run before measuring (default 2000)")
+            p.add_argument("--friction", type=float, default=0.5)
+            p.add_argument("--lines", action="store_true", help="line_profiler of the hot functions (if installed)")
+    for p in sub.choices.values():
+        p.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    results = args.func(args)
+    if args.json:
+        results = dict(results, command=" ".join(["bench/bench_core.py", *sys.argv[1:]]), machine=machine(),
+                       refdem=refdem.__version__, seconds=time.perf_counter() - t0)
+        args.json.write_text(json.dumps(results, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
