@@ -149,6 +149,13 @@ class Walls:
                 "wall_y_bottom": self.y_bottom, "wall_y_base_top": self.y_base_top}
 
     def restore(self, data: dict):
+        from .errors import InputError
+
+        missing = [k for k in ("wall_x_top", "wall_y_top", "wall_v_top", "wall_speed", "wall_strain", "wall_base_by_id",
+                               "wall_y_bottom", "wall_y_base_top") if k not in data]
+        if missing:
+            raise InputError(f"the restart data has no wall state {missing[0]!r} (a file of an older refdem or "
+                             "of a scene without walls)")
         self.x_top = float(data["wall_x_top"])
         self.y_top = float(data["wall_y_top"])
         self.v_top = float(data["wall_v_top"])
