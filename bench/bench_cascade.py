@@ -1,6 +1,7 @@
 """Benchmark: fragile-cluster sizes of every seed of a 10^4-disk frame, fast path vs reference.
 
 Run:  /tmp/venv/bin/python bench/bench_cascade.py [--n 10000] [--ref-seeds 400] [--json FILE]
+      [--dem TRAJ.h5 [--tiles 5] [--dem-only]]   (a real refdem frame, tiled along x)
 
 Frames (made here, no DEM run needed; lengths in units of the small diameter):
 * ``sheared``: 50:50 bidisperse disks (diameters 1 and 1.4) at area fraction 0.85, placed at
@@ -96,16 +97,17 @@ def make_frame(kind: str, n: int, seed: int = 0):
 # ---------------------------------------------------------------------------------------
 # reference: one seed at a time, Python sets and a queue
 # ---------------------------------------------------------------------------------------
-def reference_setup(graph, z_iso, rule):
+def reference_setup(graph, z_iso, rule, fixed=None):
     adj = [graph.neighbours(k).tolist() for k in range(graph.n_particles)]
+    fixed = set() if fixed is None else set(np.asarray(fixed).tolist())
     if rule == "core":
-        alive = set(np.flatnonzero(cascade.isostatic_core(graph, z_iso)).tolist())
+        alive = set(np.flatnonzero(cascade.isostatic_core(graph, z_iso, fixed=list(fixed) or None)).tolist())
         adj = [[w for w in adj[v] if w in alive] if v in alive else [] for v in range(len(adj))]
-        can_fail = alive
+        can_fail = alive - fixed
     elif rule == "stable":
-        can_fail = {v for v in range(len(adj)) if len(adj[v]) >= z_iso}
+        can_fail = {v for v in range(len(adj)) if len(adj[v]) >= z_iso} - fixed
     else:
-        can_fail = set(range(len(adj)))
+        can_fail = set(range(len(adj))) - fixed
     return adj, can_fail
 
 
@@ -162,12 +164,46 @@ def best_of(fn, repeat=3):
     return best, out
 
 
-def run(n: int, ref_seeds: int, seed: int):
+def dem_frame(path, tiles):
+    """The last frame of a refdem trajectory, repeated ``tiles`` times along the periodic x.
+
+    A real DEM frame (contacts as written by the engine); the copies are joined through the
+    periodic x boundary, so the tiled frame is itself a valid periodic packing. Wall disks
+    are returned as fixed."""
+    from refdem.io_h5md import Trajectory
+
+    with Trajectory(path) as traj:
+        c = traj.contacts(-1)
+        wall = traj.particle_array("wall")
+        x = traj.position(-1)
+        lx = traj.box_size[0]
+    n = len(wall)
+    i, j = c["i"].astype(np.int64), c["j"].astype(np.int64)
+    # a contact crossing the periodic x boundary links tile t to tile t + 1 (or t - 1)
+    dx = x[j, 0] - x[i, 0]
+    wrap = np.where(dx > lx / 2, -1, np.where(dx < -lx / 2, 1, 0))  # j is in the tile to the right/left
+    ii, jj = [], []
+    for t in range(tiles):
+        ii.append(i + t * n)
+        jj.append(j + ((t + wrap) % tiles) * n)
+    ii, jj = np.concatenate(ii), np.concatenate(jj)
+    lo, hi = np.minimum(ii, jj), np.maximum(ii, jj)
+    graph = network.contact_graph(n * tiles, lo, hi)
+    fixed = np.flatnonzero(np.tile(wall, tiles) != 0)
+    return graph, fixed
+
+
+def run(n: int, ref_seeds: int, seed: int, dem=None, tiles=5, synthetic=True):
     rows = []
     frames = {}
-    for kind in ("sheared", "sparse"):
+    kinds = (("sheared", "sparse") if synthetic else ()) + (("dem",) if dem else ())
+    for kind in kinds:
         t0 = time.perf_counter()
-        graph, x, box, offset = make_frame(kind, n, seed)
+        fixed = None
+        if kind == "dem":
+            graph, fixed = dem_frame(dem, tiles)
+        else:
+            graph, x, box, offset = make_frame(kind, n, seed)
         frames[kind] = dict(n_particles=graph.n_particles, n_contacts=graph.n_contacts,
                             mean_z=round(graph.mean_coordination, 3),
                             rattlers_z3=int(np.count_nonzero(graph.degree < 3)),
@@ -177,16 +213,17 @@ def run(n: int, ref_seeds: int, seed: int):
                             make_seconds=round(time.perf_counter() - t0, 2))
         items = graph.n_particles + graph.n_contacts
         rng = np.random.default_rng(seed + 1)
-        subset = rng.choice(graph.n_particles, min(ref_seeds, graph.n_particles), replace=False)
+        seeds = np.setdiff1d(np.arange(graph.n_particles), [] if fixed is None else fixed)
+        subset = rng.choice(seeds, min(ref_seeds, seeds.size), replace=False)
         for z_iso in (3, 4):
             for rule in cascade.RULES:
                 t_fast, sizes = best_of(
-                    lambda: cascade.fragile_cluster_sizes(graph, z_iso, rule=rule))
+                    lambda: cascade.fragile_cluster_sizes(graph, z_iso, fixed=fixed, rule=rule))
                 tracemalloc.start()
-                cascade.fragile_cluster_sizes(graph, z_iso, rule=rule)
+                cascade.fragile_cluster_sizes(graph, z_iso, fixed=fixed, rule=rule)
                 _, peak = tracemalloc.get_traced_memory()
                 tracemalloc.stop()
-                adj, can_fail = reference_setup(graph, z_iso, rule)
+                adj, can_fail = reference_setup(graph, z_iso, rule, fixed)
                 flags = [v in can_fail for v in range(graph.n_particles)]
                 t_lean, ref = best_of(
                     lambda: [reference_size(adj, can_fail, z_iso, int(s)) for s in subset])
@@ -217,9 +254,13 @@ def main(argv=None):
     ap.add_argument("--ref-seeds", type=int, default=400,
                     help="seeds timed with the reference, extrapolated to all (default 400)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dem", type=Path, help="also a real frame: the last frame of this refdem trajectory")
+    ap.add_argument("--tiles", type=int, default=5, help="copies of the DEM frame along x (default 5)")
+    ap.add_argument("--dem-only", action="store_true", help="only the DEM frame (with --dem)")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args(argv)
-    frames, rows = run(args.n, args.ref_seeds, args.seed)
+    frames, rows = run(args.n, args.ref_seeds, args.seed, dem=args.dem, tiles=args.tiles,
+                       synthetic=not args.dem_only)
     print(f"python {platform.python_version()}, numpy {np.__version__}, one core")
     for kind, info in frames.items():
         print(f"frame {kind}: " + ", ".join(f"{k}={v}" for k, v in info.items()))
