@@ -783,7 +783,11 @@ def _stick_slip(traj: Trajectory, t_start, t_end, threshold_scale) -> StickSlip:
         if stress is not None:
             stress_name = name
             break
-    kinetic = series("kinetic_energy")
+    # the kinetic energy of the fluctuations (mean shear profile removed) shows the slips;
+    # the total one is dominated by the mean flow
+    kinetic = series("kinetic_energy_fluct")
+    if kinetic is None:
+        kinetic = series("kinetic_energy")
     strain = series("strain")
     catalogue = correlation = None
     if t.size < 3:

@@ -13,7 +13,7 @@ import sys
 from .errors import InputError
 
 #: defaults of the generated shear cell (docs/shear_cell.md explains each choice)
-DEFAULTS = dict(n=2000, pressure=1.0, stiffness=1e4, friction=0.5, restitution=0.7, seed=1, boundary="walls",
+DEFAULTS = dict(n=2000, pressure=1.0, stiffness=1e4, friction=0.7, restitution=0.7, seed=1, boundary="walls",
                 area_fraction=0.80, strain=2.0, inertial_number=1e-2, size_ratio=1.4, aspect=2.0,
                 fill_fraction=0.5, dt_over_tc=0.04, frames_per_strain=200, observe_per_frame=10)
 
@@ -29,7 +29,7 @@ def register(sub):
     speed.add_argument("--savage-number", type=float, help="Sa = I^2")
     cell.add_argument("--pressure", type=float, default=DEFAULTS["pressure"], help="normal stress P (default 1)")
     cell.add_argument("--stiffness", type=float, default=DEFAULTS["stiffness"], help="kn / P (default 1e4)")
-    cell.add_argument("--friction", type=float, default=DEFAULTS["friction"], help="Coulomb mu (default 0.5)")
+    cell.add_argument("--friction", type=float, default=DEFAULTS["friction"], help="Coulomb mu (default 0.7)")
     cell.add_argument("--restitution", type=float, default=DEFAULTS["restitution"], help="normal e (default 0.7)")
     cell.add_argument("--width", type=float, help="L_x in small diameters (default: twice the expected gap)")
     cell.add_argument("--seed", type=int, default=DEFAULTS["seed"])

@@ -86,7 +86,7 @@ def plot_series(traj, path, start: int | None = None, threshold_scale: float = 4
     x = slips.strain if use_strain else slips.time
     panels = [(slips.stress, f"shear stress\n({slips.stress_name})" if slips.stress_name else "", _STRESS),
               (slips.energy, r"elastic energy $\sum\delta^2$", _ENERGY),
-              (slips.kinetic, "kinetic energy", _KINETIC)]
+              (slips.kinetic, "kinetic energy\n(fluctuations)", _KINETIC)]
     panels = [p for p in panels if p[0] is not None]
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(6.4, 1.7 * len(panels) + 0.9), dpi=100,
                              squeeze=False)
