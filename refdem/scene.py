@@ -330,9 +330,9 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
     d_min = 2.0 * float(initial.radius.min())
     skin = _number(_get(raw, "neighbours", "skin", 0.3), "[neighbours].skin", positive=True) * d_min
     cutoff = 2.0 * float(initial.radius.max()) * (prepare.growth_factor if prepare is not None else 1.0) + skin
-    for axis, name in ((0, "L_x"), (1, "L_y")):
+    for axis, edge in ((0, "L_x"), (1, "L_y")):
         if box.periodic[axis] and box.size[axis] <= 2.0 * cutoff:
-            raise InputError(f"[domain].size: the periodic {name} = {box.size[axis]:g} is too small: it must exceed twice the largest "
+            raise InputError(f"[domain].size: the periodic {edge} = {box.size[axis]:g} is too small: it must exceed twice the largest "
                              f"diameter plus skin ({2.0 * cutoff:g}) so that each pair has one nearest image")
     return Scene(
         name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every, dissipation), skin=skin,

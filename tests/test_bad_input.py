@@ -108,3 +108,11 @@ def test_info_on_a_non_trajectory(tmp_path, capsys):
         f["x"] = [1, 2, 3]
     assert main(["info", str(path)]) == 2
     assert "is not a refdem trajectory" in capsys.readouterr().err
+
+
+def test_scene_name_survives_validation(tmp_path):
+    path = tmp_path / "named.toml"
+    path.write_text('name = "my-scene"\n' + scene_text())
+    import refdem
+
+    assert refdem.load_scene(path).name == "my-scene"
