@@ -122,7 +122,7 @@ def worker(args):
                              comm_seconds_per_step=comm_time[0] / args.steps), root=0)
     if comm.rank == 0:
         print(json.dumps({"ranks": comm.size, "n": scene.n, "steps": args.steps, "seconds": elapsed,
-                          "seconds_per_step": elapsed / args.steps, "contacts": int(np.sum([len(sim.contacts)])),
+                          "seconds_per_step": elapsed / args.steps, "contacts_rank0": len(sim.contacts),
                           "per_rank": stats}))
 
 

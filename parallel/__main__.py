@@ -1,0 +1,217 @@
+"""``mpirun -n K python -m parallel run|analyze ...``: refdem's run and analyze over MPI ranks.
+
+``run [SCENE.toml] -o OUT.h5 [--steps N] [--restart OUT.h5] [--quiet]`` has the semantics of
+``refdem run`` (without --steps: the scene's protocol, preparation then shear); the file is
+the one ``refdem run`` writes, bit for bit, whatever K. ``analyze TRAJ.h5 [refdem analyze
+options]`` splits the frames over the ranks and prints, on rank 0, what ``refdem analyze``
+prints.
+
+Bad input: one line ``refdem: error: ...`` from rank 0 and exit status 2 on every rank; an
+unstable run: status 3. Any other exception on any rank prints ``parallel: rank R: ...``
+and aborts all ranks (no hang).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import traceback
+import warnings
+from pathlib import Path
+
+from refdem.errors import InputError, SimulationError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        from mpi4py import MPI
+
+        if MPI.COMM_WORLD.rank == 0:
+            sys.stderr.write(f"refdem: error: {message}\n")
+        self.exit(2)
+
+
+def build_parser():
+    from refdem import cli_analysis
+
+    parser = _Parser(prog="python -m parallel", description="refdem over MPI ranks (bit-identical to refdem run)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    run = sub.add_parser("run", help="run a scene over the MPI ranks")
+    run.add_argument("scene", nargs="?", help="scene file (TOML); default: the built-in default scene")
+    run.add_argument("-o", "--output", help="trajectory file (HDF5); default: [output].file or <name>.h5")
+    run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
+    run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    run.set_defaults(func=cmd_run)
+    # the analyze arguments are refdem's own parser's
+    ref = argparse.ArgumentParser(add_help=False)
+    ref_sub = ref.add_subparsers(parser_class=_Parser)
+    cli_analysis.register(ref_sub)
+    analyze = sub.add_parser("analyze", add_help=False, parents=[ref_sub.choices["analyze"]],
+                             help="refdem analyze with the frames split over the MPI ranks")
+    analyze.set_defaults(func=cmd_analyze)
+    return parser
+
+
+def _collective(comm, fn):
+    """Run ``fn()`` on every rank; if it raised on some rank, re-raise the first error everywhere."""
+    error, value = None, None
+    try:
+        value = fn()
+    except (InputError, SimulationError) as exc:
+        error = (type(exc).__name__, str(exc))
+    errors = [e for e in comm.allgather(error) if e is not None]
+    if errors:
+        kind, message = errors[0]
+        raise (InputError if kind == "InputError" else SimulationError)(message)
+    return value
+
+
+def cmd_run(args, comm) -> int:
+    from refdem.cli import _positive_steps, default_scene_path, run_summary, shear_summary
+    from refdem.io_h5md import Trajectory, TrajectoryWriter
+    from refdem.progress import ProgressBar
+    from refdem.scene import load_scene, scene_from_text
+    from refdem.simulate import Simulation
+
+    from .simulate import ParallelSimulation, RootWriter
+
+    root = comm.rank == 0
+    steps = _positive_steps(args.steps)
+    holder = {}
+    if args.restart:
+        if args.scene:
+            raise InputError("give either a scene or --restart TRAJ.h5, not both (the scene is read from the file)")
+        if steps is None:
+            raise InputError("--restart needs --steps N (how many steps to add)")
+
+        def read():
+            if not root:
+                return None
+            with Trajectory(args.restart) as traj:
+                text = traj.scene_text
+                data = traj.restart_data()
+                if traj.n_frames == 0 or int(data["step"]) != int(traj.steps[-1]):
+                    raise InputError(f"{args.restart!r}: the restart state does not match the last complete frame")
+            return text, data
+
+        text, data = comm.bcast(_collective(comm, read), root=0)
+        output = Path(args.output) if args.output else Path(args.restart)
+
+        def setup():
+            scene = scene_from_text(text, source=f"{args.restart}:/parameters/scene")
+            serial = Simulation.from_restart(scene, data)
+            if root:
+                if output.resolve() != Path(args.restart).resolve():
+                    shutil.copyfile(args.restart, output)
+                holder["writer"] = TrajectoryWriter(output, serial, append=True)
+            return scene, serial
+
+        scene, serial = _collective(comm, setup)
+    else:
+        def setup():
+            scene = load_scene(args.scene if args.scene else default_scene_path())
+            serial = Simulation(scene)
+            out = Path(args.output or scene.output.file or f"{scene.name}.h5")
+            if root:
+                holder["writer"] = TrajectoryWriter(out, serial)
+                holder["writer"].write_frame(serial, serial.observables())
+            return scene, serial, out
+
+        scene, serial, output = _collective(comm, setup)
+    sim = ParallelSimulation(comm, serial)
+    del serial
+    writer = RootWriter(holder.get("writer"))
+    bars = []
+
+    def progress(label, total):
+        bars.append(ProgressBar(total, scene.n, label=f"{scene.name}: {label} ({comm.size} ranks)"))
+        return bars[-1]
+
+    show = root and not args.quiet
+    try:
+        if steps is not None:
+            sim.run(steps, writer=writer, progress=progress("run", steps) if show else None)
+        else:
+            sim.run_scene(writer=writer, progress=progress if show else None)
+    finally:
+        writer.close()
+    view = sim.global_view()
+    stats = comm.gather(sim.stats(), root=0)
+    if show:
+        print(run_summary(view, output, bars[-1] if bars else None))
+        print(f"  {comm.size} ranks: owned {[s['owned'] for s in stats]}, ghosts {[s['ghosts'] for s in stats]}, "
+              f"{sim.rebuilds} rebuilds")
+        if scene.shear is not None:
+            print(shear_summary(output))
+    return 0
+
+
+def cmd_analyze(args, comm) -> int:
+    from refdem.analysis import analyse_frames, combine, plan_analysis, trajectory_context, write_hdf5
+    from refdem.cli_analysis import _analysis_options, _dumps, analysis_summary, frame_progress
+
+    def plan_frames():
+        with trajectory_context(args.trajectory) as traj:
+            plan = plan_analysis(traj, _analysis_options(args))
+            frames = list(plan.frames)[comm.rank::comm.size]
+            bar = None if (args.quiet or comm.rank != 0) else frame_progress(len(frames), f"analyze {args.trajectory}")
+            return plan, analyse_frames(traj, frames, plan, progress=bar)
+
+    plan, part = _collective(comm, plan_frames)
+    parts = comm.gather(part, root=0)
+
+    def finish():
+        if comm.rank != 0:
+            return None
+        with trajectory_context(args.trajectory) as traj:
+            result = combine(traj, parts, plan)
+        data = result.to_json()
+        text = _dumps(data)
+        if args.output:
+            write_hdf5(result, args.output, json_text=text)
+        if args.json:
+            print(text)
+        else:
+            print(analysis_summary(data, args.trajectory))
+        return None
+
+    _collective(comm, finish)
+    return 0
+
+
+def main(argv=None) -> int:
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    args = build_parser().parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always" if comm.rank == 0 else "ignore")
+        warnings.showwarning = _show_warning
+        try:
+            return int(args.func(args, comm) or 0)
+        except InputError as exc:
+            if comm.rank == 0:
+                print(f"refdem: error: {exc}", file=sys.stderr)
+            return 2
+        except SimulationError as exc:
+            if comm.rank == 0:
+                print(f"refdem: error: {exc}", file=sys.stderr)
+            return 3
+        except BaseException as exc:  # noqa: BLE001 - any other failure must stop every rank
+            print(f"parallel: rank {comm.rank}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            if "PARALLEL_TRACEBACK" in __import__("os").environ:
+                traceback.print_exc()
+            sys.stderr.flush()
+            comm.Abort(1)
+            return 1
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"refdem: warning: {message}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
