@@ -33,17 +33,14 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    from refdem import cli as refdem_cli
     from refdem import cli_analysis
 
     parser = _Parser(prog="python -m parallel", description="refdem over MPI ranks (bit-identical to refdem run)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     run = sub.add_parser("run", help="run a scene over the MPI ranks")
-    run.add_argument("scene", nargs="?", help="scene file (TOML); default: the built-in default scene")
-    run.add_argument("-o", "--output", help="trajectory file (HDF5); default: [output].file or <name>.h5")
-    run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
-    run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    refdem_cli.add_run_arguments(run)
     run.set_defaults(func=cmd_run)
     # the analyze arguments are refdem's own parser's
     ref = argparse.ArgumentParser(add_help=False)
@@ -150,8 +147,8 @@ def cmd_run(args, comm) -> int:
 
 
 def cmd_analyze(args, comm) -> int:
-    from refdem.analysis import analyse_frames, combine, plan_analysis, trajectory_context, write_hdf5
-    from refdem.cli_analysis import _analysis_options, _dumps, analysis_summary, frame_progress
+    from refdem.analysis import analyse_frames, combine, plan_analysis, trajectory_context
+    from refdem.cli_analysis import _analysis_options, frame_progress, report_analysis
 
     def plan_frames():
         with trajectory_context(args.trajectory) as traj:
@@ -168,14 +165,7 @@ def cmd_analyze(args, comm) -> int:
             return None
         with trajectory_context(args.trajectory) as traj:
             result = combine(traj, parts, plan)
-        data = result.to_json()
-        text = _dumps(data)
-        if args.output:
-            write_hdf5(result, args.output, json_text=text)
-        if args.json:
-            print(text)
-        else:
-            print(analysis_summary(data, args.trajectory))
+        report_analysis(result, args)
         return None
 
     _collective(comm, finish)

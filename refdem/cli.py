@@ -30,6 +30,15 @@ def default_scene_path() -> Path:
     return Path(__file__).with_name("scenes") / "default.toml"
 
 
+def add_run_arguments(run):
+    """The arguments of ``refdem run`` (shared with ``python -m parallel run``)."""
+    run.add_argument("scene", nargs="?", help="scene file (TOML); default: the built-in default scene")
+    run.add_argument("-o", "--output", help="trajectory file (HDF5); default: [output].file or <name>.h5")
+    run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
+    run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="refdem", description="Reference DEM and contact-network toolkit for slow granular flows.")
     parser.add_argument("--version", action="version", version=f"refdem {__import__('refdem').__version__}")
@@ -37,11 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     run = sub.add_parser("run", help="run a scene (no scene: the built-in default scene)")
-    run.add_argument("scene", nargs="?", help="scene file (TOML); default: the built-in default scene")
-    run.add_argument("-o", "--output", help="trajectory file (HDF5); default: [output].file or <name>.h5")
-    run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
-    run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_run_arguments(run)
     run.set_defaults(func=cmd_run)
 
     info = sub.add_parser("info", help="what is in a trajectory file")

@@ -172,13 +172,21 @@ def _analysis_options(args, **extra):
 
 
 def cmd_analyze(args) -> int:
-    from .analysis import analyse_frames, combine, trajectory_context, plan_analysis, write_hdf5
+    from .analysis import analyse_frames, combine, trajectory_context, plan_analysis
 
     with trajectory_context(args.trajectory) as traj:
         plan = plan_analysis(traj, _analysis_options(args))
         bar = None if args.quiet else frame_progress(len(plan.frames), f"analyze {args.trajectory}")
         part = analyse_frames(traj, plan.frames, plan, progress=bar)
         result = combine(traj, [part], plan)
+    report_analysis(result, args)
+    return 0
+
+
+def report_analysis(result, args):
+    """Write ``-o`` and print the JSON or the summary of a combined analysis (also used by ``parallel``)."""
+    from .analysis import write_hdf5
+
     data = result.to_json()
     text = _dumps(data)
     if args.output:
@@ -189,7 +197,6 @@ def cmd_analyze(args) -> int:
         print(analysis_summary(data, args.trajectory))
         if args.output:
             print(f"  per-frame results: {args.output}")
-    return 0
 
 
 def _fmt(value, spec=".4g"):
