@@ -174,6 +174,16 @@ class _RuleState:
     fixed: np.ndarray
 
 
+def _checked_rule_state(graph, z_iso, fixed, rule):
+    """Validate the arguments of a cascade query and set up the rule: (graph, z_iso, n, fixed mask, state)."""
+    graph = _check_graph(graph)
+    z_iso = _check_z_iso(z_iso)
+    rule = _check_rule(rule)
+    n = graph.n_particles
+    fixed = _fixed_mask(fixed, n)
+    return graph, z_iso, n, fixed, _rule_state(graph, z_iso, fixed, rule)
+
+
 def _rule_state(graph: ContactGraph, z_iso: int, fixed: np.ndarray, rule: str) -> _RuleState:
     n = graph.n_particles
     if rule == "core":
@@ -281,12 +291,7 @@ def fragile_cluster_sizes(graph: ContactGraph, z_iso: int, fixed=None,
     S(H) of a kept seed H, with A inside S(H), stops at once with S(A) = S(H) (if B is in
     S(A) then S(B) is a subset of S(A)).
     """
-    graph = _check_graph(graph)
-    z_iso = _check_z_iso(z_iso)
-    rule = _check_rule(rule)
-    n = graph.n_particles
-    fixed = _fixed_mask(fixed, n)
-    st = _rule_state(graph, z_iso, fixed, rule)
+    graph, z_iso, n, fixed, st = _checked_rule_state(graph, z_iso, fixed, rule)
     sizes = np.where(fixed, 0, 1).astype(np.int64)
     act = np.flatnonzero(st.active)
     if act.size == 0:
@@ -562,12 +567,7 @@ def fragile_cluster(graph: ContactGraph, seed, z_iso: int, fixed=None, rule: str
     cannot pass the cascade on (rattler under "stable", outside the core under "core")
     gives ``[seed]``. See :func:`fragile_cluster_sizes` for the rest.
     """
-    graph = _check_graph(graph)
-    z_iso = _check_z_iso(z_iso)
-    rule = _check_rule(rule)
-    n = graph.n_particles
-    fixed = _fixed_mask(fixed, n)
-    st = _rule_state(graph, z_iso, fixed, rule)
+    graph, z_iso, n, fixed, st = _checked_rule_state(graph, z_iso, fixed, rule)
     indptr, indices = _active_csr(graph, st.active)
     scalar = np.ndim(seed) == 0
     seeds = np.atleast_1d(np.asarray(seed))
