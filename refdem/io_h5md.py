@@ -46,6 +46,49 @@ def _append(dataset, value):
     dataset[k:k + rows] = value if value.ndim == dataset.ndim else value[None]
 
 
+def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_rate, static: dict,
+                  creator: dict | None = None):
+    """Create the empty H5MD layout of a refdem trajectory in the open h5py file ``f``.
+
+    ``parameters``: attributes of /parameters; ``static``: the per-particle datasets of
+    /particles/all (``id`` first: its length is N); ``creator``: extra /h5md/creator attributes.
+    Used by :class:`TrajectoryWriter` and by the importers of other codes' output.
+    """
+    f.attrs["frames"] = 0
+    h5md = f.create_group("h5md")
+    h5md.attrs["version"] = np.array([1, 1])
+    group = h5md.create_group("creator")
+    group.attrs["name"] = "refdem"
+    group.attrs["version"] = __version__
+    for key, value in (creator or {}).items():
+        group.attrs[key] = value
+    params = f.create_group("parameters")
+    params.create_dataset("scene", data=scene_text)
+    for key, value in parameters.items():
+        params.attrs[key] = value
+    particles = f.create_group("particles/all")
+    box = particles.create_group("box")
+    box.attrs["dimension"] = 2
+    box.attrs["boundary"] = np.array(["periodic" if p else "none" for p in periodic], dtype="S8")
+    box.attrs["shear_rate"] = float(shear_rate)
+    box.create_dataset("edges", data=np.asarray(box_size, dtype=float))
+    for name, data in static.items():
+        particles.create_dataset(name, data=data)
+    n = len(static["id"])
+    for name, tail in (("position", (n, 2)), ("velocity", (n, 2)), ("angular_velocity", (n,))):
+        g = particles.create_group(name)
+        _growable(g, "step", (), np.int64)
+        _growable(g, "time", (), np.float64)
+        _growable(g, "value", tail, np.float64)
+    contacts = f.create_group("contacts")
+    _growable(contacts, "step", (), np.int64)
+    _growable(contacts, "time", (), np.float64)
+    _append(_growable(contacts, "offset", (), np.int64), [0])
+    for name, dtype in CONTACT_COLUMNS.items():
+        _growable(contacts, name, (), dtype, chunk_rows=4096)
+    f.create_group("observables")
+
+
 class TrajectoryWriter:
     """Write frames of a :class:`~refdem.simulate.Simulation` to an H5MD file.
 
@@ -69,48 +112,19 @@ class TrajectoryWriter:
         self._create(simulation)
 
     def _create(self, sim):
-        f, scene, state = self.file, sim.scene, sim.state
-        f.attrs["frames"] = 0
-        h5md = f.create_group("h5md")
-        h5md.attrs["version"] = np.array([1, 1])
-        creator = h5md.create_group("creator")
-        creator.attrs["name"] = "refdem"
-        creator.attrs["version"] = __version__
-        params = f.create_group("parameters")
-        params.create_dataset("scene", data=scene.text)
-        params.attrs["dt"] = scene.time.dt
-        params.attrs["tc_min"] = scene.time.tc_min
-        params.attrs["steps_per_frame"] = scene.output.every
-        params.attrs["frictional"] = scene.law.frictional
-        params.attrs["kn"] = scene.law.kn
-        params.attrs["kt"] = scene.law.kt
-        params.attrs["friction"] = scene.law.friction
-        particles = f.create_group("particles/all")
-        box = particles.create_group("box")
-        box.attrs["dimension"] = 2
-        box.attrs["boundary"] = np.array(["periodic" if p else "none" for p in scene.box.periodic], dtype="S8")
+        scene, state = sim.scene, sim.state
         # Lees-Edwards: the shear rate of the shear stage (0 for walls and plain periodic boxes);
         # the image offset of each row is the observable image_offset
         lees_edwards = scene.shear is not None and scene.walls is None and all(scene.box.periodic)
-        box.attrs["shear_rate"] = scene.shear.shear_rate if lees_edwards else 0.0
-        box.create_dataset("edges", data=np.array(scene.box.size))
-        n = state.n
-        for name, data in (("id", state.id), ("diameter", 2.0 * state.radius), ("mass", state.mass),
-                           ("wall", state.wall)):
-            particles.create_dataset(name, data=data)
-        for name, tail in (("position", (n, 2)), ("velocity", (n, 2)), ("angular_velocity", (n,))):
-            g = particles.create_group(name)
-            _growable(g, "step", (), np.int64)
-            _growable(g, "time", (), np.float64)
-            _growable(g, "value", tail, np.float64)
-        contacts = f.create_group("contacts")
-        _growable(contacts, "step", (), np.int64)
-        _growable(contacts, "time", (), np.float64)
-        offset = _growable(contacts, "offset", (), np.int64)
-        _append(offset, [0])
-        for name, dtype in CONTACT_COLUMNS.items():
-            _growable(contacts, name, (), dtype, chunk_rows=4096)
-        f.create_group("observables")
+        create_layout(
+            self.file, scene_text=scene.text,
+            parameters={"dt": scene.time.dt, "tc_min": scene.time.tc_min, "steps_per_frame": scene.output.every,
+                        "frictional": scene.law.frictional, "kn": scene.law.kn, "kt": scene.law.kt,
+                        "friction": scene.law.friction},
+            box_size=scene.box.size, periodic=scene.box.periodic,
+            shear_rate=scene.shear.shear_rate if lees_edwards else 0.0,
+            static={"id": state.id, "diameter": 2.0 * state.radius, "mass": state.mass, "wall": state.wall},
+        )
 
     def _truncate_to_complete(self):
         """Drop rows written after the last complete frame (a run killed part-way)."""

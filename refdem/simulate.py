@@ -29,7 +29,6 @@ import numpy as np
 
 import math
 import warnings
-from dataclasses import replace
 
 from . import integrate
 from .boundary import Box

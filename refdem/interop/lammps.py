@@ -360,47 +360,18 @@ class _TrajectoryFile:
     def __init__(self, path, *, scene, dt, steps_per_frame, friction, box, periodic, static: dict, source):
         import h5py
 
-        from refdem import __version__
+        from refdem.io_h5md import create_layout
 
-        self.file = f = h5py.File(path, "w")
-        f.attrs["frames"] = 0
-        h5md = f.create_group("h5md")
-        h5md.attrs["version"] = np.array([1, 1])
-        creator = h5md.create_group("creator")
-        creator.attrs["name"] = "refdem"
-        creator.attrs["version"] = __version__
-        creator.attrs["converted_from"] = source
-        params = f.create_group("parameters")
-        params.create_dataset("scene", data=scene)
-        params.attrs["dt"] = math.nan if dt is None else float(dt)
-        params.attrs["tc_min"] = math.nan
-        params.attrs["steps_per_frame"] = int(steps_per_frame)
-        params.attrs["frictional"] = True if friction is None else bool(friction > 0)
-        params.attrs["friction"] = math.nan if friction is None else float(friction)
-        params.attrs["kn"] = math.nan
-        params.attrs["kt"] = math.nan
-        params.attrs["source"] = source
-        particles = f.create_group("particles/all")
-        b = particles.create_group("box")
-        b.attrs["dimension"] = 2
-        b.attrs["boundary"] = np.array(["periodic" if p else "none" for p in periodic], dtype="S8")
-        b.attrs["shear_rate"] = 0.0
-        b.create_dataset("edges", data=np.asarray(box, dtype=float))
-        for name, data in static.items():
-            particles.create_dataset(name, data=data)
-        n = static["id"].size
-        for name, tail in (("position", (n, 2)), ("velocity", (n, 2)), ("angular_velocity", (n,))):
-            g = particles.create_group(name)
-            _growable(g, "step", (), np.int64)
-            _growable(g, "time", (), np.float64)
-            _growable(g, "value", tail, np.float64)
-        c = f.create_group("contacts")
-        _growable(c, "step", (), np.int64)
-        _growable(c, "time", (), np.float64)
-        _append(_growable(c, "offset", (), np.int64), [0])
-        for name, dtype in _CONTACT_DTYPES.items():
-            _growable(c, name, (), dtype)
-        f.create_group("observables")
+        self.file = h5py.File(path, "w")
+        create_layout(
+            self.file, scene_text=scene,
+            parameters={"dt": math.nan if dt is None else float(dt), "tc_min": math.nan,
+                        "steps_per_frame": int(steps_per_frame),
+                        "frictional": True if friction is None else bool(friction > 0),
+                        "friction": math.nan if friction is None else float(friction), "kn": math.nan, "kt": math.nan,
+                        "source": source},
+            box_size=box, periodic=periodic, shear_rate=0.0, static=static, creator={"converted_from": source},
+        )
         self.frames = 0
 
     def write(self, step, time, position, velocity, omega, contacts: dict, observables: dict):
