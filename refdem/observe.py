@@ -63,19 +63,33 @@ def contact_numbers(i, j, n):
     return np.bincount(np.concatenate([i, j]), minlength=n)
 
 
-def stress_tensor(force_on_j, separation, mass, velocity, area, free=None, mean_velocity=None):
-    r"""Love-Weber contact stress plus kinetic stress (2, 2), compression positive.
-
-    Returns (total, contact part, kinetic part)."""
+def contact_stress(force_on_j, separation, area):
+    r"""Love-Weber contact stress (2, 2), compression positive: :math:`\frac1A\sum_c f_a^c l_b^c`."""
     contact = np.empty((2, 2))
+    for a in range(2):
+        for b in range(2):
+            contact[a, b] = exact_sum(force_on_j[:, a] * separation[:, b]) / area
+    return contact
+
+
+def kinetic_stress(mass, velocity, area, free=None, mean_velocity=None):
+    r"""Kinetic stress (2, 2) :math:`\frac1A\sum_p m_p v'_a v'_b`, velocities relative to ``mean_velocity``."""
     kinetic = np.empty((2, 2))
     v = velocity if mean_velocity is None else velocity - mean_velocity
     if free is not None:
         v, mass = v[free], mass[free]
     for a in range(2):
         for b in range(2):
-            contact[a, b] = exact_sum(force_on_j[:, a] * separation[:, b]) / area
             kinetic[a, b] = exact_sum(mass * v[:, a] * v[:, b]) / area
+    return kinetic
+
+
+def stress_tensor(force_on_j, separation, mass, velocity, area, free=None, mean_velocity=None):
+    r"""Love-Weber contact stress plus kinetic stress (2, 2), compression positive.
+
+    Returns (total, contact part, kinetic part)."""
+    contact = contact_stress(force_on_j, separation, area)
+    kinetic = kinetic_stress(mass, velocity, area, free, mean_velocity)
     return contact + kinetic, contact, kinetic
 
 
@@ -120,7 +134,7 @@ PROFILE_BINS = 32
 BULK_MARGIN = 3.0
 
 
-def shear_observables(sim) -> dict:
+def shear_observables(sim, contact=None) -> dict:
     r"""Observables of a shear scene (rough walls or Lees-Edwards), see ``docs/shear_cell.md``.
 
     ``shear_stress_virial`` is :math:`-\sigma_{xy}` of the Love-Weber stress (compression
@@ -128,6 +142,8 @@ def shear_observables(sim) -> dict:
     :math:`\sigma_{yy}`. The kinetic part uses velocities relative to the binned mean profile.
     ``inertial_number`` :math:`I = \dot\gamma \bar d/\sqrt{P/\rho}` uses the imposed shear rate
     (walls: U/H) and the measured normal stress; ``savage_number`` is :math:`I^2`.
+    ``contact`` : the contact part of the stress over the same area, if already computed
+    (:func:`frame_observables` has it), so that it is not summed twice.
     """
     from .walls import disk_area_in_slab
 
@@ -152,7 +168,9 @@ def shear_observables(sim) -> dict:
     mean_flow = np.zeros_like(s.velocity)
     mean_flow[:, 0] = np.nan_to_num(profile)[index]
     area = Lx * gap
-    stress, _, _ = stress_tensor(table.force_vectors(), table.separation, s.mass, s.velocity, area, free, mean_flow)
+    if contact is None:
+        contact = contact_stress(table.force_vectors(), table.separation, area)
+    stress = contact + kinetic_stress(s.mass, s.velocity, area, free, mean_flow)
     obs = {
         "strain": strain,
         "shear_rate": rate,

@@ -356,7 +356,7 @@ class Simulation:
         area = self.box.area if self.walls is None else self.box.size[0] * self.walls.gap
         obs = frame_observables(self.state, self.contacts, self.law, area, track_dissipation=self.track_dissipation)
         if self.walls is not None or self.scene.shear is not None or self.box.lees_edwards:
-            obs.update(shear_observables(self))
+            obs.update(shear_observables(self, contact=obs["stress_contact"]))
         return obs
 
     def restart_data(self) -> dict:
