@@ -45,17 +45,12 @@ directory); delete them to rebuild.
 from __future__ import annotations
 
 import argparse
-import cProfile
 import io
 import json
 import math
-import os
-import platform
-import pstats
 import sys
 import tempfile
 import time
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -64,89 +59,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
-from refdem import forces, integrate, neighbours, simulate  # noqa: E402
+from refdem import forces, neighbours, simulate  # noqa: E402
+from refdem.bench import (RATIOS, RESTITUTIONS, collide, dense_packing, dense_scene, energy_terms,  # noqa: E402
+                          gas_scene, machine, markdown_table, measure_throughput, profile_run, quiet_scene,
+                          restitution_at_step)
 from refdem.observe import exact_sum  # noqa: E402
-
-RATIOS = (10, 20, 50, 100, 200)
-RESTITUTIONS = (0.3, 0.5, 0.7, 0.9)
-SIZE_RATIO = 1.4
-MEAN_DISK_AREA = 0.5 * (1.0 + SIZE_RATIO**2) * math.pi / 4  # 50:50 bidisperse, small diameter 1
-
-
-def git_state():
-    """Commit of the working tree and whether refdem/ has uncommitted changes (numbers depend on both)."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "refdem"], cwd=root, capture_output=True,
-                               text=True).stdout.strip()
-    except OSError:
-        return {"commit": None, "refdem_modified": None}
-    return {"commit": head or None, "refdem_modified": bool(dirty)}
-
-
-def machine():
-    return {"git": git_state(), "python": platform.python_version(), "numpy": np.__version__, "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None}
-
-
-def quiet_scene(raw, text="# built by bench/bench_core.py\n"):
-    """scene_from_dict without the t_c/10 warning (the coarse steps are measured on purpose)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return refdem.scene_from_dict(raw, text=text)
-
-
-def markdown_table(header, rows):
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 # =========================================================================== collisions
-def pair_scene(restitution, ratio, gap, scheme, kn=1e4):
-    """Two unit disks 1 apart plus ``gap``, approaching head-on at relative speed 1, frictionless."""
-    raw = {
-        "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
-        "particles": {"position": [[4.0, 5.0], [5.0 + gap, 5.0]], "velocity": [[0.5, 0.0], [-0.5, 0.0]],
-                      "diameter": 1.0},
-        "contact": {"kn": kn, "restitution": restitution},
-        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, "dashpot_velocity": scheme},
-        "output": {"every": 1},
-    }
-    return quiet_scene(raw)
-
-
-def collide(restitution, ratio, phase, scheme):
-    """One collision; the contact starts ``phase`` of a step into step 1, at t = phase dt.
-
-    Returns (measured e, steps that ended with a contact, measured contact duration, exact t_c, dt).
-    The measured duration ends where the overlap 1 - |x_1 - x_0|, linearly interpolated
-    between the last step with a contact and the first without, crosses zero."""
-    dt = pair_scene(restitution, ratio, 0.0, scheme).time.dt
-    # after the drift of step 1 the gap has shrunk by dt (relative speed 1)
-    scene = pair_scene(restitution, ratio, phase * dt + 1e-13, scheme)
-    sim = refdem.Simulation(scene)
-    in_contact, touched, previous, end = 0, False, None, None
-    for _ in range(int(4 * ratio) + 20):
-        sim.step()
-        overlap = 1.0 - abs(sim.state.position[1, 0] - sim.state.position[0, 0])
-        if len(sim.contacts):
-            in_contact += 1
-            touched = True
-        elif touched:
-            end = sim.state.time - dt + dt * previous / (previous - overlap)
-            break
-        previous = overlap
-    if end is None or len(sim.contacts):
-        raise RuntimeError(f"collision e={restitution} t_c/dt={ratio} phase={phase} did not complete")
-    v = sim.state.velocity
-    return float(v[1, 0] - v[0, 0]), in_contact, end - phase * dt, scene.time.tc_min, dt
-
-
 def cmd_collisions(args):
     if args.phases % 8:
         raise SystemExit("--phases must be a multiple of 8")
@@ -163,7 +83,7 @@ def cmd_collisions(args):
             for e in RESTITUTIONS:
                 signed, time_errors = [], []
                 for k, phase in enumerate(phases):
-                    measured, n_contact, duration, tc, dt = collide(e, ratio, float(phase), scheme)
+                    measured, n_contact, duration, tc, dt, _ = collide(e, ratio, float(phase), scheme)
                     rel = (measured - e) / e
                     signed.append(rel)
                     time_errors.append((duration - tc) / dt)
@@ -196,7 +116,7 @@ def cmd_collisions(args):
                 signed = []
                 for j in range(8):
                     for k in range(8):
-                        measured, _, duration, tc, dt = collide(e, ratio + j / 8, k / 8, scheme)
+                        measured, _, duration, tc, dt, _ = collide(e, ratio + j / 8, k / 8, scheme)
                         signed.append((measured - e) / e)
                         worst_time = max(worst_time, abs(duration - tc) / dt)
                 per_e[str(e)] = {"worst_relative_error": max(map(abs, signed)), "mean_relative_error": float(np.mean(signed))}
@@ -240,50 +160,19 @@ def cmd_stability(args):
         for scheme in ("predicted", "half-step"):
             row = [e, scheme, f"{tc_w0 / 10:.2f}"]
             for w0dt in steps_w0:
-                sim = refdem.Simulation(pair_scene(e, tc_w0 / w0dt, 0.0, scheme))
-                with np.errstate(all="ignore"):
-                    for _ in range(400):
-                        sim.step()
-                        if not np.all(np.isfinite(sim.state.velocity)) or np.abs(sim.state.velocity).max() > 1e3:
-                            break
-                v = sim.state.velocity
-                if not (np.all(np.isfinite(v)) and np.abs(v).max() < 1e3):
-                    measured, text = None, "diverged"
-                elif len(sim.contacts):
-                    measured, text = None, "stuck"
-                else:
-                    measured = float(v[1, 0] - v[0, 0])
-                    text = f"{measured:.3f}"
-                results[f"{e}/{scheme}/{w0dt}"] = text if measured is None else measured
-                row.append(text)
+                # the scene validator refuses most of these steps now: restitution_at_step bypasses it
+                measured = restitution_at_step(e, w0dt, scheme)
+                results[f"{e}/{scheme}/{w0dt}"] = measured
+                row.append(measured if isinstance(measured, str) else f"{measured:.3f}")
             rows.append(row)
-    print("measured restitution of a head-on collision against omega_0 dt (the validator accepts omega_0 dt < 2;\n"
-          "it warns above t_c/10, the third column); 'diverged': |v| > 1e3 or non-finite; 'stuck': still in contact "
-          "after 400 steps")
+    print("measured restitution of a head-on collision against omega_0 dt, the scene validator bypassed (it refuses\n"
+          "omega_0 dt beyond 2 (sqrt(1 + k^2 c^2) - k c), see refdem bench stability, and warns above t_c/10, the third "
+          "column);\n'diverged': |v| > 1e3 or non-finite; 'stuck': still in contact after 400 steps")
     print(markdown_table(["e", "scheme", "w0 dt at t_c/10"] + [f"w0 dt = {w}" for w in steps_w0], rows))
     return {"stability": results}
 
 
 # =========================================================================== energy balance
-def gas_scene(n=200, area_fraction=0.55, friction=0.5, restitution=0.6, ratio=50, scheme="predicted", steps=1,
-              speed=1.0, seed=1, kn=1e4):
-    """The damped gas of tests/test_conservation.py (conftest.packing_scene) at dt = t_c/ratio."""
-    side = float(np.sqrt(n * MEAN_DISK_AREA / area_fraction))
-    raw = {
-        "domain": {"size": [side, side], "periodic": [True, True]},
-        "particles": {"count": n, "size_ratio": SIZE_RATIO, "speed": speed, "seed": seed},
-        "contact": {"kn": kn, "restitution": restitution, "friction": friction,
-                    "kt_over_kn": 2 / 7 if friction > 0 else 0.0},
-        "time": {"dt_over_tc": 1.0 / ratio, "steps": steps, "dashpot_velocity": scheme},
-    }
-    return quiet_scene(raw)
-
-
-def energy_terms(sim):
-    obs = sim.observables()
-    return obs["kinetic_energy"] + obs["rotational_energy"] + obs["elastic_energy_physical"], obs["dissipated_energy"]
-
-
 def momentum(sim):
     s = sim.state
     return np.array([exact_sum(s.mass * s.velocity[:, a]) for a in (0, 1)])
@@ -372,169 +261,6 @@ def cmd_energy(args):
 
 
 # =========================================================================== dense packings
-def relax(position, diameter, box, steps, seed, ratio=20, restitution=0.1):
-    """Run the engine on a listed packing: frictionless, strongly damped, starting at rest."""
-    raw = {
-        "domain": {"size": list(box), "periodic": [True, True]},
-        "particles": {"position": position.tolist(), "diameter": diameter.tolist(), "overlap_tolerance": 1.0},
-        "contact": {"kn": 1e4, "restitution": restitution},
-        "time": {"dt_over_tc": 1.0 / ratio, "steps": steps},
-        "seed": seed,
-    }
-    sim = refdem.Simulation(quiet_scene(raw))
-    sim.run(steps)
-    overlap = sim.contacts.overlap
-    return sim.state.position.copy(), (float(overlap.max()) if len(overlap) else 0.0), len(overlap)
-
-
-def dense_packing(n, area_fraction=0.80, seed=1, cache=None, log=sys.stderr):
-    """A random periodic packing of n bidisperse disks (1 : 1.4, 50:50) at ``area_fraction``.
-
-    Made with refdem only: the built-in generator places the disks at random without
-    overlaps at area fraction 0.5 (random sequential addition); then the coordinates and the
-    box are shrunk affinely in stages (0.55, 0.60, ..., 0.75, 0.78, 0.80, 0.82, 0.84, up to the
-    target), each stage followed
-    by 300 steps of the engine itself (frictionless, e = 0.1, dt = t_c/20, starting at rest)
-    to push the overlaps apart, and 1000 more steps at the end. For n >= 50000 the packing of
-    n/4 disks is tiled 2 x 2 (the generator needs about 1 ms per disk).
-
-    Returns (position (n, 2), diameter (n,), box (2,), info dict).
-    """
-    path = None
-    if cache is not None:
-        path = Path(cache) / f"refdem_dense_{n}_{area_fraction:.3f}_{seed}.npz"
-        if path.exists():
-            data = np.load(path)
-            return data["position"], data["diameter"], tuple(data["box"]), json.loads(str(data["info"]))
-    t0 = time.perf_counter()
-    if n >= 50_000:
-        if n % 4:
-            raise ValueError("tiled packings need n divisible by 4")
-        tile, d_tile, box_tile, info = dense_packing(n // 4, area_fraction, seed, cache, log)
-        lx, ly = box_tile
-        position = np.concatenate([tile + np.array([a * lx, b * ly]) for a in (0, 1) for b in (0, 1)])
-        diameter = np.tile(d_tile, 4)
-        box = (2 * lx, 2 * ly)
-        position, worst, contacts = relax(position, diameter, box, 1000, seed)
-        info = dict(info, tiled="2x2 copies of the n/4 packing, then 1000 relaxation steps")
-    else:
-        side = float(np.sqrt(n * MEAN_DISK_AREA / 0.5))
-        raw = {"domain": {"size": [side, side]},
-               "particles": {"count": n, "size_ratio": SIZE_RATIO, "seed": seed},
-               "contact": {"kn": 1e4, "restitution": 0.1}, "time": {"dt_over_tc": 0.05, "steps": 1}}
-        initial = quiet_scene(raw).initial
-        position, diameter = initial.position.copy(), 2.0 * initial.radius
-        box = (side, side)
-        phi = 0.5
-        stages = [phi for phi in (0.55, 0.60, 0.65, 0.70, 0.75, 0.78, 0.80, 0.82, 0.84) if phi < area_fraction - 1e-9]
-        for target in stages + [area_fraction]:
-            scale = math.sqrt(phi / target)
-            box = (box[0] * scale, box[1] * scale)
-            position = np.mod(position * scale, box)  # rounding can land exactly on the edge
-            position[position >= np.array(box)] = 0.0
-            phi = target
-            position, worst, contacts = relax(position, diameter, box, 300 if target < area_fraction else 1300, seed)
-            print(f"    n={n} phi={target:.2f}: largest overlap {worst:.3g}, {contacts} contacts", file=log)
-        info = {"made": "random sequential addition at 0.5, affine compression in stages, engine relaxation"}
-    info.update(n=n, area_fraction=float(np.sum(np.pi * diameter**2 / 4) / (box[0] * box[1])),
-                largest_overlap_after_relaxation=worst, contacts_after_relaxation=contacts,
-                seconds=time.perf_counter() - t0)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, position=position, diameter=diameter, box=np.array(box), info=json.dumps(info))
-    return position, diameter, box, info
-
-
-def dense_scene(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, restitution=0.7):
-    """The benchmark scene: the packing with random velocities of magnitude ``speed`` (zero
-    total momentum), e = 0.7, kn = 1e4, dt = t_c/50, skin 0.3 (the defaults of refdem's
-    default scene), frictional (mu = 0.5, kt/kn = 2/7) or frictionless."""
-    rng = np.random.default_rng(seed)
-    angle = rng.uniform(0.0, 2.0 * np.pi, len(diameter))
-    velocity = speed * np.column_stack([np.cos(angle), np.sin(angle)])
-    mass = diameter**2
-    velocity -= (mass[:, None] * velocity).sum(axis=0) / mass.sum()
-    raw = {
-        "domain": {"size": list(box), "periodic": [True, True]},
-        "particles": {"position": position.tolist(), "diameter": diameter.tolist(), "velocity": velocity.tolist(),
-                      "overlap_tolerance": 1.0},
-        "contact": {"kn": 1e4, "restitution": restitution, "friction": friction,
-                    "kt_over_kn": 2 / 7 if friction > 0 else 0.0},
-        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1},
-    }
-    return quiet_scene(raw)
-
-
-#: functions whose cumulative time makes the per-step breakdown (module, name, label)
-BREAKDOWN = (
-    (forces, "evaluate_contacts", "contact law over candidate pairs (evaluate_contacts)"),
-    (forces, "particle_sums", "per-particle force/torque sums (particle_sums)"),
-    (forces, "dashpot_work", "dashpot work (dashpot_work)"),
-    (forces, "particle_dissipation", "per-particle dissipation (particle_dissipation)"),
-    (neighbours.VerletList, "needs_rebuild", "rebuild test (needs_rebuild)"),
-    (neighbours.VerletList, "build", "neighbour-list build (VerletList.build)"),
-    (forces, "pair_cache", "pair constants + spring carry-over (pair_cache)"),
-    (integrate, "kick", "kicks (kick)"),
-    (integrate, "kick_rotation", "rotation kicks (kick_rotation)"),
-    (integrate, "drift", "drift"),
-    (integrate, "predicted_velocity", "predicted velocity"),
-    (integrate, "predicted_omega", "predicted omega"),
-    (refdem.boundary.Box, "wrap", "periodic wrap (Box.wrap)"),
-    (simulate.Simulation, "check_finite", "NaN check (check_finite)"),
-)
-
-
-def profile_run(sim, steps):
-    """cProfile of ``sim.run(steps)``: (pstats.Stats, wall seconds)."""
-    profiler = cProfile.Profile()
-    t0 = time.perf_counter()
-    profiler.enable()
-    sim.run(steps)
-    profiler.disable()
-    return pstats.Stats(profiler), time.perf_counter() - t0
-
-
-def breakdown(stats, steps):
-    """Cumulative milliseconds per step of the BREAKDOWN functions (none of them calls another)
-    and the rest of ``Simulation.run``, and the profiled total per step."""
-    by_name = {}
-    for (filename, _, name), (_, _, tottime, cumtime, _) in stats.stats.items():
-        if "refdem" in filename:
-            by_name[name] = by_name.get(name, 0.0) + cumtime
-    total = by_name.get("run", 0.0) / steps
-    parts = {label: by_name[name] / steps for _, name, label in BREAKDOWN if name in by_name}
-    parts["rest (Python glue in step/run, small arrays)"] = max(total - sum(parts.values()), 0.0)
-    return total, parts
-
-
-def measure_throughput(scene, steps, warmup, profile_steps, repeats=3):
-    """Time ``steps`` steps in ``repeats`` equal chunks after ``warmup`` steps; the rate of the
-    fastest chunk is the reported one (the least disturbed by other processes), the mean is kept too."""
-    sim = refdem.Simulation(scene)
-    sim.run(warmup)
-    contacts0 = len(sim.contacts)
-    builds0 = sim.nlist.builds
-    chunk = max(1, steps // repeats)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        sim.run(chunk)
-        times.append(time.perf_counter() - t0)
-    n = scene.n
-    steps = chunk * repeats
-    out = {"n": n, "steps": steps, "chunk_seconds": times, "particle_steps_per_s": n * chunk / min(times),
-           "particle_steps_per_s_mean": n * steps / sum(times), "ms_per_step": 1e3 * min(times) / chunk,
-           "contacts_per_particle_start": contacts0 / n, "contacts_per_particle_end": len(sim.contacts) / n,
-           "candidate_pairs_per_particle": len(sim.cache.pair_i) / n, "rebuilds": sim.nlist.builds - builds0,
-           "sliding_fraction_end": float(np.mean(sim.contacts.sliding)) if len(sim.contacts) else 0.0}
-    # the breakdown from a separate profiled run continuing the same simulation
-    stats, profiled_wall = profile_run(sim, profile_steps)
-    per_step, parts = breakdown(stats, profile_steps)
-    out.update(profiled_ms_per_step=1e3 * profiled_wall / profile_steps,
-               breakdown_ms_per_step={k: 1e3 * v for k, v in parts.items()})
-    return out
-
-
 #: the benchmark states: (label, area fraction, initial speed)
 STATES = (("gas", 0.80, 1.0), ("jammed", 0.85, 0.01))
 

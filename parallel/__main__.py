@@ -67,7 +67,7 @@ def _collective(comm, fn):
 
 
 def cmd_run(args, comm) -> int:
-    from refdem.cli import _positive_steps, default_scene_path, run_summary, shear_summary
+    from refdem.cli import _positive_steps, apply_engine, default_scene_path, run_summary, shear_summary
     from refdem.io_h5md import Trajectory, TrajectoryWriter
     from refdem.progress import ProgressBar
     from refdem.scene import load_scene, scene_from_text
@@ -76,6 +76,7 @@ def cmd_run(args, comm) -> int:
     from .simulate import ParallelSimulation, RootWriter
 
     root = comm.rank == 0
+    apply_engine(args)
     steps = _positive_steps(args.steps)
     holder = {}
     if args.restart:

@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from refdem.errors import SimulationError
-from refdem.forces import ContactTable, pair_cache
+from refdem.forces import TRANSIENT_FIELDS, ContactTable, carried_history, pair_cache
 from refdem.neighbours import VerletList, pair_key
 from refdem.simulate import Simulation
 from refdem.state import State
@@ -58,6 +58,9 @@ class ParallelSimulation(Simulation):
         self.law = serial.law
         self.dt = serial.dt
         self.frictional = serial.frictional
+        self.resolved = serial.resolved
+        self.forces = serial.forces
+        self.event_force = self.event_torque = None
         self.track_dissipation = serial.track_dissipation
         self.stage = serial.stage
         self.stage_start_step = serial.stage_start_step
@@ -81,9 +84,9 @@ class ParallelSimulation(Simulation):
         owner = slab_of(g.position[:, 0], self.cuts)
         rows = np.nonzero(owner == comm.rank)[0]
         owned_state = State(**halo.pack(g, rows), step=g.step, time=g.time)
-        springs = serial.carried_springs()
+        springs = serial.carried_history()
         if springs is None:
-            springs = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+            springs = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 4)))
         owned_springs = halo.springs_of(springs, owned_state.id)
         self._install(owned_state, owned_springs)
         # the contact table of the serial start, restricted to the local pairs (rows of the local state)
@@ -92,7 +95,7 @@ class ParallelSimulation(Simulation):
         t = serial.contacts
         keep = local[t.i] & local[t.j]
         fields = {name: (None if value is None else value[keep]) for name, value in vars(t).items()
-                  if name != "released"}
+                  if name not in TRANSIENT_FIELDS}
         fields["i"] = np.searchsorted(self.state.id, t.i[keep])
         fields["j"] = np.searchsorted(self.state.id, t.j[keep])
         self.contacts = ContactTable(**fields)
@@ -128,7 +131,7 @@ class ParallelSimulation(Simulation):
             self.walls.attach(s, owned)
         self.nlist = VerletList(self.box, s.radius, self.scene.skin, glued=self.glued)
         pair_i, pair_j = self.nlist.build(s.position, s.time, s.radius)
-        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, springs=springs, ids=s.id)
+        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, history=springs, ids=s.id)
         self.rebuilds += 1
 
     # ------------------------------------------------------------------ hooks
@@ -166,16 +169,17 @@ class ParallelSimulation(Simulation):
         if errors:
             raise SimulationError(errors[0])
 
-    def carried_springs(self):
-        """Springs booked here (pairs whose i is owned), by global ids."""
-        ids, cache = self.state.id, self.cache
-        live = np.nonzero((cache.spring != 0.0) & self.owned[cache.pair_i])[0]
-        return ids[cache.pair_i[live]], ids[cache.pair_j[live]], cache.spring[live]
+    def carried_history(self):
+        """Contact history (springs included) booked here (pairs whose i is owned), by global ids."""
+        cache = self.cache
+        rows = cache.contacts[self.owned[cache.pair_i[cache.contacts]]]
+        return carried_history(cache, self.state.id, rows)
 
     def _rebuild(self):
         """Migrate to the slab owners, reselect ghosts, rebuild the local list (collective)."""
         s = self.state
-        springs = self.carried_springs()
+        self.check_finite()  # collective: an instability on any rank stops all before the exchange
+        springs = self.carried_history()
         rows = np.nonzero(self.owned)[0]
         new_owner = slab_of(s.position[rows, 0], self.cuts)
         owned_state, owned_springs = halo.migrate(self.comm, s, self.owned, new_owner, springs)
@@ -183,8 +187,7 @@ class ParallelSimulation(Simulation):
 
     def _compute_forces(self, initial=False):
         super()._compute_forces(initial)
-        s = self.state
-        self.plan.exchange([s.force, s.torque] if self.frictional else [s.force])
+        self.plan.exchange(self.force_arrays())
 
     # ------------------------------------------------------------------ output
     def global_view(self):
@@ -195,7 +198,7 @@ class ParallelSimulation(Simulation):
         part = halo.pack(s, rows)
         book = self.owned[t.i]
         table = {name: (None if value is None else value[book]) for name, value in vars(t).items()
-                 if name != "released"}
+                 if name not in TRANSIENT_FIELDS}
         table["i"], table["j"] = s.id[t.i[book]], s.id[t.j[book]]
         parts = self.comm.gather((part, table), root=0) if self.comm.size > 1 else [(part, table)]
         if self.comm.rank != 0:

@@ -37,6 +37,18 @@ def add_run_arguments(run):
     run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
     run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    run.add_argument("--compiled", action="store_true",
+                     help="use the compiled force functions (numba; bit-identical to the reference, docs/compiled.md)")
+
+
+def apply_engine(args):
+    """``--compiled``: select the compiled force functions for every Simulation of this process."""
+    import os
+
+    from .simulate import COMPILED_ENV
+
+    if getattr(args, "compiled", False):
+        os.environ[COMPILED_ENV] = "1"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,6 +112,7 @@ def cmd_run(args) -> int:
     from .scene import load_scene, scene_from_text
     from .simulate import Simulation
 
+    apply_engine(args)
     steps = _positive_steps(args.steps)
     if args.restart:
         if args.scene:

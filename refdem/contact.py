@@ -143,6 +143,23 @@ def normal_force(overlap, v_n, kn, eta_n, clip_tension=False):
     return force_n
 
 
+def own_contact_velocity(v_predicted, overlap, previous_force_n, kn, eta_n, half_dt_over_mass):
+    r"""Normal relative velocity at :math:`t_{n+1}` seen by the dashpot of the resolved scheme.
+
+    The predicted velocity :math:`\tilde v = v_{n+1/2} + \tfrac{\Delta t}{2} (F_n\text{ of all
+    contacts})/m` still carries this contact's own old force :math:`F^{\mathrm{old}}_n`. Replacing
+    it by the new one, :math:`F_{n+1} = k_n\delta - \eta_n v`, and solving for v (linear):
+
+    .. math:: v = \frac{\tilde v + h\,(k_n\delta - F^{\mathrm{old}}_n)}{1 + h\,\eta_n},
+              \qquad h = \frac{\Delta t}{2\,m_\mathrm{eff}}
+
+    For an isolated pair this is the exact (implicit) velocity-Verlet velocity; with other
+    contacts their force change stays explicit (predicted), as in the plain scheme.
+    ``previous_force_n`` is 0 for a contact that was not touching at :math:`t_n`.
+    """
+    return (v_predicted + half_dt_over_mass * (kn * overlap - previous_force_n)) / (1.0 + half_dt_over_mass * eta_n)
+
+
 def tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
     r"""Cundall-Strack tangential force with the Coulomb cap (variant in the module docstring).
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,9 @@ DEFAULT_OVERLAP_TOLERANCE = 0.1
 PLACEMENT_FRACTION = 0.45
 #: velocities the dashpots see (see :mod:`refdem.integrate`); the first is the default
 DASHPOT_VELOCITIES = ("predicted", "half-step")
+#: integration schemes ([time].scheme): sub-step contact events resolved, or plain velocity Verlet
+SCHEMES = ("resolved", "plain")
+DEFAULT_SCHEME = "resolved"
 
 
 # --------------------------------------------------------------------------- key checkers
@@ -123,7 +126,7 @@ SCHEMA = {
         "count", "size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed", "from",
     },
     "contact": {"kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension"},
-    "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity"},
+    "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity", "scheme"},
     "output": {"every", "file", "contacts", "observe_every", "dissipation"},
     "neighbours": {"skin"},
     "walls": {"diameter", "spacing", "pressure", "mass"},
@@ -167,6 +170,7 @@ class TimeStepping:
     tc_min: float
     stability_limit: float
     dashpot_velocity: str = "predicted"
+    scheme: str = "plain"
 
 
 @dataclass(frozen=True)
@@ -316,6 +320,7 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
         initial.inertia = 0.5 * initial.mass * final**2
     shear = _shear(raw, box, walls, initial)
     time = _time_stepping(raw, law, initial, shear)
+    time = replace(time, scheme=_scheme(raw, time))
 
     every = _number(_get(raw, "output", "every", max(1, time.steps // 100)), "[output].every", integer=True, positive=True)
     file = _get(raw, "output", "file", None)
@@ -682,13 +687,27 @@ def _contact_law(raw) -> ContactLaw:
                       tangential_damping=tangential_damping, clip_tension=clip)
 
 
-def stiffest_pair(law: ContactLaw, state: State):
-    """(t_c, omega_max) of the lightest pair: its binary contact time and the highest contact frequency.
+def stiffest_pair(law: ContactLaw, state: State, dashpot_velocity: str = "predicted"):
+    """(t_c, dt_max, mode) of the lightest pair: its binary contact time, the largest stable time
+    step of velocity Verlet on its contact modes, and a description of the mode that sets it.
 
-    The highest frequency is :math:`\\sqrt{k_n/m_\\mathrm{eff}}` or, with friction, the
-    tangential mode with rotation :math:`\\sqrt{3 k_t/m_\\mathrm{eff}}` for solid disks
-    (inverse effective mass along t: 1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j = 3/m_eff).
-    Pairs of two wall particles do not count.
+    A contact mode of frequency :math:`\\omega_0` and damping ratio
+    :math:`c = \\beta/\\omega_0` (:math:`\\beta = \\eta/2m`) is stable under velocity Verlet for
+
+    .. math:: \\omega_0\\,\\Delta t < 2\\left(\\sqrt{1 + k^2c^2} - k\\,c\\right),
+
+    ``k = 2`` when the dashpot sees the predicted full-step velocity, ``k = 1`` when it sees
+    the half-step velocity (both 2 without damping). It is where a root of the step's
+    amplification polynomial leaves the unit circle at -1: predicted,
+    :math:`\\lambda^3 - (2 - w^2 - 3b)\\lambda^2 + (1 - 4b)\\lambda + b` with
+    :math:`w = \\omega_0\\Delta t`, :math:`b = \\beta\\Delta t`; half-step,
+    :math:`\\lambda^2 - (2 - w^2 - 2b)\\lambda + 1 - 2b` (docs/accuracy.md). The modes are the
+    normal one, :math:`\\sqrt{k_n/m_\\mathrm{eff}}` with :math:`\\eta_n`, and with friction the
+    tangential mode with rotation, :math:`\\sqrt{3 k_t/m_\\mathrm{eff}}` with :math:`\\eta_t` for
+    solid disks (inverse effective mass along t: 1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j =
+    3/m_eff). The lightest pair is the worst one (largest omega_0 dt; with ``restitution``
+    every pair has the same c, with ``gamma_n`` the same beta). Pairs of two wall particles
+    do not count.
     """
     free_mass = state.mass[state.wall == 0]
     if len(free_mass) == 0:
@@ -696,10 +715,28 @@ def stiffest_pair(law: ContactLaw, state: State):
     lightest = np.sort(free_mass)[:2]
     # a lone free particle can only touch wall particles, which move rigidly (infinite mass)
     m_eff = float(lightest[0]) if len(lightest) == 1 else float(effective_mass(lightest[0], lightest[1]))
-    eta_n, _ = law.damping(m_eff)
+    eta_n, eta_t = law.damping(m_eff)
     tc = float(binary_contact_time(law.kn, m_eff, eta_n))
-    stiffness = max(law.kn, 3.0 * law.kt) if law.frictional else law.kn
-    return tc, math.sqrt(stiffness / m_eff)
+    k = 1.0 if dashpot_velocity == "half-step" else 2.0
+    modes = [("normal", law.kn / m_eff, float(eta_n) / m_eff)]
+    if law.frictional:
+        modes.append(("tangential", 3.0 * law.kt / m_eff, 3.0 * float(eta_t) / m_eff))
+    best = None
+    for name, omega_sq, gamma in modes:
+        omega = math.sqrt(omega_sq)
+        c = abs(0.5 * gamma / omega)  # abs: e = 1 gives -0.0
+        w_max = 2.0 * (math.sqrt(1.0 + (k * c) ** 2) - k * c)
+        if best is None or w_max / omega < best[0]:
+            best = (w_max / omega, f"{name} mode: omega dt < {w_max:.4g} at damping ratio c = {c:.3g}")
+    return tc, best[0], best[1]
+
+
+def _scheme(raw, time: TimeStepping) -> str:
+    scheme = _string(_get(raw, "time", "scheme", DEFAULT_SCHEME), "[time].scheme", SCHEMES)
+    if scheme == "resolved" and time.dashpot_velocity != "predicted":
+        raise InputError('[time].scheme = "resolved" builds on dashpot_velocity = "predicted"; '
+                         f'use scheme = "plain" with dashpot_velocity = {time.dashpot_velocity!r}')
+    return scheme
 
 
 def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeStepping:
@@ -708,7 +745,9 @@ def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeSteppi
     has_dt, has_frac = "dt" in raw["time"], "dt_over_tc" in raw["time"]
     if has_dt == has_frac:
         raise InputError("[time] needs exactly one of dt = step or dt_over_tc = fraction of the shortest contact time")
-    tc, omega_max = stiffest_pair(law, state)
+    dashpot_velocity = _string(_get(raw, "time", "dashpot_velocity", "predicted"), "[time].dashpot_velocity",
+                               DASHPOT_VELOCITIES)
+    tc, limit, mode = stiffest_pair(law, state, dashpot_velocity)
     if has_dt:
         dt = _number(raw["time"]["dt"], "[time].dt", positive=True)
         where = "[time].dt"
@@ -718,11 +757,11 @@ def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeSteppi
             raise InputError("[time].dt_over_tc: the lightest pair is overdamped (no contact time); give [time].dt")
         dt = fraction * tc
         where = "[time].dt_over_tc"
-    limit = 2.0 / omega_max
     if dt >= limit:
         raise InputError(
-            f"{where}: time step {dt:.4g} is beyond the stability limit 2/omega = {limit:.4g} of the "
-            f"stiffest, lightest pair (velocity Verlet diverges); use dt < {limit:.4g} (t_c = {tc:.4g})"
+            f"{where}: time step {dt:.4g} is beyond the stability limit {limit:.4g} of velocity Verlet for the "
+            f"stiffest, lightest pair with the {dashpot_velocity} dashpot velocity ({mode}); "
+            f"use dt < {limit:.4g} (t_c = {tc:.4g})"
         )
     if dt > tc / 10.0 * (1.0 + 1e-9):
         warnings.warn(f"{where}: time step {dt:.4g} is above t_c/10 = {tc / 10:.4g}; collisions will be inaccurate",
@@ -740,8 +779,6 @@ def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeSteppi
     else:
         duration = _number(raw["time"]["duration"], "[time].duration", nonnegative=True)
         steps = int(round(duration / dt))
-    dashpot_velocity = _string(_get(raw, "time", "dashpot_velocity", "predicted"), "[time].dashpot_velocity",
-                               DASHPOT_VELOCITIES)
     return TimeStepping(dt=float(dt), steps=int(steps), tc_min=tc, stability_limit=limit,
                         dashpot_velocity=dashpot_velocity)
 

@@ -27,17 +27,50 @@ from __future__ import annotations
 
 import numpy as np
 
+import copy
 import math
 import warnings
 
+from . import forces as reference_forces
 from . import integrate
 from .boundary import Box
 from .errors import InputError, SimulationError
-from .forces import ContactTable, dashpot_work, evaluate_contacts, pair_cache, particle_dissipation, particle_sums
+from .forces import (TRANSIENT_FIELDS, ContactTable, carried_history, event_work, history_of, pair_cache,
+                     particle_dissipation, particle_sums)
 from .neighbours import VerletList
 from .observe import exact_sum, frame_observables, shear_observables
 from .state import State
 from .walls import Walls
+
+#: environment variable that selects the compiled force functions ("1": required, "auto": if numba is installed)
+COMPILED_ENV = "REFDEM_COMPILED"
+
+
+def force_functions(compiled=None):
+    """The module of force functions a Simulation uses.
+
+    ``compiled`` : False -> :mod:`refdem.forces` (the readable reference); True ->
+    :mod:`refdem.compiled` (numba, bit-identical, docs/compiled.md; an error without numba);
+    "auto" -> compiled when numba is installed; None -> from the environment variable
+    ``REFDEM_COMPILED`` ("1"/"true", "auto", unset/"0": the reference).
+    """
+    import os
+
+    if compiled is None:
+        value = os.environ.get(COMPILED_ENV, "0").strip().lower()
+        if value not in ("", "0", "false", "no", "1", "true", "yes", "auto"):
+            raise InputError(f"{COMPILED_ENV} must be 0, 1 or auto, got {value!r}")
+        compiled = "auto" if value == "auto" else value in ("1", "true", "yes")
+    if compiled is False:
+        return reference_forces
+    from . import compiled as fast
+
+    if fast.available():
+        return fast
+    if compiled == "auto":
+        return reference_forces
+    raise InputError("the compiled force functions need numba: pip install 'refdem[compiled]' (or numba)")
+
 
 #: stages of a scene: "prepare" (compression), "shear", "run" (a scene without stages), "done"
 STAGES = ("prepare", "shear", "run", "done")
@@ -61,8 +94,10 @@ class Simulation:
     contacts : the contact table of the last force evaluation of ``state`` (restart).
     """
 
-    def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None):
+    def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None, compiled=None):
         self.scene = scene
+        #: the force functions: refdem.forces (the reference) or refdem.compiled (bit-identical)
+        self.forces = force_functions(compiled)
         self.box = scene.box
         self.law = scene.law
         self.dt = scene.time.dt
@@ -79,6 +114,10 @@ class Simulation:
         self.half_dt_over_mass = (0.5 * self.dt * self.inv_mass)[:, None]
         self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
         self.frictional = self.law.frictional
+        #: sub-step contact events and the own-contact implicit dashpot (``[time] scheme``)
+        self.resolved = scene.time.scheme == "resolved"
+        #: corrections of the closing half kick of the last step (resolved scheme; None otherwise)
+        self.event_force = self.event_torque = None
         #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
         self.track_dissipation = scene.output.dissipation
         self.walls = Walls(scene.walls, s, self.box.size[0]) if scene.walls is not None else None
@@ -105,8 +144,7 @@ class Simulation:
         if contacts is None:
             self._compute_forces(initial=True)
         else:
-            if self.frictional:
-                self._seed_springs(contacts.i, contacts.j, contacts.spring_t)
+            self._seed_history(contacts)
             self.contacts = contacts
 
     # ------------------------------------------------------------------ hooks a distributed run replaces
@@ -213,25 +251,26 @@ class Simulation:
     # ------------------------------------------------------------------ machinery
     def _rebuild(self):
         s = self.state
+        if self.cache is not None:
+            self.check_finite()  # a tree of non-finite positions cannot be built
         pair_i, pair_j = self.nlist.build(s.position, s.time, s.radius)
-        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, springs=self.carried_springs(),
+        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, history=self.carried_history(),
                                 ids=s.id)
 
-    def carried_springs(self):
-        """(id_i, id_j, spring_t) of the current nonzero springs, by global ids (None before the first build)."""
-        if self.cache is None:
+    def carried_history(self):
+        """(id_i, id_j, values) of the contacts of the last force evaluation, by global ids
+        (springs and the history the resolved scheme needs; None before the first evaluation)."""
+        if self.cache is None or self.cache.contacts is None:
             return None
-        ids, cache = self.state.id, self.cache
-        live = np.nonzero(cache.spring)[0]
-        return ids[cache.pair_i[live]], ids[cache.pair_j[live]], cache.spring[live]
+        return carried_history(self.cache, self.state.id)
 
-    def _seed_springs(self, i, j, spring):
-        """Give the candidate pairs the springs (i, j, spring) of a restarted contact table (global ids)."""
+    def _seed_history(self, table):
+        """Give the candidate pairs the springs and history of a restarted contact table (global ids)."""
         s = self.state
         self.cache = pair_cache(self.cache.pair_i, self.cache.pair_j, s.radius, s.mass, self.glued, self.law,
-                                springs=(i, j, spring), ids=s.id)
+                                history=(table.i, table.j, history_of(table)), ids=s.id)
 
-    def _evaluate(self):
+    def _evaluate(self, initial=False):
         s = self.state
         omega = s.omega if self.frictional else None
         dashpot_v = dashpot_w = None
@@ -239,28 +278,54 @@ class Simulation:
             dashpot_v = integrate.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
             if self.frictional:
                 dashpot_w = integrate.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
-        return evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law, self.dt,
-                                 s.time, dashpot_v, dashpot_w)
+        return self.forces.evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law, self.dt,
+                                 s.time, dashpot_v, dashpot_w, resolved=self.resolved and not initial)
 
     def _compute_forces(self, initial=False):
         s = self.state
-        table = self._evaluate()
+        table = self._evaluate(initial)
         if initial:
             table.loss[:] = 0.0  # nothing has been dissipated before the first step
             table.released = None
-        force, torque = particle_sums(table, s.radius, s.n, self.frictional)
+        force, torque = self.forces.particle_sums(table, s.radius, s.n, self.frictional)
         s.force = force
         if self.frictional:
             s.torque = torque
+        if table.events is not None:
+            # the closing half kick carries F_{n+1} plus the sub-step corrections
+            event_force, event_torque = particle_sums(table.events, s.radius, s.n, self.frictional)
+            self.event_force = event_force + force
+            self.event_torque = event_torque + torque if self.frictional else None
+        else:
+            self.event_force = self.event_torque = None
         self.contacts = table
+
+    def force_arrays(self):
+        """The per-particle results of a force evaluation (what a ghost row must receive from its owner)."""
+        s = self.state
+        arrays = [s.force] + ([s.torque] if self.frictional else [])
+        if self.event_force is not None:
+            arrays += [self.event_force] + ([self.event_torque] if self.frictional else [])
+        return arrays
+
+    def closing_force(self):
+        """Force and torque of the closing half kick: F_{n+1}, plus the sub-step corrections (resolved scheme)."""
+        s = self.state
+        if self.event_force is None:
+            return s.force, s.torque
+        return self.event_force, self.event_torque
 
     def _account_dissipation(self):
         """Add this step's dashpot work (needs the full-step velocities) and sum losses per particle."""
         s, table = self.state, self.contacts
         if not self.track_dissipation:
             return
-        table.loss += dashpot_work(table, self.box, s.velocity, s.omega if self.frictional else None, self.law, self.dt)
-        s.dissipated += particle_dissipation(table, s.n)
+        omega = s.omega if self.frictional else None
+        table.loss += self.forces.dashpot_work(table, self.box, s.velocity, omega, self.law, self.dt)
+        s.dissipated += self.forces.particle_dissipation(table, s.n)
+        events = table.events
+        if events is not None and len(events):
+            s.dissipated += particle_dissipation(event_work(events, self.box, s.velocity, omega, self.dt), s.n)
 
     # ------------------------------------------------------------------ stepping
     def step(self):
@@ -286,11 +351,12 @@ class Simulation:
         if self.rebuild_due(growing):
             self._rebuild()
         self._compute_forces()
-        integrate.kick(s.velocity, s.force, self.half_dt_over_mass)
+        force, torque = self.closing_force()
+        integrate.kick(s.velocity, force, self.half_dt_over_mass)
         if self.frictional:
-            integrate.kick_rotation(s.omega, s.torque, self.half_dt_over_inertia)
+            integrate.kick_rotation(s.omega, torque, self.half_dt_over_inertia)
         if walls is not None:
-            walls.kick(s.force, 0.5 * dt)
+            walls.kick(force, 0.5 * dt)
             walls.place(s.position, s.velocity)
         self._account_dissipation()
         if self.stage == "prepare":
@@ -324,30 +390,79 @@ class Simulation:
         """Advance ``steps`` steps; write a frame every ``scene.output.every`` steps (absolute step count).
 
         ``writer`` : a :class:`~refdem.io_h5md.TrajectoryWriter` or None. ``progress`` : a callable
-        ``progress(done, total)`` or None. Every ``check_every`` steps the state is checked for
-        NaN/inf; an unstable run raises :class:`SimulationError` naming the step and particles.
+        ``progress(done, total)`` or None. Every ``check_every`` steps, and before anything is
+        written, the state is checked (:meth:`check_finite`); an unstable run writes the last
+        good state it saw as a frame (if it is newer than the last frame) and raises
+        :class:`SimulationError` naming the step and the particles.
         """
         every, observe_every = self.scene.output.every, self.scene.output.observe_every
         for k in range(int(steps)):
-            self.step()
-            if k % check_every == 0 or k == steps - 1:
-                self.check_finite()
-            if writer is not None:
-                if self.state.step % every == 0 or (final_frame and k == steps - 1):
-                    writer.write_frame(self, self.observables())
-                elif self.state.step % observe_every == 0:
-                    writer.write_observables(self, self.observables())
+            try:
+                self.step()
+            except SimulationError as exc:  # e.g. found non-finite at a neighbour-list rebuild
+                self._stop(exc, writer)
+            step = self.state.step
+            frame = writer is not None and (step % every == 0 or (final_frame and k == steps - 1))
+            row = writer is not None and not frame and step % observe_every == 0
+            regular = k % check_every == 0 or k == steps - 1
+            if regular or frame or row:
+                self._check_or_stop(writer, keep=regular)
+            if frame:
+                writer.write_frame(self, self.observables())
+                self._last_frame_step = step
+            elif row:
+                writer.write_observables(self, self.observables())
             if progress is not None:
                 progress(k + 1, steps)
 
+    def _check_or_stop(self, writer, keep=True):
+        """:meth:`check_finite`; keep a copy of the good state (``keep``: at the regular checks), and
+        on failure write that copy as the last frame before raising."""
+        try:
+            self.check_finite()
+        except SimulationError as exc:
+            self._stop(exc, writer)
+        if writer is not None and keep:
+            self._last_good = self._snapshot()
+
+    def _stop(self, exc, writer):
+        """End an unstable run: write the last good state seen (if newer than the last frame), then raise."""
+        good = getattr(self, "_last_good", None)
+        message = str(exc)
+        if writer is not None and good is not None and good["state"].step > getattr(self, "_last_frame_step", -1):
+            self.__dict__.update(good)
+            writer.write_frame(self, self.observables())
+            message += f"; the last good state (step {good['state'].step}) was written as the last frame"
+        raise SimulationError(message) from None
+
+    def _snapshot(self) -> dict:
+        """The attributes a frame is written from, copied (the contact table is replaced, never changed, each step)."""
+        snap = {"state": self.state.copy(), "contacts": self.contacts, "owned": self.owned.copy()}
+        if self.walls is not None:
+            snap["walls"] = copy.copy(self.walls)
+        return snap
+
     def check_finite(self):
+        """Stop an unstable run: non-finite positions or velocities, or runaway velocities
+        (a particle moving more than half the smallest radius in one step, which no stable
+        DEM step does)."""
         s = self.state
         bad = ~(np.isfinite(s.position).all(axis=1) & np.isfinite(s.velocity).all(axis=1))
         if bad.any():
-            ids = s.id[bad][:5].tolist()
+            ids = s.id[bad & self.owned][:5].tolist()
             raise SimulationError(
                 f"the integration became unstable at step {s.step} (t = {s.time:.6g}): non-finite position or velocity "
                 f"of particles {ids}; reduce [time].dt_over_tc"
+            )
+        speed_sq = s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2
+        limit = 0.5 * float(self.scene.initial.radius.min()) / self.dt
+        fast = speed_sq > limit * limit
+        if fast.any():
+            ids = s.id[fast & self.owned][:5].tolist()
+            raise SimulationError(
+                f"the integration became unstable at step {s.step} (t = {s.time:.6g}): runaway velocities, particles "
+                f"{ids} move more than half the smallest radius per step (speed > {limit:.4g}); reduce "
+                "[time].dt_over_tc"
             )
 
     # ------------------------------------------------------------------ output
@@ -370,11 +485,11 @@ class Simulation:
             data.update(self.walls.restart_data())
         # ``released`` was accounted for in the step that produced it; it is not state
         data.update({f"contact_{name}": value for name, value in vars(table).items()
-                     if name != "released" and value is not None})
+                     if name not in TRANSIENT_FIELDS and value is not None})
         return data
 
     @classmethod
-    def from_restart(cls, scene, data: dict) -> "Simulation":
+    def from_restart(cls, scene, data: dict, compiled=None) -> "Simulation":
         """Continue from :meth:`restart_data` (as read back by :meth:`Trajectory.restart_data`)."""
         s = scene.initial.copy()
         n = s.n
@@ -397,7 +512,7 @@ class Simulation:
             s.radius = np.array(data["radius"], dtype=float)
         sim = cls.__new__(cls)
         sim._restore = data
-        sim.__init__(scene, state=s, contacts=table)
+        sim.__init__(scene, state=s, contacts=table, compiled=compiled)
         return sim
 
     def _restore_stage(self, data):

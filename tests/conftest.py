@@ -10,8 +10,12 @@ import refdem
 
 
 def pair_scene(restitution=0.5, ratio=50.0, gap=0.0, speed=1.0, friction=0.0, kt_over_kn=2 / 7, offset_y=0.0,
-               dashpot_velocity="predicted", kn=1e4, omega=(0.0, 0.0), tangential_speed=0.0):
-    """Two unit disks approaching head-on (or obliquely with ``offset_y``) in a big periodic box."""
+               dashpot_velocity="predicted", kn=1e4, omega=(0.0, 0.0), tangential_speed=0.0, scheme=None):
+    """Two unit disks approaching head-on (or obliquely with ``offset_y``) in a big periodic box.
+
+    ``scheme`` : [time].scheme (default: refdem's default, or "plain" for the half-step dashpot)."""
+    if scheme is None:
+        scheme = "plain" if dashpot_velocity == "half-step" else refdem.scene.DEFAULT_SCHEME
     raw = {
         "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
         "particles": {
@@ -22,7 +26,7 @@ def pair_scene(restitution=0.5, ratio=50.0, gap=0.0, speed=1.0, friction=0.0, kt
         },
         "contact": {"kn": kn, "restitution": restitution, "friction": friction,
                     "kt_over_kn": kt_over_kn if friction > 0 else 0.0},
-        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, "dashpot_velocity": dashpot_velocity},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, "dashpot_velocity": dashpot_velocity, "scheme": scheme},
         "output": {"every": 1},
     }
     with warnings.catch_warnings():

@@ -116,3 +116,17 @@ def test_scene_name_survives_validation(tmp_path):
     import refdem
 
     assert refdem.load_scene(path).name == "my-scene"
+
+
+def test_step_beyond_the_damped_limit_one_line(tmp_path, capsys):
+    """Strong damping lowers the stability limit below 2/omega: e = 0.05 (damping ratio c = 0.69) with the
+    default predicted dashpot velocity is stable only for omega_0 dt < 0.648, i.e. dt < 0.149 t_c."""
+    path = tmp_path / "damped.toml"
+    path.write_text(scene_text(contact="kn = 1000.0\nrestitution = 0.05", time="dt_over_tc = 0.155\nsteps = 10"))
+    assert main(["run", str(path), "-o", str(tmp_path / "out.h5"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("refdem: error: [time].dt_over_tc: ") and err.count("\n") == 1, err
+    assert "stability limit" in err and "damping ratio c = 0.69" in err and "predicted dashpot velocity" in err
+    assert not (tmp_path / "out.h5").exists()
+    path.write_text(scene_text(contact="kn = 1000.0\nrestitution = 0.05", time="dt_over_tc = 0.145\nsteps = 10"))
+    assert main(["run", str(path), "-o", str(tmp_path / "out.h5"), "--quiet"]) == 0

@@ -1,0 +1,139 @@
+"""``refdem bench``: each subcommand in --quick mode through the CLI, and the damped stability guard."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import refdem
+from refdem import bench
+from refdem.cli import main
+from refdem.contact import restitution_damping_factor
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One folder for the prepared packings of the three subcommands."""
+    return tmp_path_factory.mktemp("bench_cache")
+
+
+def run_bench(kind, tmp_path, cache):
+    out = tmp_path / f"{kind}.json"
+    status = main(["bench", kind, "--quick", "--json", str(out), "--cache", str(cache)])
+    return status, json.loads(out.read_text())
+
+
+def test_accuracy_quick(tmp_path, cache, capsys):
+    status, r = run_bench("accuracy", tmp_path, cache)
+    assert status == 0
+    assert {"plain/predicted", "plain/half-step"} <= set(r["schemes"])
+    assert ("resolved" in r["schemes"]) == bench.has_scheme_key()
+    assert r["quick"] and r["machine"]["cpus"] and r["command"].startswith("refdem bench accuracy")
+    for label in r["schemes"]:
+        sweep = r["collisions"][label]["sweep"]
+        assert [s["tc_over_dt"] for s in sweep] == [5, 10, 20]
+        for s in sweep:
+            assert 0 < s["worst_restitution_error"] < 1 and s["worst_contact_time_error_steps"] >= 0
+            assert s["cpu_per_collision_s"] > 0 and s["collisions"] == 16
+        assert math.isfinite(r["collisions"][label]["order_restitution"])
+        runs = r["shear_cell"][label]["runs"]
+        assert len(runs) == 2
+        for run in runs:
+            assert run["rms_position_error"] >= 0 and run["shear_stress_error"] >= 0 and run["cpu_s"] > 0
+    # the half-step dashpot lags by about half a step, the predicted one does not (docs/physics.md)
+    half = r["collisions"]["plain/half-step"]["sweep"][-1]["worst_contact_time_error_steps"]
+    predicted = r["collisions"]["plain/predicted"]["sweep"][-1]["worst_contact_time_error_steps"]
+    assert half > 0.4 and predicted < 0.2
+    assert r["shear_cell_setup"]["reference"]["tc_over_dt"] == pytest.approx(40, rel=0.05)
+    out = capsys.readouterr().out
+    assert "| scheme | t_c/dt |" in out and "RMS position error" in out
+
+
+def test_stability_quick(tmp_path, cache):
+    status, r = run_bench("stability", tmp_path, cache)
+    names = [c["name"] for c in r["cases"]]
+    assert names == ["step_limit", "dense_packing_margin", "elastic_long_run", "size_ratio_1_10", "friction_10",
+                     "soft_contacts", "kt_over_kn_0.1_to_1", "overlapping_start", "slow_shear_I_1e-4",
+                     "unstable_run_stops"]
+    for c in r["cases"]:
+        assert c["criterion"] and isinstance(c["measured"], dict)
+    unstable = r["cases"][-1]["measured"]["runs"]
+    assert unstable[0]["raised"] == "SimulationError" and "step" in unstable[0]["message"]
+    failed = [c["name"] for c in r["cases"] if not c["passed"]]
+    assert all(run["raised"] == "SimulationError" for run in unstable), unstable
+    assert failed == [], [(c["name"], c["measured"]) for c in r["cases"] if not c["passed"]]
+    assert status == 0 and r["passed"]
+
+
+def test_throughput_quick(tmp_path, cache):
+    status, r = run_bench("throughput", tmp_path, cache)
+    assert status == 0
+    assert set(r["systems"]) == {"shear cell (rough walls)", "Lees-Edwards box"}
+    for system in r["systems"].values():
+        assert len(system["series"]) == 2 and math.isfinite(system["cost_exponent"])
+        for point in system["series"]:
+            assert point["particle_steps_per_s"] > 0 and point["peak_bytes_per_particle"] > 0
+    assert [s["what"] for s in r["skips"]] == [
+        "frictionless: no tangential or rotational work", "no walls: no wall code",
+        "neighbour rebuilds only when needed", "observables only at output steps", "[output] dissipation = false",
+        "frames and contact tables only at output steps"]
+    assert all(s["speedup"] > 0 for s in r["skips"])
+
+
+def test_plot_without_matplotlib_is_one_line(tmp_path, capsys, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name.startswith("matplotlib"):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    assert main(["bench", "accuracy", "--quick", "--plot", str(tmp_path / "fig.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("refdem: error: --plot needs matplotlib") and err.count("\n") == 1
+
+
+def damped_gas(dt_over_tc, restitution=0.05):
+    raw = {"domain": {"size": [7.0, 7.0]}, "particles": {"count": 20, "size_ratio": 1.4, "speed": 1.0, "seed": 3},
+           "contact": {"kn": 1e4, "restitution": restitution}, "time": {"dt_over_tc": dt_over_tc, "steps": 2000}}
+    return bench.quiet_scene(raw)
+
+
+def test_guard_follows_the_damped_limit():
+    """e = 0.05 (c = 0.69), dashpot on the predicted velocity: omega_0 dt < 2 (sqrt(1 + 4c^2) - 2c) = 0.648,
+    far below the undamped 2. Slightly past it is refused, slightly below is accepted and stays bounded."""
+    c = restitution_damping_factor(0.05)
+    w_max = 2 * (math.sqrt(1 + 4 * c * c) - 2 * c)
+    assert w_max == pytest.approx(0.6484, abs=1e-4)
+    fraction = w_max / (math.pi / math.sqrt(1 - c * c))  # dt_max / t_c
+    with pytest.raises(refdem.InputError, match="stability limit"):
+        damped_gas(1.02 * fraction)
+    scene = damped_gas(0.98 * fraction)
+    assert scene.time.stability_limit / scene.time.tc_min == pytest.approx(fraction, rel=1e-9)
+    sim = refdem.Simulation(scene)
+    e0 = bench.energy_terms(sim)[0]
+    for _ in range(10):
+        sim.run(200)
+        energy = bench.energy_terms(sim)[0]
+        assert np.isfinite(energy) and energy <= e0 * (1 + 1e-9)
+    # a contact that never lets go, stepped with refdem's integrator: bounded below, growing above
+    assert bench.persistent_contact_growth(0.98 * w_max, c, "predicted") < 1
+    assert bench.persistent_contact_growth(1.02 * w_max, c, "predicted") > 10
+
+
+def test_guard_half_step_limit_is_higher():
+    """The half-step dashpot (k = 1 in the formula) tolerates a larger step than the predicted one (k = 2)."""
+    predicted, mode_p, _ = bench.step_limit(0.3, "predicted")
+    half, mode_h, _ = bench.step_limit(0.3, "half-step")
+    c = restitution_damping_factor(0.3)
+    tc_w0 = math.pi / math.sqrt(1 - c * c)
+    assert predicted * tc_w0 == pytest.approx(2 * (math.sqrt(1 + 4 * c * c) - 2 * c), rel=1e-9)
+    assert half * tc_w0 == pytest.approx(2 * (math.sqrt(1 + c * c) - c), rel=1e-9)
+    assert half > predicted and "normal mode" in mode_p
+    # with friction and kt = kn the tangential mode (omega_t = sqrt(3) omega_0) sets the limit
+    _, mode, _ = bench.step_limit(0.3, "predicted", friction=0.5, kt_over_kn=1.0)
+    assert mode.startswith("tangential mode")
