@@ -576,9 +576,86 @@ def cmd_accuracy(args):
     print(markdown_table(("scheme", "t_c/dt", "steps", "RMS position error", "shear-stress error", "CPU s"), rows))
     print("\nfitted order of the RMS position error: " + "; ".join(
         f"{label}: {r['order_position']:.2f}" for label, r in results["shear_cell"].items()))
+    results["equal_accuracy"] = equal_accuracy(results["collisions"], spec, args.cache)
     if args.plot:
         plot_accuracy(results, args.plot)
     return results
+
+
+#: the peer C++ code measured on this machine (SCIENCE.md sections 3 and 8): one-phase
+#: restitution error against t_c/dt, and particle-steps/s on one core
+PEER = {"restitution_error": {5: 1.6e-1, 10: 5.7e-2, 20: 2.0e-2, 50: 1.2e-2, 100: 3.8e-3, 1000: 6.3e-4},
+        "particle_steps_per_s": {"4000 disks, Lees-Edwards, area fraction 0.80": 15.7e6, "16000 disks": 27e6,
+                                 "2090-disk rough-wall shear cell": 25e6}}
+#: the accuracy at which run time is compared
+TARGET_ERROR = 1e-3
+
+
+def steps_for_error(ratios, errors, target=TARGET_ERROR):
+    """t_c/dt at which the error reaches ``target``: log-log interpolation between the first
+    two ratios that bracket it (None if never reached; extrapolated from the last two if the
+    finest one is still above)."""
+    pairs = sorted(zip(ratios, errors))
+    for (r0, e0), (r1, e1) in zip(pairs, pairs[1:]):
+        if e1 <= target < e0 or (e0 <= target and (r0, e0) == pairs[0]):
+            if e0 <= target:
+                return float(r0)
+            slope = math.log(e1 / e0) / math.log(r1 / r0)
+            return float(r0 * (target / e0) ** (1.0 / slope))
+    (r0, e0), (r1, e1) = pairs[-2], pairs[-1]
+    if e1 <= target:
+        return float(r1)
+    slope = math.log(e1 / e0) / math.log(r1 / r0)
+    return float(r1 * (target / e1) ** (1.0 / slope)) if slope < 0 else None
+
+
+def equal_accuracy(collisions, spec, cache):
+    """C. Run time per simulated collision at restitution error 1e-3, against the peer.
+
+    A particle in a packing spends (t_c/dt) steps per contact time, so the CPU time per
+    particle and contact time is (t_c/dt at the target error) / (particle-steps/s). The
+    particle-steps/s are measured here on the jammed N = 10^4 periodic packing (10^3 with
+    --quick) for each scheme, with the reference force functions and, when numba is
+    installed, the compiled ones; the peer's from SCIENCE.md."""
+    from .simulate import Simulation, force_functions
+
+    n = 1000 if spec["phases"] < 16 else 10000
+    position, diameter, box, _ = dense_packing(n, 0.85, cache=cache, log=io.StringIO())
+    peer_ratio = steps_for_error(list(PEER["restitution_error"]), list(PEER["restitution_error"].values()))
+    peer_best = max(PEER["particle_steps_per_s"].values())
+    out = {"target_error": TARGET_ERROR, "n": n, "peer": {"tc_over_dt": peer_ratio,
+                                                          "particle_steps_per_s": PEER["particle_steps_per_s"],
+                                                          "us_per_particle_tc": 1e6 * peer_ratio / peer_best},
+           "schemes": {}}
+    engines = [("reference", False)] + ([("compiled", True)] if force_functions("auto").__name__.endswith("compiled")
+                                        else [])
+    rows = []
+    for label, result in collisions.items():
+        sweep = result["sweep"]
+        ratio = steps_for_error([r["tc_over_dt"] for r in sweep], [r["worst_restitution_error"] for r in sweep])
+        entry = {"tc_over_dt": ratio, "engines": {}}
+        for engine, compiled in engines:
+            scene = dense_scene(position, diameter, box, 0.5, speed=0.01, scheme=result["keys"])
+            try:
+                sim = Simulation(scene, compiled=compiled)
+                sim.run(5)
+            except NotImplementedError:
+                continue
+            chunk, times = timed_chunks(sim, 60 if n >= 10000 else 150, 3, cpu)
+            rate = n * chunk / min(times)
+            us = None if ratio is None else 1e6 * ratio / rate
+            entry["engines"][engine] = {"particle_steps_per_s": rate, "us_per_particle_tc": us}
+            rows.append((label, engine, "-" if ratio is None else f"{ratio:.0f}", f"{rate / 1e6:.2f}",
+                         "-" if us is None else f"{us:.2f}",
+                         "-" if us is None else f"{out['peer']['us_per_particle_tc'] / us:.1f}"))
+        out["schemes"][label] = entry
+    rows.append(("peer C++ code (SCIENCE.md)", "-", f"{peer_ratio:.0f}", f"{peer_best / 1e6:.1f} (best case)",
+                 f"{out['peer']['us_per_particle_tc']:.2f}", "1.0"))
+    print(f"\nC. equal accuracy: CPU time per particle and contact time at worst restitution error {TARGET_ERROR:g} "
+          f"(t_c/dt needed, from A; particle-steps/s of the jammed frictional N = {n} packing, this machine, one core)")
+    print(markdown_table(("scheme", "force functions", "t_c/dt for 1e-3", "M particle-steps/s",
+                          "us per particle per t_c", "peer time / this time"), rows))
+    return out
 
 
 def plot_accuracy(results, path):
