@@ -610,7 +610,7 @@ def steps_for_error(ratios, errors, target=TARGET_ERROR):
 
 
 def equal_accuracy(collisions, spec, cache):
-    """C. Run time per simulated collision at restitution error 1e-3, against the peer.
+    """F. Run time per simulated collision at restitution error 1e-3, against the peer.
 
     A particle in a packing spends (t_c/dt) steps per contact time, so the CPU time per
     particle and contact time is (t_c/dt at the target error) / (particle-steps/s). The
@@ -651,7 +651,7 @@ def equal_accuracy(collisions, spec, cache):
         out["schemes"][label] = entry
     rows.append(("peer C++ code (SCIENCE.md)", "-", f"{peer_ratio:.0f}", f"{peer_best / 1e6:.1f} (best case)",
                  f"{out['peer']['us_per_particle_tc']:.2f}", "1.0"))
-    print(f"\nC. equal accuracy: CPU time per particle and contact time at worst restitution error {TARGET_ERROR:g} "
+    print(f"\nF. equal accuracy (docs/accuracy.md section F): CPU time per particle and contact time at worst restitution error {TARGET_ERROR:g} "
           f"(t_c/dt needed, from A; particle-steps/s of the jammed frictional N = {n} packing, this machine, one core)")
     print(markdown_table(("scheme", "force functions", "t_c/dt for 1e-3", "M particle-steps/s",
                           "us per particle per t_c", "peer time / this time"), rows))
