@@ -35,8 +35,7 @@ from . import forces as reference_forces
 from . import integrate
 from .boundary import Box
 from .errors import InputError, SimulationError
-from .forces import (TRANSIENT_FIELDS, ContactTable, carried_history, event_work, history_of, pair_cache,
-                     particle_dissipation, particle_sums)
+from .forces import TRANSIENT_FIELDS, ContactTable, carried_history, event_work, history_of, pair_cache
 from .neighbours import VerletList
 from .observe import exact_sum, frame_observables, shear_observables
 from .state import State
@@ -293,7 +292,7 @@ class Simulation:
             s.torque = torque
         if table.events is not None:
             # the closing half kick carries F_{n+1} plus the sub-step corrections
-            event_force, event_torque = particle_sums(table.events, s.radius, s.n, self.frictional)
+            event_force, event_torque = self.forces.particle_sums(table.events, s.radius, s.n, self.frictional)
             self.event_force = event_force + force
             self.event_torque = event_torque + torque if self.frictional else None
         else:
@@ -325,7 +324,8 @@ class Simulation:
         s.dissipated += self.forces.particle_dissipation(table, s.n)
         events = table.events
         if events is not None and len(events):
-            s.dissipated += particle_dissipation(event_work(events, self.box, s.velocity, omega, self.dt), s.n)
+            s.dissipated += self.forces.particle_dissipation(event_work(events, self.box, s.velocity, omega, self.dt),
+                                                             s.n)
 
     # ------------------------------------------------------------------ stepping
     def step(self):

@@ -1,0 +1,658 @@
+"""The compiled (numba) force path against the numpy reference, byte for byte.
+
+Every array the compiled functions return (and every array of the pair cache they update
+in place: springs and contact history) must have the same dtype, shape and bytes as the
+reference's, in both integration schemes (``resolved``: also the sub-step events, every
+field): random small systems evaluated several times in a row (hypothesis), rounding ties
+of the minimum image, Lees-Edwards, a rough-wall shear cell, whole trajectories of
+``Simulation(scene, compiled=True)`` (one with a restart), and (``-m mpi``) a parallel run
+from a compiled Simulation.
+
+    python -m pytest tests/test_compiled.py
+    mpirun -n 2 python -m pytest --with-mpi -m mpi tests/test_compiled.py
+"""
+
+import copy
+import dataclasses
+import inspect
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+numba = pytest.importorskip("numba")
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+import refdem  # noqa: E402
+from refdem import compiled, forces  # noqa: E402
+from refdem.boundary import Box  # noqa: E402
+from refdem.contact import ContactLaw  # noqa: E402
+
+from conftest import packing_scene, pair_scene  # noqa: E402
+
+FUNCTIONS = ("evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation")
+SCHEMES = ("resolved", "plain")
+
+
+# ---------------------------------------------------------------- comparison helpers
+def assert_same(reference, candidate, what):
+    """Same type; arrays: same dtype, shape and bytes; tuples element by element; dataclasses
+    (the sub-step events) field by field."""
+    if reference is None or candidate is None:
+        assert reference is None and candidate is None, what
+    elif isinstance(reference, np.ndarray):
+        assert isinstance(candidate, np.ndarray), what
+        assert reference.dtype == candidate.dtype, f"{what}: dtype {reference.dtype} != {candidate.dtype}"
+        assert reference.shape == candidate.shape, f"{what}: shape {reference.shape} != {candidate.shape}"
+        assert reference.tobytes() == candidate.tobytes(), f"{what}: bytes differ"
+    elif isinstance(reference, (tuple, list)):
+        assert len(reference) == len(candidate), what
+        for k, (a, b) in enumerate(zip(reference, candidate)):
+            assert_same(a, b, f"{what}[{k}]")
+    elif dataclasses.is_dataclass(reference):
+        assert type(reference) is type(candidate), what
+        for name, value in vars(reference).items():
+            assert_same(value, getattr(candidate, name), f"{what}.{name}")
+    else:
+        assert type(reference) is type(candidate) and reference == candidate, f"{what}: {reference!r} != {candidate!r}"
+
+
+def assert_same_table(reference, candidate):
+    assert_same(reference, candidate, "table")
+
+
+def assert_same_cache(reference, candidate):
+    """Every array of the pair cache (springs, and the contact history: touching, overlap,
+    force_n, force_t, contacts)."""
+    for name, value in vars(reference).items():
+        if isinstance(value, np.ndarray) or value is None:
+            assert_same(value, getattr(candidate, name), f"cache.{name}")
+
+
+def compare_evaluation(box, position, velocity, omega, radius, cache_ref, cache_cmp, law, dt, time, dashpot_v,
+                       dashpot_w, full_v, full_w, resolved=False):
+    """One force evaluation and everything downstream of it, reference vs compiled; returns the tables."""
+    args = (box, position, velocity, omega, radius)
+    tail = (law, dt, time, dashpot_v, dashpot_w)
+    table_ref = forces.evaluate_contacts(*args, cache_ref, *tail, resolved=resolved)
+    table_cmp = compiled.evaluate_contacts(*args, cache_cmp, *tail, resolved=resolved)
+    assert_same_table(table_ref, table_cmp)
+    assert_same_cache(cache_ref, cache_cmp)
+    n, frictional = len(radius), omega is not None
+    assert_same(forces.particle_sums(table_ref, radius, n, frictional),
+                compiled.particle_sums(table_cmp, radius, n, frictional), "particle_sums")
+    work_ref = forces.dashpot_work(table_ref, box, full_v, full_w, law, dt)
+    work_cmp = compiled.dashpot_work(table_cmp, box, full_v, full_w, law, dt)
+    assert_same(work_ref, work_cmp, "dashpot_work")
+    table_ref.loss += work_ref
+    table_cmp.loss += work_cmp
+    assert_same(forces.particle_dissipation(table_ref, n), compiled.particle_dissipation(table_cmp, n),
+                "particle_dissipation")
+    if resolved:
+        # the simulation sums the events with the reference functions; the compiled ones give
+        # the same bytes on an event table too
+        events = table_ref.events
+        assert_same(forces.particle_sums(events, radius, n, frictional),
+                    compiled.particle_sums(events, radius, n, frictional), "particle_sums(events)")
+        loss = forces.event_work(events, box, full_v, full_w, dt)
+        assert_same(forces.particle_dissipation(loss, n), compiled.particle_dissipation(loss, n),
+                    "particle_dissipation(event_work)")
+    else:
+        assert table_ref.events is None
+    return table_ref, table_cmp
+
+
+def with_scheme(raw, scheme):
+    """The scene dict with ``[time] scheme``."""
+    raw.setdefault("time", {})["scheme"] = scheme
+    return raw
+
+
+def text_with_scheme(text, scheme):
+    return re.sub(r"^\[time\]\s*$", f'[time]\nscheme = "{scheme}"', text, count=1, flags=re.M)
+
+
+# ---------------------------------------------------------------- API
+def test_available_and_signatures_match_the_reference():
+    assert compiled.available()
+    for name in FUNCTIONS:
+        reference = inspect.signature(getattr(forces, name)).parameters
+        ours = inspect.signature(getattr(compiled, name)).parameters
+        # every argument of the reference is accepted, in the same position, with the same default
+        assert list(reference) == list(ours)[:len(reference)], f"{name}: refdem.compiled is out of date"
+        for key, parameter in reference.items():
+            assert ours[key].default == parameter.default, f"{name}({key}=...)"
+        assert compiled.FUNCTIONS[name] is getattr(compiled, name)
+
+
+def test_simulation_selects_the_compiled_functions(monkeypatch):
+    scene = packing_scene(n=20, area_fraction=0.5)
+    assert refdem.Simulation(scene, compiled=True).forces is compiled
+    assert refdem.Simulation(scene, compiled=False).forces is forces
+    monkeypatch.setenv("REFDEM_COMPILED", "1")
+    assert refdem.Simulation(scene).forces is compiled
+
+
+def test_no_fused_multiply_add_in_the_kernels():
+    """numba without fastmath emits no 'contract' or 'fast' flags, so LLVM fuses nothing into
+    an FMA (which rounds once instead of twice). Recompiled here (the cached code cannot be
+    inspected) with the same options: the equation functions (LLVM IR and machine code) and
+    one whole force evaluation (machine code: no vfmadd anywhere in it)."""
+    options = dict(fastmath=False, error_model="numpy", boundscheck=False)
+    float64, boolean = numba.float64, numba.boolean
+    kernels = [(compiled._normal_force, (float64, float64, float64, float64, boolean)),
+               (compiled._slip_velocity, (float64,) * 8),
+               (compiled._tangential_force, (float64,) * 6),
+               (compiled._slip_work, (float64,) * 4),
+               (compiled._minimum_image, (float64,) * 4 + (boolean,) * 3 + (float64,)),
+               (compiled._own_contact_velocity, (float64,) * 6),
+               (compiled._onset_fraction, (float64,) * 7),
+               (compiled._event_fraction, (float64,) * 2),
+               (compiled._capped_dashpot, (float64,) * 4),
+               (compiled._image_count, (float64,) * 2)]
+    for kernel, signature in kernels:
+        fresh = numba.njit(signature, **options)(kernel.py_func)
+        for ir in fresh.inspect_llvm().values():
+            body = "\n".join(line for line in ir.splitlines() if re.search(r"\bf(mul|add|sub|div)\b", line))
+            assert body, kernel.py_func.__name__
+            assert not re.search(r"\b(contract|fast|reassoc)\b", body), kernel.py_func.__name__
+            assert "fmuladd" not in ir and ".fma." not in ir
+        for asm in fresh.inspect_asm().values():
+            assert not re.search(r"vf(n?)m(add|sub)", asm), kernel.py_func.__name__
+    # a whole evaluation (frictional, Lees-Edwards, resolved: every branch of the passes)
+    box, position, velocity, omega, radius, cache, law, _ = random_system(
+        dict(n=8, seed=2, boundary="lees-edwards", frictional=True, clip_tension=True, dashpot=True, grid=False,
+             damping="restitution", spring_scale=1e-2, area_fraction=1.0))
+    fresh = numba.njit(**options)(compiled._make_evaluator(True, True).py_func)
+    original = compiled._evaluator.kernels.get((True, True))
+    compiled._evaluator.kernels[(True, True)] = fresh
+    try:
+        compiled.evaluate_contacts(box, position, velocity, omega, radius, cache, law, 1e-3, 1.0, velocity, omega,
+                                   resolved=True)
+    finally:
+        if original is None:
+            del compiled._evaluator.kernels[(True, True)]
+        else:
+            compiled._evaluator.kernels[(True, True)] = original
+    asm = "\n".join(fresh.inspect_asm().values())
+    assert "sqrtsd" in asm and "divsd" in asm
+    assert not re.search(r"vf(n?)m(add|sub)", asm)
+
+
+# ---------------------------------------------------------------- random systems
+BOUNDARIES = ("periodic", "walls", "open", "lees-edwards")
+
+
+@st.composite
+def systems(draw):
+    """A small random system: boundary, law, positions (some on a grid, for rounding ties),
+    radii, velocities, springs; all candidate pairs i < j."""
+    return dict(n=draw(st.integers(2, 24)), seed=draw(st.integers(0, 2**32 - 1)),
+                boundary=draw(st.sampled_from(BOUNDARIES)), frictional=draw(st.booleans()),
+                clip_tension=draw(st.booleans()), dashpot=draw(st.booleans()), grid=draw(st.booleans()),
+                damping=draw(st.sampled_from(("restitution", "gamma_n"))),
+                spring_scale=draw(st.sampled_from((0.0, 1e-4, 1e-2, 1.0))),
+                area_fraction=draw(st.floats(0.2, 1.5)), scheme=draw(st.sampled_from(SCHEMES)),
+                first=draw(st.sampled_from(SCHEMES)), step=draw(st.sampled_from((0.02, 0.05, 0.15))))
+
+
+def random_system(spec):
+    rng = np.random.default_rng(spec["seed"])
+    n = spec["n"]
+    radius = 0.5 * rng.choice([1.0, 1.4], n) * rng.uniform(0.9, 1.1, n)
+    side = float(np.sqrt(np.sum(np.pi * radius**2) / spec["area_fraction"]))
+    size = (side, side * rng.uniform(0.7, 1.3))
+    boundary = spec["boundary"]
+    if boundary == "lees-edwards":
+        box = Box(size, (True, True), shear_rate=float(rng.uniform(0.1, 2.0)), shear_start=float(rng.uniform(0, 1)))
+    else:
+        box = Box(size, {"periodic": (True, True), "walls": (True, False), "open": (False, False)}[boundary])
+    if spec["grid"]:
+        # multiples of L/8: separations of exactly L/2 (ties of rint, rounded to even)
+        cell = rng.choice(64, n, replace=False)  # distinct points (coincident disks give NaN normals)
+        position = np.column_stack([cell % 8 * (size[0] / 8), cell // 8 * (size[1] / 8)])
+        position += rng.integers(0, 2, (n, 2)) * 1e-3
+    else:
+        position = rng.uniform(0.0, 1.0, (n, 2)) * np.array(size)
+    mass = np.pi * radius**2
+    glued = rng.random(n) < (0.3 if boundary == "walls" else 0.05)
+    friction = float(rng.uniform(0.1, 1.0)) if spec["frictional"] else 0.0
+    kn = float(rng.choice([1e2, 1e4]))
+    law = ContactLaw(kn=kn, kt=kn * 2 / 7 if friction else 0.0, friction=friction,
+                     restitution=float(rng.uniform(0.2, 1.0)) if spec["damping"] == "restitution" else None,
+                     gamma_n=float(rng.uniform(0.0, 50.0)) if spec["damping"] == "gamma_n" else None,
+                     tangential_damping=float(rng.choice([0.0, 0.5, 1.0])), clip_tension=spec["clip_tension"])
+    pair_i, pair_j = (a.astype(np.int64) for a in np.triu_indices(n, 1))
+    # as the neighbour list does: no pairs of two wall particles (infinite m_eff)
+    keep = ~(glued[pair_i] & glued[pair_j])
+    pair_i, pair_j = pair_i[keep], pair_j[keep]
+    cache = forces.pair_cache(pair_i, pair_j, radius, mass, glued, law)
+    # existing springs on some pairs (touching or not: those not touching are released),
+    # large enough at spring_scale >= 1e-2 for many contacts to slide
+    cache.spring[:] = rng.normal(size=len(pair_i)) * spec["spring_scale"] * (rng.random(len(pair_i)) < 0.6)
+    velocity = rng.normal(size=(n, 2))
+    omega = rng.normal(size=n) * 2.0 if spec["frictional"] else None
+    return box, position, velocity, omega, radius, cache, law, rng
+
+
+def evaluate_in_a_row(spec, evaluations=4, check=True):
+    """Evaluations of one random system in a row, the disks moved in between (contacts start
+    and end, springs are released, the history of one evaluation feeds the next). The first
+    evaluation has no history (``cache.contacts`` is None) and uses the scheme ``first``
+    (a Simulation starts with a plain evaluation). Returns the reference tables."""
+    box, position, velocity, omega, radius, cache, law, rng = random_system(spec)
+    dt = float(rng.choice([1e-4, 1e-3, 1e-2]))
+    time = float(rng.uniform(0.0, 50.0))
+    cache_ref, cache_cmp = copy.deepcopy(cache), copy.deepcopy(cache)
+    frictional = omega is not None
+    tables = []
+    for step in range(evaluations):
+        # the dashpots see a predicted velocity (or the half-step one); the work uses full-step velocities
+        dashpot_v = velocity + rng.normal(size=velocity.shape) * 0.1 if spec["dashpot"] else None
+        dashpot_w = omega + rng.normal(size=omega.shape) * 0.1 if (spec["dashpot"] and frictional) else None
+        full_v = velocity + rng.normal(size=velocity.shape) * 0.1
+        full_w = omega + rng.normal(size=omega.shape) * 0.1 if frictional else None
+        scheme = spec["first"] if step == 0 else spec["scheme"]
+        if check:
+            table, _ = compare_evaluation(box, position, velocity, omega, radius, cache_ref, cache_cmp, law, dt,
+                                          time + step * dt, dashpot_v, dashpot_w, full_v, full_w,
+                                          resolved=scheme == "resolved")
+        else:
+            table = compiled.evaluate_contacts(box, position, velocity, omega, radius, cache_cmp, law, dt,
+                                               time + step * dt, dashpot_v, dashpot_w, resolved=scheme == "resolved")
+        tables.append(table)
+        # next evaluation: moved particles (some contacts end and release their springs, some start)
+        position = position + rng.normal(size=position.shape) * spec["step"]
+        velocity = velocity + rng.normal(size=velocity.shape) * 0.3
+        if box.periodic[0]:
+            box.wrap(position, None, time)
+    return tables
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems())
+def test_random_systems_are_byte_identical(spec):
+    evaluate_in_a_row(spec)
+
+
+def test_random_systems_cover_the_branches(monkeypatch):
+    """The strategy above reaches, in both schemes, sliding, sticking, released and clipped
+    contacts, Lees-Edwards images, and contacts that start and end between evaluations
+    (events of both kinds, with and without friction; tangential dashpots of events capped
+    by the Coulomb limit, also by a zero limit; theta at 0 and inside (0, 1)) (checked on a
+    fixed sample of it, compared byte for byte)."""
+    seen = dict.fromkeys(("sliding", "sticking", "released", "clipped", "image", "contacts", "started", "ended",
+                          "started frictionless", "ended frictionless", "capped", "zero limit", "theta 0",
+                          "theta inside"), 0)
+    capped_dashpot = forces.capped_dashpot
+
+    def counting(v_t, eta_t, dashpot_n, friction):
+        limit = friction * np.abs(dashpot_n)
+        seen["capped"] += int(np.sum(np.abs(-eta_t * v_t) > limit))
+        seen["zero limit"] += int(np.sum((limit == 0.0) & (eta_t * v_t != 0.0)))
+        return capped_dashpot(v_t, eta_t, dashpot_n, friction)
+
+    monkeypatch.setattr(forces, "capped_dashpot", counting)
+    for seed in range(80):
+        spec = dict(n=20, seed=seed, boundary=BOUNDARIES[seed % 4], frictional=seed % 5 != 0,
+                    clip_tension=bool(seed % 2), dashpot=True, grid=seed % 3 == 0, damping="restitution",
+                    spring_scale=(1e-4, 1e-2, 1.0)[seed % 3], area_fraction=1.0, scheme="resolved",
+                    first=SCHEMES[seed % 2], step=0.05)
+        for table in evaluate_in_a_row(spec):
+            events = table.events
+            seen["contacts"] += len(table)
+            if table.released is not None:
+                seen["sliding"] += int(table.sliding.sum())
+                seen["sticking"] += int((~table.sliding).sum())
+                seen["released"] += len(table.released[0])
+            seen["clipped"] += int((table.force_n == 0.0).sum())
+            seen["image"] += 0 if table.image is None else int((table.image != 0).sum())
+            if events is None:
+                continue
+            started = np.isin(events.i * 100 + events.j, table.i * 100 + table.j)
+            without = "" if events.arm_i is not None else " frictionless"
+            seen["started" + without] += int(started.sum())
+            seen["ended" + without] += int((~started).sum())
+            seen["theta 0"] += int((events.theta == 0.0).sum())
+            seen["theta inside"] += int(((events.theta > 0.0) & (events.theta < 1.0)).sum())
+    assert all(count > 10 for count in seen.values()), seen
+
+
+def test_coincident_disks_give_nan_in_the_same_places():
+    """Bit identity holds for finite values. Two disks at the same point have a 0/0 normal:
+    both paths give NaN in the same entries (the sign and payload bits of a NaN depend on
+    operand order inside the CPU and are not compared; a simulation stops on NaN anyway)."""
+    box, position, velocity, omega, radius, cache, law, rng = random_system(
+        dict(n=8, seed=3, boundary="periodic", frictional=True, clip_tension=False, dashpot=False, grid=False,
+             damping="restitution", spring_scale=1e-2, area_fraction=0.8))
+    position[1] = position[0]
+    cache_ref, cache_cmp = copy.deepcopy(cache), copy.deepcopy(cache)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        table_ref = forces.evaluate_contacts(box, position, velocity, omega, radius, cache_ref, law, 1e-3, 0.0)
+    table_cmp = compiled.evaluate_contacts(box, position, velocity, omega, radius, cache_cmp, law, 1e-3, 0.0)
+    assert np.isnan(table_ref.normal_x).any()
+    for name, value in vars(table_ref).items():
+        if isinstance(value, np.ndarray):
+            assert value.dtype == getattr(table_cmp, name).dtype
+            np.testing.assert_array_equal(value, getattr(table_cmp, name), err_msg=name)  # NaN == NaN here
+    np.testing.assert_array_equal(cache_ref.spring, cache_cmp.spring)
+
+
+def test_image_count_and_capped_dashpot_edge_values():
+    """The scalar replacements of ``np.rint(d / L)`` and ``np.clip`` against numpy on the
+    values where they could differ: separations at and next to +-L/2, +-L, 3L/2, signed zeros,
+    NaN, inf; clip with a zero or NaN limit and signed-zero, NaN and inf trials."""
+    sizes = np.array([1.0, 3.0, 0.1, 7.3, 1e-3, 1e6])
+    for size in sizes:
+        special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1e-300])
+        base = np.array([0.5, 1.0, 1.5, 2.5, 0.25]) * size
+        near = np.concatenate([base, np.nextafter(base, 0.0), np.nextafter(base, np.inf)])
+        d = np.concatenate([special, near, -near])
+        expected = np.rint(d / size)
+        got = np.array([compiled._image_count(float(x), float(size)) for x in d])
+        np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
+    trials = np.array([0.0, -0.0, 1.0, -1.0, np.nan, np.inf, -np.inf, 0.3, -0.3])
+    for dashpot_n in (0.0, -0.0, 2.0, -2.0, np.nan, np.inf):
+        for friction in (0.5, 0.0):
+            for eta in (1.0, -1.0, 0.0):
+                with np.errstate(invalid="ignore"):  # inf * 0
+                    expected = forces.capped_dashpot(trials, np.full(trials.shape, eta),
+                                                     np.full(trials.shape, dashpot_n), friction)
+                got = np.array([compiled._capped_dashpot(float(v), eta, dashpot_n, friction) for v in trials])
+                np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
+    outside = np.array([0.0, -0.0, 0.3, -0.3, np.nan, np.inf, 1e-300])
+    for inside in (0.0, -0.0, 0.2, np.nan, np.inf):
+        with np.errstate(invalid="ignore"):
+            expected = forces.event_fraction(outside, np.full(outside.shape, inside))
+        got = np.array([compiled._event_fraction(float(o), inside) for o in outside])
+        np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_minimum_image_ties_round_to_even(scheme):
+    """Separations of exactly +-L/2 (rint(+-0.5) = +-0) and a Lees-Edwards shift."""
+    radius = np.full(4, 0.6)
+    position = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    law = ContactLaw(kn=1e3, kt=1e3 * 2 / 7, friction=0.5, restitution=0.5, gamma_n=None, tangential_damping=0.5,
+                     clip_tension=False)
+    pair_i, pair_j = (a.astype(np.int64) for a in np.triu_indices(4, 1))
+    for box in (Box((2.0, 2.0), (True, True)), Box((2.0, 2.0), (True, True), shear_rate=0.25, shear_start=0.5),
+                Box((2.0, 2.0), (True, False))):
+        for flip in (1.0, -1.0):
+            pos = np.mod(flip * position, 2.0)
+            cache = forces.pair_cache(pair_i, pair_j, radius, np.ones(4), np.zeros(4, bool), law)
+            cache_cmp = copy.deepcopy(cache)
+            velocity, omega = np.ones((4, 2)), np.zeros(4)
+            table, _ = compare_evaluation(box, pos, velocity, omega, radius, cache, cache_cmp, law, 1e-3, 2.5, None,
+                                          None, velocity, omega, resolved=scheme == "resolved")
+            assert len(table) >= 2
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_lees_edwards_with_a_shear_offset(scheme):
+    """A sheared periodic packing: contacts across the y boundary with a nonzero image
+    offset, evaluated twice (contacts that start and end across the boundary)."""
+    rng = np.random.default_rng(5)
+    n = 120
+    radius = 0.5 * rng.choice([1.0, 1.4], n)
+    side = float(np.sqrt(np.sum(np.pi * radius**2) / 0.9))
+    box = Box((side, side), (True, True), shear_rate=0.7, shear_start=1.0)
+    time = 4.3
+    assert 0.5 < box.image_offset(time) < side - 0.5
+    position = rng.uniform(0.0, side, (n, 2))
+    law = ContactLaw(kn=1e4, kt=1e4 * 2 / 7, friction=0.5, restitution=0.7, gamma_n=None, tangential_damping=0.5,
+                     clip_tension=False)
+    from refdem.neighbours import all_pairs_within
+    pair_i, pair_j = all_pairs_within(box, position, radius, 0.3, time)
+    cache = forces.pair_cache(pair_i, pair_j, radius, np.pi * radius**2, np.zeros(n, bool), law)
+    cache.spring[:] = rng.normal(size=len(pair_i)) * 1e-3
+    velocity = rng.normal(size=(n, 2))
+    velocity[:, 0] += 0.7 * (position[:, 1] - 0.5 * side)
+    omega = rng.normal(size=n)
+    cache_cmp = copy.deepcopy(cache)
+    resolved = scheme == "resolved"
+    for step in range(3):
+        table, _ = compare_evaluation(box, position, velocity, omega, radius, cache, cache_cmp, law, 1e-3,
+                                      time + 1e-3 * step, velocity + 0.01, omega + 0.01, velocity + 0.02,
+                                      omega + 0.02, resolved=resolved and step > 0)
+        assert np.count_nonzero(table.image) >= 3
+        position = np.mod(position + rng.normal(size=position.shape) * 0.05, side)
+    if resolved:
+        assert len(table.events) > 3 and table.events.image is not None
+
+
+# ---------------------------------------------------------------- scenes
+def shear_cell_scene(scheme="resolved", n=60, stiffness=100.0):
+    """The generator's rough-wall shear cell, small and soft (kn/P = 100) so that the
+    compression reaches a contact network within a few hundred steps."""
+    from refdem.cli_scene import DEFAULTS, shear_cell_toml
+    import argparse
+
+    args = dict(DEFAULTS, inertial_number=None, savage_number=None, width=None, from_packing=None, prepare_only=False,
+                n=n, stiffness=stiffness)
+    return refdem.scene_from_text(text_with_scheme(shear_cell_toml(argparse.Namespace(**args)), scheme))
+
+
+@pytest.fixture(scope="module")
+def sheared_cell():
+    """A shear-cell state (rough walls of glued disks, the top wall moving)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = refdem.Simulation(shear_cell_scene())
+        sim.run(400)
+        sim._start_shear()  # the top wall moves from now on
+        sim.run(300)
+    return sim
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_rough_wall_shear_cell_state(sheared_cell, scheme):
+    """The shear-cell state: two evaluations in a row (glued particles: pairs with one
+    infinite mass, inv_mass of the free partner), from the simulation's own pair cache."""
+    sim = sheared_cell
+    s = sim.state
+    assert sim.walls is not None and np.any(s.wall != 0)
+    cache_ref, cache_cmp = copy.deepcopy(sim.cache), copy.deepcopy(sim.cache)
+    dashpot_v, dashpot_w = s.velocity + 0.5 * sim.dt * s.force / s.mass[:, None], s.omega + 1e-3
+    position = s.position.copy()
+    for step in range(2):
+        table, _ = compare_evaluation(sim.box, position, s.velocity, s.omega, s.radius, cache_ref, cache_cmp, sim.law,
+                                      sim.dt, s.time, dashpot_v, dashpot_w, s.velocity, s.omega,
+                                      resolved=scheme == "resolved")
+        position = position + np.where(s.wall[:, None] != 0, 0.0, 0.02 * np.sin(np.arange(s.n))[:, None])
+    glued = s.wall != 0
+    assert len(table) > 30 and np.any(glued[table.i] | glued[table.j])
+    if scheme == "resolved":
+        events = table.events
+        assert len(events) and np.any(glued[events.i] | glued[events.j])
+
+
+def counted(monkeypatch):
+    """Count the calls of the compiled functions (so that a test notices if a Simulation no
+    longer reaches them); returns the counts."""
+    calls = dict.fromkeys(FUNCTIONS, 0)
+
+    def counter(name):
+        function = getattr(compiled, name)
+
+        def call(*args, **kw):
+            calls[name] += 1
+            return function(*args, **kw)
+        return call
+
+    for name in FUNCTIONS:
+        monkeypatch.setattr(compiled, name, counter(name))
+    return calls
+
+
+def soft_packing(scheme, extra=None, **kw):
+    return packing_scene(extra=with_scheme(copy.deepcopy(extra or {}), scheme), **kw)
+
+
+TRAJECTORIES = {
+    "frictional": lambda scheme: soft_packing(scheme, n=200, area_fraction=0.55, kn=500.0, friction=0.5, speed=2.0),
+    "frictionless": lambda scheme: soft_packing(scheme, n=200, area_fraction=0.55, kn=500.0, friction=0.0,
+                                                speed=2.0),
+    "clipped, gamma_n": lambda scheme: soft_packing(
+        scheme, n=150, area_fraction=0.55, kn=500.0, friction=0.3, speed=2.0, gamma_n=5.0,
+        extra={"contact": {"clip_tension": True}}),
+    "half-step": lambda scheme: soft_packing(
+        scheme, n=150, area_fraction=0.55, kn=500.0, friction=0.3, speed=2.0,
+        extra={"time": {"dashpot_velocity": "half-step"}}),
+    "lees-edwards": lambda scheme: refdem.scene_from_dict(with_scheme({
+        "domain": {"size": [18.0, 18.0], "periodic": [True, True]},
+        "particles": {"count": 150, "size_ratio": 1.4, "seed": 3, "speed": 0.5},
+        "contact": {"kn": 1e3, "restitution": 0.7, "friction": 0.5, "kt_over_kn": 2 / 7},
+        "shear": {"shear_rate": 0.5, "strain": 1.0},
+        "time": {"dt_over_tc": 0.02}, "output": {"every": 100}}, scheme)),
+    "shear cell": shear_cell_scene,
+    "oblique pair, sliding": lambda scheme: pair_scene(
+        0.5, 50.0, gap=0.013, friction=0.3, offset_y=0.4, tangential_speed=1.5, omega=(3.0, -2.0), scheme=scheme),
+}
+#: the resolved scheme builds on the predicted dashpot velocity
+CASES = [(case, scheme) for case in TRAJECTORIES for scheme in SCHEMES
+         if not (case == "half-step" and scheme == "resolved")]
+
+
+def run_trajectory(scene, compiled_functions, steps=400, restart_at=None):
+    """``steps`` steps of the scene (the shear cell: compression, then as many of shear with the
+    top wall moving); ``restart_at``: a restart from ``restart_data()`` after that many steps."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = refdem.Simulation(scene, compiled=compiled_functions)
+        plan = [steps, "shear", steps] if sim.walls is not None else [steps]
+        done = 0
+        for item in plan:
+            if item == "shear":
+                sim._start_shear()
+                continue
+            for _ in range(item):
+                if restart_at is not None and done == restart_at:
+                    sim = refdem.Simulation.from_restart(scene, sim.restart_data(), compiled=compiled_functions)
+                    assert sim.forces is (compiled if compiled_functions else forces)
+                sim.run(1)
+                done += 1
+    return sim
+
+
+def assert_same_simulation(reference, fast, cache=True):
+    """State, forces, contact table (with the events), closing-kick forces, restart data and
+    (``cache``) the pair cache; after a restart the neighbour list was rebuilt at another
+    step, so its candidate pairs (not state) differ."""
+    for name in ("position", "velocity", "omega", "force", "torque", "dissipated", "radius"):
+        assert_same(getattr(reference.state, name), getattr(fast.state, name), f"state.{name}")
+    assert_same_table(reference.contacts, fast.contacts)
+    if cache:
+        assert_same_cache(reference.cache, fast.cache)
+    assert_same(reference.event_force, fast.event_force, "event_force")
+    assert_same(reference.event_torque, fast.event_torque, "event_torque")
+    data_ref, data_fast = reference.restart_data(), fast.restart_data()
+    assert data_ref.keys() == data_fast.keys()
+    for key, value in data_ref.items():
+        assert_same(value, data_fast[key], f"restart_data[{key!r}]")
+
+
+@pytest.fixture(scope="module")
+def reference_runs():
+    """The reference trajectories (shared by the plain and the restarted comparisons)."""
+    return {}
+
+
+def reference_run(reference_runs, case, scheme):
+    if (case, scheme) not in reference_runs:
+        reference_runs[case, scheme] = run_trajectory(TRAJECTORIES[case](scheme), False)
+    return reference_runs[case, scheme]
+
+
+@pytest.mark.parametrize("case, scheme", CASES)
+def test_trajectories_are_byte_identical(case, scheme, reference_runs, monkeypatch):
+    reference = reference_run(reference_runs, case, scheme)
+    assert reference.resolved == (scheme == "resolved")
+    calls = counted(monkeypatch)
+    fast = run_trajectory(TRAJECTORIES[case](scheme), True)
+    assert fast.forces is compiled
+    assert all(count >= 400 for count in calls.values()), calls  # every step went through the compiled path
+    assert_same_simulation(reference, fast)
+    # the runs really exercised the physics
+    assert np.any(reference.state.dissipated > 0)
+    if case != "oblique pair, sliding":
+        assert len(reference.contacts) > 5
+        if reference.frictional:
+            assert reference.contacts.sliding.any()
+    if case == "lees-edwards":
+        assert reference.box.lees_edwards and reference.contacts.image is not None
+
+
+def test_pair_collision_has_both_events():
+    """The oblique pair of the trajectories touches, slides and separates: the resolved scheme
+    sees its start and its end, with friction (compared byte for byte above)."""
+    scene = TRAJECTORIES["oblique pair, sliding"]("resolved")
+    sim = refdem.Simulation(scene, compiled=True)
+    kinds = []
+    for _ in range(400):
+        sim.step()
+        events = sim.contacts.events
+        if len(events):
+            kinds.append("start" if len(sim.contacts) else "end")
+            assert events.arm_i is not None and 0.0 <= events.theta[0] <= 1.0
+    assert kinds == ["start", "end"]
+
+
+@pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("lees-edwards", "resolved"),
+                                          ("shear cell", "resolved"), ("frictional", "plain")])
+def test_restart_continues_byte_identically(case, scheme, reference_runs):
+    """Compiled run, restart from ``restart_data()`` with ``compiled=True`` after 150 steps
+    (the history of the resolved scheme is rebuilt from the contact table), compared with the
+    uninterrupted reference run."""
+    reference = reference_run(reference_runs, case, scheme)
+    fast = run_trajectory(TRAJECTORIES[case](scheme), True, restart_at=150)
+    assert fast.forces is compiled
+    assert_same_simulation(reference, fast, cache=False)
+
+
+# ---------------------------------------------------------------- parallel (mpirun -n 2 ... --with-mpi -m mpi)
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("case", ["frictional", "lees-edwards"])
+def test_parallel_run_from_a_compiled_simulation(case):
+    """``ParallelSimulation`` started from ``Simulation(scene, compiled=True)`` on COMM_WORLD
+    (it uses the same force functions) against a serial reference run: the gathered global
+    state and contact table, byte for byte, every 100 steps."""
+    MPI = pytest.importorskip("mpi4py.MPI")
+    from parallel.simulate import ParallelSimulation
+
+    comm = MPI.COMM_WORLD
+    scene = TRAJECTORIES[case]("resolved")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = refdem.Simulation(scene, compiled=False)
+        par = ParallelSimulation(comm, refdem.Simulation(scene, compiled=True))
+        assert par.forces is compiled
+        bad = []
+        for step in range(1, 601):
+            serial.step()
+            par.step()
+            if step % 100 == 0:
+                view = par.global_view()
+                if comm.rank == 0:
+                    for name in ("position", "velocity", "omega", "force", "torque", "dissipated", "radius"):
+                        if getattr(view.state, name).tobytes() != getattr(serial.state, name).tobytes():
+                            bad.append((step, f"state.{name}"))
+                    for name, value in vars(serial.contacts).items():
+                        if name in forces.TRANSIENT_FIELDS:
+                            continue
+                        other = getattr(view.contacts, name)
+                        if value is None or other is None:
+                            if (value is None) != (other is None):
+                                bad.append((step, f"contacts.{name}"))
+                        elif value.dtype != other.dtype or value.tobytes() != other.tobytes():
+                            bad.append((step, f"contacts.{name}"))
+                if comm.bcast(bool(bad), root=0):
+                    break
+    bad = comm.bcast(bad, root=0)
+    assert not bad, f"{comm.size} ranks: first difference at step {bad[0][0]}: {bad[0][1]}"
+    assert par.rebuilds > 2
+    stats = comm.allgather(par.stats())
+    assert all(s["owned"] > 0 and s["ghosts"] > 0 for s in stats), stats
+    assert len(serial.contacts) > 10
