@@ -60,7 +60,7 @@ class ParallelSimulation(Simulation):
         self.frictional = serial.frictional
         self.resolved = serial.resolved
         self.forces = serial.forces
-        self.event_force = self.event_torque = None
+        self.kick_force = self.kick_torque = None
         self.track_dissipation = serial.track_dissipation
         self.stage = serial.stage
         self.stage_start_step = serial.stage_start_step

@@ -470,16 +470,10 @@ def dashpot_work(table: ContactTable, box, velocity, omega, law, dt):
     parts :math:`F^d_n = F_n - k_n\delta`, :math:`F^d_t = F_t + k_t\xi` and the relative
     velocities at :math:`t_{n+1}`.
     """
-    ci, cj = table.i, table.j
-    dv_x = take(velocity[:, 0], cj) - take(velocity[:, 0], ci)
-    if table.image is not None:
-        dv_x -= table.image * (box.shear_rate * box.size[1])
-    dv_y = take(velocity[:, 1], cj) - take(velocity[:, 1], ci)
+    rel = RelativeMotion(box, table.i, table.j, table.normal_x, table.normal_y, table.image, table.arm_i, table.arm_j)
+    v_n, v_t = rel(velocity, omega)
     if omega is None:
-        v_n, _ = relative_velocities(table.normal_x, table.normal_y, dv_x, dv_y, None, None, None, None)
         return -(table.force_n - law.kn * table.overlap) * v_n * dt
-    v_n, v_t = relative_velocities(table.normal_x, table.normal_y, dv_x, dv_y, take(omega, ci), take(omega, cj),
-                                   table.arm_i, table.arm_j)
     work = (table.force_n - law.kn * table.overlap) * v_n + (table.force_t + law.kt * table.spring_t) * v_t
     return -work * dt
 

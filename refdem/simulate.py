@@ -115,8 +115,9 @@ class Simulation:
         self.frictional = self.law.frictional
         #: sub-step contact events and the own-contact implicit dashpot (``[time] scheme``)
         self.resolved = scene.time.scheme == "resolved"
-        #: corrections of the closing half kick of the last step (resolved scheme; None otherwise)
-        self.event_force = self.event_torque = None
+        #: force and torque of the closing half kick of the last step, F_{n+1} plus the sub-step
+        #: corrections (resolved scheme; None otherwise: the kick uses state.force and state.torque)
+        self.kick_force = self.kick_torque = None
         #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
         self.track_dissipation = scene.output.dissipation
         self.walls = Walls(scene.walls, s, self.box.size[0]) if scene.walls is not None else None
@@ -277,8 +278,9 @@ class Simulation:
             dashpot_v = integrate.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
             if self.frictional:
                 dashpot_w = integrate.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
-        return self.forces.evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law, self.dt,
-                                 s.time, dashpot_v, dashpot_w, resolved=self.resolved and not initial)
+        return self.forces.evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law,
+                                             self.dt, s.time, dashpot_v, dashpot_w,
+                                             resolved=self.resolved and not initial)
 
     def _compute_forces(self, initial=False):
         s = self.state
@@ -293,26 +295,25 @@ class Simulation:
         if table.events is not None:
             # the closing half kick carries F_{n+1} plus the sub-step corrections
             event_force, event_torque = self.forces.particle_sums(table.events, s.radius, s.n, self.frictional)
-            self.event_force = event_force + force
-            self.event_torque = event_torque + torque if self.frictional else None
+            self.kick_force = event_force + force
+            self.kick_torque = event_torque + torque if self.frictional else None
         else:
-            self.event_force = self.event_torque = None
+            self.kick_force = self.kick_torque = None
         self.contacts = table
 
     def force_arrays(self):
         """The per-particle results of a force evaluation (what a ghost row must receive from its owner)."""
         s = self.state
         arrays = [s.force] + ([s.torque] if self.frictional else [])
-        if self.event_force is not None:
-            arrays += [self.event_force] + ([self.event_torque] if self.frictional else [])
+        if self.kick_force is not None:
+            arrays += [self.kick_force] + ([self.kick_torque] if self.frictional else [])
         return arrays
 
     def closing_force(self):
         """Force and torque of the closing half kick: F_{n+1}, plus the sub-step corrections (resolved scheme)."""
-        s = self.state
-        if self.event_force is None:
-            return s.force, s.torque
-        return self.event_force, self.event_torque
+        if self.kick_force is None:
+            return self.state.force, self.state.torque
+        return self.kick_force, self.kick_torque
 
     def _account_dissipation(self):
         """Add this step's dashpot work (needs the full-step velocities) and sum losses per particle."""

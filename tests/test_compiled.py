@@ -546,8 +546,8 @@ def assert_same_simulation(reference, fast, cache=True):
     assert_same_table(reference.contacts, fast.contacts)
     if cache:
         assert_same_cache(reference.cache, fast.cache)
-    assert_same(reference.event_force, fast.event_force, "event_force")
-    assert_same(reference.event_torque, fast.event_torque, "event_torque")
+    assert_same(reference.kick_force, fast.kick_force, "kick_force")
+    assert_same(reference.kick_torque, fast.kick_torque, "kick_torque")
     data_ref, data_fast = reference.restart_data(), fast.restart_data()
     assert data_ref.keys() == data_fast.keys()
     for key, value in data_ref.items():
