@@ -596,10 +596,10 @@ def steps_for_error(ratios, errors, target=TARGET_ERROR):
     two ratios that bracket it (None if never reached; extrapolated from the last two if the
     finest one is still above)."""
     pairs = sorted(zip(ratios, errors))
+    if pairs[0][1] <= target:
+        return float(pairs[0][0])
     for (r0, e0), (r1, e1) in zip(pairs, pairs[1:]):
-        if e1 <= target < e0 or (e0 <= target and (r0, e0) == pairs[0]):
-            if e0 <= target:
-                return float(r0)
+        if e1 <= target:  # the first pair that brackets the target (e0 > target)
             slope = math.log(e1 / e0) / math.log(r1 / r0)
             return float(r0 * (target / e0) ** (1.0 / slope))
     (r0, e0), (r1, e1) = pairs[-2], pairs[-1]
