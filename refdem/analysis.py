@@ -68,7 +68,7 @@ import bisect
 import contextlib
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -117,6 +117,8 @@ JSON_KEYS = ("rule", "z_iso", "frames", "samples", "alpha", "alpha_stderr", "xmi
 DEFAULT_BOOTSTRAP = 100
 #: permutations of the coincidence test by default
 DEFAULT_PERMUTATIONS = 2000
+#: block-bootstrap replicates of alpha_ci by default
+DEFAULT_BLOCK_BOOTSTRAP = 200
 #: stress observables, in order of preference
 STRESS_OBSERVABLES = ("shear_stress_wall", "shear_stress_virial")
 #: relative margin of the size bound of spanning clusters (positions and overlaps a step apart)
@@ -141,7 +143,9 @@ class AnalysisOptions:
     min_tail : int -- fewest samples above xmin (``refdem.powerlaw.fit``).
     bounded : bool -- fit the power law on ``1 .. N_free`` (True) or unbounded.
     threshold_scale : float -- slip threshold in robust spreads of dE/dt.
-    seed_spanning : bool -- compute the spanning flag of every seed's cluster.
+    seed_spanning : bool -- compute the spanning flag of every seed's cluster (needed to
+        leave the spanning clusters out of the headline fit).
+    block_bootstrap : int -- replicates of the block bootstrap over frames (alpha_ci; 0: none).
     """
 
     rule: str = cascade.DEFAULT_RULE
@@ -157,6 +161,7 @@ class AnalysisOptions:
     bounded: bool = True
     threshold_scale: float = 4.0
     seed_spanning: bool = True
+    block_bootstrap: int = DEFAULT_BLOCK_BOOTSTRAP
 
 
 @dataclass(frozen=True)
@@ -287,17 +292,16 @@ class Analysis:
     """The analysis of a trajectory (build with :func:`analyse` or :func:`combine`).
 
     plan : AnalysisPlan; frames : tuple of FrameAnalysis (in frame order);
-    fit : refdem.powerlaw.PowerLawFit or None; bootstrap : BootstrapResult or None;
-    cascade_fit : PowerLawFit of the broken-cascade sizes or None;
+    seed_fit, cascade_fit : :class:`SizeFit` of the seed clusters and of the broken-contact
+    cascades (finite clusters as the headline, all clusters as ``fit_all``);
     slips : StickSlip; coincidence / seed_coincidence : refdem.stickslip.Coincidence or None;
     notes : tuple of str -- why a quantity is missing (null in the JSON).
     """
 
     plan: AnalysisPlan
     frames: tuple
-    fit: powerlaw.PowerLawFit | None
-    bootstrap: powerlaw.BootstrapResult | None
-    cascade_fit: powerlaw.PowerLawFit | None
+    seed_fit: SizeFit
+    cascade_fit: SizeFit
     slips: StickSlip
     coincidence: stickslip.Coincidence | None
     seed_coincidence: stickslip.Coincidence | None
@@ -311,6 +315,15 @@ class Analysis:
         return np.concatenate([f.sizes for f in self.frames])
 
     @property
+    def fit(self) -> powerlaw.PowerLawFit | None:
+        """The power law of the finite seed clusters (None: no fit)."""
+        return self.seed_fit.fit
+
+    @property
+    def bootstrap(self) -> powerlaw.BootstrapResult | None:
+        return self.seed_fit.bootstrap
+
+    @property
     def cascades(self) -> list:
         return [f.cascade for f in self.frames if f.cascade is not None]
 
@@ -319,7 +332,6 @@ class Analysis:
         plan, opts = self.plan, self.plan.options
         pooled = self.pooled_sizes
         cascades = self.cascades
-        fit, boot = self.fit, self.bootstrap
         c_sizes = (np.concatenate([c.sizes for c in cascades]) if cascades else np.zeros(0, np.int64))
         c_frac = (np.concatenate([c.contact_fraction for c in cascades]) if cascades else np.zeros(0))
         c_span = (np.concatenate([c.spanning for c in cascades]) if cascades else np.zeros(0, bool))
@@ -346,15 +358,9 @@ class Analysis:
             "samples": int(pooled.size),
             "mean_size": _mean(pooled),
             "max_size": int(pooled.max()) if pooled.size else None,
-            "alpha": _num(fit.alpha) if fit else None,
-            "alpha_stderr": _num(fit.alpha_stderr) if fit else None,
-            "xmin": _int(fit.xmin) if fit else None,
-            "xmax": _int(fit.xmax) if fit and fit.xmax is not None else None,
-            "n_tail": int(fit.n_tail) if fit else None,
-            "ks": _num(fit.ks) if fit else None,
-            "alpha_at_bound": bool(fit.alpha >= powerlaw.ALPHA_BOUNDS[1]) if fit else None,
-            "p_value": _num(boot.p_value) if boot else None,
+            **self.seed_fit.to_json(),
             "bootstrap_sets": int(opts.bootstrap),
+            "block_bootstrap_sets": int(opts.block_bootstrap),
             "seed": int(opts.seed),
             "spanning": plan.spanning_mode,
             "transitions": len(cascades),
@@ -367,10 +373,7 @@ class Analysis:
             "cascade_max_contact_fraction": _num(c_frac.max()) if c_frac.size else None,
             "cascade_spanning_clusters": int(c_span.sum()) if span_known else None,
             "cascade_mean_broken": _mean([c.n_broken for c in cascades]),
-            "cascade_alpha": _num(self.cascade_fit.alpha) if self.cascade_fit else None,
-            "cascade_alpha_stderr": _num(self.cascade_fit.alpha_stderr) if self.cascade_fit else None,
-            "cascade_xmin": _int(self.cascade_fit.xmin) if self.cascade_fit else None,
-            "cascade_ks": _num(self.cascade_fit.ks) if self.cascade_fit else None,
+            **self.cascade_fit.to_json("cascade_"),
             "seed_spanning_fraction": float(np.mean(seed_span)) if seeds_known and seed_span.size else None,
             "frames_with_spanning_seed": (float(np.mean([bool(f.seed_spanning.any()) for f in self.frames]))
                                           if seeds_known and self.frames else None),
@@ -506,7 +509,7 @@ def _plan(traj: Trajectory, options) -> AnalysisPlan:
     opts = AnalysisOptions() if options is None else options
     if opts.rule not in cascade.RULES:
         raise InputError(f"rule must be one of {', '.join(cascade.RULES)}; got {opts.rule!r}")
-    for name in ("every", "bootstrap", "permutations", "min_tail"):
+    for name in ("every", "bootstrap", "permutations", "min_tail", "block_bootstrap"):
         value = getattr(opts, name)
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise InputError(f"{name} must be an integer, got {value!r}")
@@ -514,6 +517,8 @@ def _plan(traj: Trajectory, options) -> AnalysisPlan:
         raise InputError(f"every must be >= 1, got {opts.every}")
     if opts.bootstrap < 0:
         raise InputError(f"bootstrap must be >= 0, got {opts.bootstrap}")
+    if opts.block_bootstrap < 0:
+        raise InputError(f"block_bootstrap must be >= 0, got {opts.block_bootstrap}")
     if opts.permutations < 1:
         raise InputError(f"permutations must be >= 1, got {opts.permutations}")
     if not math.isfinite(opts.tolerance):
@@ -807,6 +812,149 @@ def _stick_slip(traj: Trajectory, t_start, t_end, threshold_scale) -> StickSlip:
                      catalogue=catalogue, correlation=correlation, notes=tuple(notes))
 
 
+# ----------------------------------------------------------------------------- size fits
+#: nested likelihood-ratio p-value below which the exponential cut-off is taken (the data demand it)
+CUTOFF_P = 0.05
+#: alternatives of the likelihood-ratio tests reported for every fit
+ALTERNATIVES = ("lognormal", "truncated_power_law", "exponential")
+
+
+@dataclass(frozen=True)
+class SizeFit:
+    """The fit of one cluster-size distribution (seed clusters or broken-contact cascades).
+
+    The headline is the distribution of the **finite** clusters: where spanning is defined,
+    clusters that span the cell are left out (the percolation convention) and their share
+    is ``spanning_probability``. ``fit`` is the discrete power law of the finite sizes on
+    ``[xmin, xmax]`` (xmin by minimum KS distance); ``model`` is "power_law", or
+    "truncated_power_law" when the nested likelihood-ratio test prefers an exponential
+    cut-off at ``p < CUTOFF_P`` -- then ``alpha`` is the exponent of
+    :math:`s^{-\alpha} e^{-s/s_c}` on the same tail and ``cutoff_size`` is :math:`s_c`.
+    Errors: seeds of one frame share clusters and frames are correlated, so a moving block
+    bootstrap over frames (``block_length`` frames per block, xmin kept) gives the error of
+    the power-law exponent; ``alpha_ci`` is its 95 % percentile interval (power law), or
+    alpha +- 1.96 ``alpha_stderr`` (truncated: the inverse-information error times the
+    bootstrap's inflation over the independent-sample error). ``fit_all`` fits every
+    cluster, spanning ones included.
+    """
+
+    fit: powerlaw.PowerLawFit | None
+    fit_all: powerlaw.PowerLawFit | None
+    model: str | None
+    alpha: float | None
+    alpha_stderr: float | None
+    alpha_ci: tuple | None
+    cutoff_size: float | None
+    comparisons: dict
+    bootstrap: powerlaw.BootstrapResult | None
+    n_finite: int
+    n_spanning: int | None
+    block_length: int | None
+
+    def to_json(self, prefix: str = "") -> dict:
+        fit, fit_all, boot = self.fit, self.fit_all, self.bootstrap
+        n_all = self.n_finite + (self.n_spanning or 0)
+        out = {
+            "alpha": _num(self.alpha),
+            "alpha_stderr": _num(self.alpha_stderr),
+            "alpha_ci": [_num(v) for v in self.alpha_ci] if self.alpha_ci else None,
+            "xmin": _int(fit.xmin) if fit else None,
+            "xmax": _int(fit.xmax) if fit and fit.xmax is not None else None,
+            "n_tail": int(fit.n_tail) if fit else None,
+            "ks": _num(fit.ks) if fit else None,
+            "window": self.model,
+            "cutoff_size": _num(self.cutoff_size),
+            "alpha_power_law": _num(fit.alpha) if fit else None,
+            "alpha_at_bound": bool(fit.alpha >= powerlaw.ALPHA_BOUNDS[1]) if fit else None,
+            "p_value": _num(boot.p_value) if boot else None,
+            "block_length": self.block_length,
+            "finite_samples": int(self.n_finite),
+            "spanning_samples": self.n_spanning,
+            "spanning_probability": (self.n_spanning / n_all if self.n_spanning is not None and n_all else None),
+            "alpha_all": _num(fit_all.alpha) if fit_all else None,
+            "alpha_all_stderr": _num(fit_all.alpha_stderr) if fit_all else None,
+            "xmin_all": _int(fit_all.xmin) if fit_all else None,
+            "ks_all": _num(fit_all.ks) if fit_all else None,
+        }
+        for name in ALTERNATIVES:
+            lr = self.comparisons.get(name)
+            short = {"lognormal": "lognormal", "truncated_power_law": "tpl", "exponential": "exponential"}[name]
+            out[f"lr_{short}_R"] = _num(lr.normalized_R) if lr else None
+            out[f"lr_{short}_p"] = _num(lr.p_value) if lr else None
+        return {f"{prefix}{key}": value for key, value in out.items()}
+
+
+def default_block_length(n_frames: int) -> int:
+    """Frames per bootstrap block: about n^(1/3) (consecutive frames are correlated)."""
+    return max(1, min(n_frames, int(round(n_frames ** (1.0 / 3.0)))))
+
+
+def fit_size_distribution(per_frame_sizes, per_frame_spanning, opts: AnalysisOptions, xmax, what: str,
+                          notes: list, spanning_known: bool, seed_offset: int = 0) -> SizeFit:
+    """:class:`SizeFit` of sizes given frame by frame (lists of arrays), with spanning flags.
+
+    Random numbers (bootstrap sets, block resampling) come from ``opts.seed + seed_offset``.
+    """
+    frames = [np.asarray(f, dtype=np.int64) for f in per_frame_sizes]
+    spans = [np.asarray(f, dtype=bool) for f in per_frame_spanning]
+    finite = [f[~sp & (f > 0)] for f, sp in zip(frames, spans)]
+    pooled_all = np.concatenate(frames) if frames else np.zeros(0, np.int64)
+    pooled = np.concatenate(finite) if finite else np.zeros(0, np.int64)
+    n_spanning = int(sum(int(sp.sum()) for sp in spans)) if spanning_known else None
+    if not spanning_known:
+        notes.append(f"{what}: spanning not known, every cluster is counted as finite")
+    fit_all, reason = fit_sizes(pooled_all, opts.min_tail, xmax)
+    fit, reason = fit_sizes(pooled, opts.min_tail, xmax)
+    if reason:
+        notes.append(f"{what} (finite clusters): {reason}")
+    empty = SizeFit(fit=None, fit_all=fit_all, model=None, alpha=None, alpha_stderr=None, alpha_ci=None,
+                    cutoff_size=None, comparisons={}, bootstrap=None, n_finite=int(pooled.size),
+                    n_spanning=n_spanning, block_length=None)
+    if fit is None:
+        return empty
+    samples = pooled[pooled > 0]
+    comparisons = {}
+    for name in ALTERNATIVES:
+        try:
+            comparisons[name] = powerlaw.compare(samples, fit, name)
+        except (InputError, ValueError, FloatingPointError) as exc:
+            notes.append(f"{what}: no likelihood ratio against {name} ({exc})")
+    boot = None
+    if opts.bootstrap > 0:
+        boot = powerlaw.bootstrap_pvalue(samples, fit, n_sets=opts.bootstrap, seed=opts.seed + seed_offset)
+    tpl = comparisons.get("truncated_power_law")
+    # the cut-off is taken when it is significant and its exponent is not stuck at a search bound
+    truncated = (tpl is not None and tpl.R < 0 and tpl.p_value < CUTOFF_P and tpl.parameters["lambda"] > 0
+                 and abs(tpl.parameters["alpha"]) < powerlaw.ALPHA_BOUNDS[1] - 1e-6)
+    rng = np.random.default_rng(opts.seed + seed_offset + 1)
+    block = default_block_length(len(finite))
+    # correlation between seeds and frames: the block bootstrap of the power-law exponent
+    # (xmin kept) against the independent-sample error gives the inflation of every error
+    boot_se, boot_ci = None, None
+    if len(finite) >= 2 and opts.block_bootstrap > 1:
+        try:
+            res = powerlaw.block_bootstrap_alpha(finite, xmin=fit.xmin, xmax=fit.xmax, min_tail=opts.min_tail,
+                                                 n_boot=opts.block_bootstrap, block_length=block, seed=rng)
+            boot_se, boot_ci = res.stderr, (res.ci_low, res.ci_high)
+        except InputError as exc:
+            notes.append(f"{what}: no block bootstrap ({exc})")
+    inflation = max(1.0, boot_se / fit.alpha_stderr) if boot_se and fit.alpha_stderr > 0 else 1.0
+    if truncated:
+        alpha, lam = tpl.parameters["alpha"], tpl.parameters["lambda"]
+        cutoff = 1.0 / lam
+        se = powerlaw.truncated_power_law_stderr(samples, fit.xmin, fit.xmax, alpha, lam)
+        stderr = se * inflation if math.isfinite(se) else None
+        ci = (alpha - 1.96 * stderr, alpha + 1.96 * stderr) if stderr is not None else None
+        model = "truncated_power_law"
+    else:
+        alpha, cutoff = fit.alpha, None
+        stderr = fit.alpha_stderr * inflation
+        ci = boot_ci
+        model = "power_law"
+    return replace(empty, fit=fit, model=model, alpha=alpha, alpha_stderr=stderr, alpha_ci=ci, cutoff_size=cutoff,
+                   comparisons=comparisons, bootstrap=boot, block_length=block)
+
+
 # ----------------------------------------------------------------------------- combine
 def fit_sizes(samples, min_tail: int = 50, xmax=None):
     """(discrete power-law fit or None, reason or None) of positive sizes (zeros dropped)."""
@@ -820,14 +968,6 @@ def fit_sizes(samples, min_tail: int = 50, xmax=None):
         return powerlaw.fit(samples, discrete=True, xmax=xmax, min_tail=min_tail), None
     except InputError as exc:
         return None, f"no fit ({exc})"
-
-
-def _fit_or_none(samples, opts: AnalysisOptions, xmax, what: str, notes: list):
-    fit, reason = fit_sizes(samples, opts.min_tail, xmax)
-    if reason:
-        notes.append(f"{what}: {reason}")
-    samples = np.asarray(samples)
-    return fit, samples[samples > 0]
 
 
 def _coincidence_or_none(times, slips: StickSlip, opts: AnalysisOptions, what: str, notes: list):
@@ -880,19 +1020,17 @@ def _combine(traj: Trajectory, partials, plan: AnalysisPlan) -> Analysis:
                          f"(first: {missing[0]})")
     frames = tuple(by_frame[k] for k in plan.frames)
     notes: list = []
-    pooled = np.concatenate([f.sizes for f in frames]) if frames else np.zeros(0, np.int64)
     xmax = int(plan.free_ids.size) if opts.bounded else None
     if xmax is not None and xmax < 2:
         xmax = None
-    fit, samples = _fit_or_none(pooled, opts, xmax, "seed sizes", notes)
-    boot = None
-    if fit is not None and opts.bootstrap > 0:
-        boot = powerlaw.bootstrap_pvalue(samples, fit, n_sets=opts.bootstrap, seed=opts.seed)
-    elif fit is not None:
+    span_known = plan.spanning_mode != "none"
+    seed_fit = fit_size_distribution([f.sizes for f in frames], [f.seed_spanning for f in frames], opts, xmax,
+                                     "seed sizes", notes, span_known and opts.seed_spanning)
+    if seed_fit.fit is not None and opts.bootstrap == 0:
         notes.append("bootstrap = 0: no p-value")
     cascades = [f.cascade for f in frames if f.cascade is not None]
-    c_sizes = np.concatenate([c.sizes for c in cascades]) if cascades else np.zeros(0, np.int64)
-    cascade_fit, _ = _fit_or_none(c_sizes, opts, xmax, "cascade sizes", notes)
+    cascade_fit = fit_size_distribution([c.sizes for c in cascades], [c.spanning for c in cascades], opts, xmax,
+                                        "cascade sizes", notes, span_known, seed_offset=7919)
     t_start, t_end = frames[0].time, frames[-1].time
     slips = _stick_slip(traj, t_start, t_end, opts.threshold_scale)
     notes.extend(slips.notes)
@@ -905,7 +1043,7 @@ def _combine(traj: Trajectory, partials, plan: AnalysisPlan) -> Analysis:
         if opts.seed_spanning:
             seed_times = [f.time for f in frames if f.seed_spanning.any()]
             scoin = _coincidence_or_none(seed_times, slips, opts, "spanning seed clusters", notes)
-    return Analysis(plan=plan, frames=frames, fit=fit, bootstrap=boot, cascade_fit=cascade_fit, slips=slips,
+    return Analysis(plan=plan, frames=frames, seed_fit=seed_fit, cascade_fit=cascade_fit, slips=slips,
                     coincidence=coin, seed_coincidence=scoin, notes=tuple(notes))
 
 
@@ -1034,6 +1172,10 @@ def write_hdf5(analysis: Analysis, path, json_text: str | None = None):
             fit_g = f.create_group("fit")
             for name in ("alpha", "alpha_stderr", "xmin", "n_tail", "n_total", "ks"):
                 fit_g.attrs[name] = getattr(analysis.fit, name)
+            fit_g.attrs["samples"] = "finite clusters (spanning ones left out where spanning is defined)"
+            fit_g.attrs["window"] = analysis.seed_fit.model
+            if analysis.seed_fit.alpha is not None:
+                fit_g.attrs["alpha_model"] = analysis.seed_fit.alpha
             if analysis.bootstrap is not None:
                 fit_g.attrs["p_value"] = analysis.bootstrap.p_value
                 fit_g.attrs["bootstrap_sets"] = analysis.bootstrap.n_sets

@@ -38,6 +38,8 @@ def register(subparsers):
     a.add_argument("--stop", type=int, default=None, metavar="FRAME", help="one past the last frame (default: all)")
     a.add_argument("--bootstrap", type=int, default=None, metavar="N",
                    help="bootstrap sets for the p-value of the fit (default 100; 0: none)")
+    a.add_argument("--block-bootstrap", type=int, default=None, metavar="N",
+                   help="block-bootstrap replicates over frames for alpha_ci (default 200; 0: none)")
     a.add_argument("--permutations", type=int, default=None, metavar="N",
                    help="permutations of the coincidence test (default 2000)")
     a.add_argument("--seed", type=int, default=0, metavar="S", help="random seed of bootstrap and permutations")
@@ -159,7 +161,7 @@ def cmd_fragile(args) -> int:
 
 # ----------------------------------------------------------------------------- analyze
 def _analysis_options(args, **extra):
-    from .analysis import DEFAULT_BOOTSTRAP, DEFAULT_PERMUTATIONS, AnalysisOptions
+    from .analysis import DEFAULT_BLOCK_BOOTSTRAP, DEFAULT_BOOTSTRAP, DEFAULT_PERMUTATIONS, AnalysisOptions
 
     return AnalysisOptions(
         rule=args.rule, z_iso=args.z_iso, tolerance=args.tolerance, every=args.every, start=args.start,
@@ -168,6 +170,8 @@ def _analysis_options(args, **extra):
         permutations=(DEFAULT_PERMUTATIONS if getattr(args, "permutations", None) is None else args.permutations),
         seed=getattr(args, "seed", 0) or 0, min_tail=getattr(args, "min_tail", 50),
         seed_spanning=not getattr(args, "no_seed_spanning", False),
+        block_bootstrap=(DEFAULT_BLOCK_BOOTSTRAP if getattr(args, "block_bootstrap", None) is None
+                         else args.block_bootstrap),
         threshold_scale=getattr(args, "slip_threshold", 4.0), **extra)
 
 
@@ -203,21 +207,39 @@ def _fmt(value, spec=".4g"):
     return "n/a" if value is None else format(value, spec)
 
 
+def _fit_summary(data: dict, prefix: str) -> str:
+    """One line on a size fit of the analysis JSON (keys with ``prefix``)."""
+    get = lambda key: data.get(prefix + key)  # noqa: E731
+    if get("alpha") is None:
+        return "no power-law fit"
+    ci = get("alpha_ci")
+    window = (f"s >= {get('xmin')}" + (f", cut-off s_c = {_fmt(get('cutoff_size'), '.3g')}"
+                                         if get("window") == "truncated_power_law" else ""))
+    text = (f"alpha = {_fmt(get('alpha'))} +- {_fmt(get('alpha_stderr'), '.2g')}"
+            + (f" (95 % CI {_fmt(ci[0], '.3g')}..{_fmt(ci[1], '.3g')})" if ci else "")
+            + f", {get('window').replace('_', ' ')} for {window} (n = {get('n_tail')}), KS {_fmt(get('ks'), '.3g')}")
+    if get("p_value") is not None:
+        text += f", p = {_fmt(get('p_value'), '.3g')}"
+    if get("alpha_all") is not None:
+        text += f"; all clusters: alpha {_fmt(get('alpha_all'))} for s >= {get('xmin_all')}"
+    return text
+
+
 def analysis_summary(data: dict, path: str) -> str:
     """A few lines for a human: the numbers of ``--json`` that matter most."""
     d = {k: ("n/a" if v is None else v) for k, v in data.items()}
-    if data["alpha"] is None:
-        fit = "no power-law fit"
-    else:
-        fit = (f"power law alpha = {_fmt(data['alpha'])} +- {_fmt(data['alpha_stderr'], '.2g')} for s >= {d['xmin']} "
-               f"(n = {d['n_tail']}), KS {_fmt(data['ks'], '.3g')}, p = {_fmt(data['p_value'], '.3g')}")
+    fit = _fit_summary(data, "")
+    cascade_fit = _fit_summary(data, "cascade_")
     lines = [
         f"{path}: {d['frames']} frames ({d['first_frame']}..{d['last_frame']} every {d['every']}; "
         f"{d['first_frame_reason']}), {d['particles']} particles, rule {d['rule']}, z_iso {d['z_iso']}",
-        f"  seed clusters: {d['samples']} samples, mean {_fmt(data['mean_size'])}, max {d['max_size']}; {fit}",
+        f"  seed clusters: {d['samples']} samples, mean {_fmt(data['mean_size'])}, max {d['max_size']}; "
+        f"spanning ({d['spanning']}) {_fmt(data['spanning_probability'], '.1%')}",
+        f"    finite clusters: {fit}",
         f"  broken-contact cascades: {d['transitions']} transitions, {d['cascade_clusters']} clusters, "
-        f"mean {_fmt(data['cascade_mean_size'])}, max {d['cascade_max_size']}; spanning ({d['spanning']}) "
+        f"mean {_fmt(data['cascade_mean_size'])}, max {d['cascade_max_size']}; spanning "
         f"in {_fmt(data['spanning_fraction'], '.1%')} of transitions",
+        f"    finite cascades: {cascade_fit}",
         f"  slips: {d['slip_events']} events, stick fraction {_fmt(data['stick_fraction'], '.3f')}, "
         f"stress-energy r = {_fmt(data['stress_energy_r'], '.3f')} ({d['stress_observable']}); "
         f"spanning in slip: enrichment {_fmt(data['spanning_in_slip_enrichment'], '.3g')}, "

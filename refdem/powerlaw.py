@@ -55,6 +55,10 @@ __all__ = [
     "bootstrap_pvalue",
     "compare",
     "block_bootstrap_alpha",
+    "block_rows",
+    "truncated_power_law",
+    "truncated_power_law_stderr",
+    "truncated_power_law_pdf",
     "sample_discrete_powerlaw",
     "sample_continuous_powerlaw",
 ]
@@ -852,16 +856,20 @@ def _tpl_log_norm(alpha, lam, xmin, xmax, discrete):
     return math.log(total) - alpha * math.log(xmin) - lam * xmin
 
 
+def _tpl_nll(params, sum_log, sum_x, n, xmin, xmax, discrete) -> float:
+    """Negative log-likelihood of s^-alpha e^{-lambda s} from the tail's sufficient statistics."""
+    alpha, lam = params
+    value = alpha * sum_log + lam * sum_x + n * _tpl_log_norm(alpha, lam, xmin, xmax, discrete)
+    return value if np.isfinite(value) else 1e300
+
+
 def _fit_truncated_power_law(tail, xmin, xmax, discrete, start_alpha):
     """s^-alpha e^{-lambda s} on the tail (nested: lambda = 0 is the power law)."""
     logs = np.log(tail)
     sum_log, sum_x, n = float(logs.sum()), float(tail.sum()), tail.size
 
     def nll(params):
-        alpha, lam = params
-        log_norm = _tpl_log_norm(alpha, lam, xmin, xmax, discrete)
-        value = alpha * sum_log + lam * sum_x + n * log_norm
-        return value if np.isfinite(value) else 1e300
+        return _tpl_nll(params, sum_log, sum_x, n, xmin, xmax, discrete)
 
     lam_scale = 1.0 / max(float(np.mean(tail)), 1e-300)
     # with a cut-off the law is normalisable for any alpha (a rising head is allowed)
@@ -963,10 +971,7 @@ def block_bootstrap_alpha(samples_per_frame: Sequence, *, discrete: bool = True,
     rng = _rng(seed)
     everything = np.concatenate(frames)
     base = fit(everything, discrete=discrete, xmin=xmin, xmax=xmax, min_tail=min_tail)
-
-    n_blocks = -(-n_frames // block_length)
-    starts = rng.integers(0, n_frames - block_length + 1, size=(n_boot, n_blocks))
-    chosen = (starts[:, :, None] + np.arange(block_length)).reshape(n_boot, -1)[:, :n_frames]
+    chosen = block_rows(n_frames, n_boot, block_length, rng)
 
     if rescan_xmin:
         alphas = np.array([_refit_frames(frames, rows, base) for rows in chosen])
@@ -989,6 +994,69 @@ def block_bootstrap_alpha(samples_per_frame: Sequence, *, discrete: bool = True,
                                 ci_high=float(np.percentile(alphas, 97.5)),
                                 alphas=alphas, xmin=base.xmin, n_tail=base.n_tail,
                                 n_frames=n_frames, block_length=block_length)
+
+
+def block_rows(n_frames: int, n_boot: int, block_length: int, rng) -> np.ndarray:
+    """(n_boot, n_frames) frame indices of a moving block bootstrap (Kuensch 1989):
+    ``ceil(n_frames / block_length)`` blocks of consecutive frames drawn with replacement,
+    the first ``n_frames`` kept."""
+    n_blocks = -(-n_frames // block_length)
+    starts = rng.integers(0, n_frames - block_length + 1, size=(n_boot, n_blocks))
+    return (starts[:, :, None] + np.arange(block_length)).reshape(n_boot, -1)[:, :n_frames]
+
+
+def truncated_power_law(samples, xmin: float, xmax: float | None = None, discrete: bool = True,
+                        start_alpha: float = 2.0) -> tuple[float, float]:
+    r"""Maximum-likelihood (alpha, lambda) of :math:`P(s) \propto s^{-\alpha} e^{-\lambda s}`
+    on ``[xmin, xmax]`` (the cut-off size is :math:`1/\lambda`)."""
+    x = _as_samples(samples, discrete)
+    tail = _restrict(x, xmin, xmax)
+    if tail.size < 2:
+        raise InputError(f"too few samples in [{xmin:g}, {xmax}] for a truncated power law: {tail.size}")
+    params, _ = _fit_truncated_power_law(tail, xmin, xmax, discrete, start_alpha)
+    return params["alpha"], params["lambda"]
+
+
+def truncated_power_law_pdf(s, alpha: float, lam: float, xmin: float, xmax: float | None = None) -> np.ndarray:
+    r"""Probability mass of the discrete truncated power law :math:`s^{-\alpha} e^{-\lambda s} / Z`
+    on ``[xmin, xmax]`` (0 outside)."""
+    s = np.asarray(s, dtype=float)
+    inside = (s >= xmin) & (s == np.round(s))
+    if xmax is not None:
+        inside &= s <= xmax
+    out = np.zeros_like(s)
+    log_norm = _tpl_log_norm(alpha, lam, xmin, xmax, True)
+    out[inside] = np.exp(-alpha * np.log(s[inside]) - lam * s[inside] - log_norm)
+    return out
+
+
+def truncated_power_law_stderr(samples, xmin: float, xmax: float | None, alpha: float, lam: float,
+                               discrete: bool = True) -> float:
+    r"""Standard error of alpha of the truncated power law at its optimum (alpha, lambda):
+    the square root of the (alpha, alpha) element of the inverse observed information
+    matrix, by central second differences of the negative log-likelihood (independent
+    samples; see :func:`refdem.analysis.fit_size_distribution` for correlated ones)."""
+    x = _as_samples(samples, discrete)
+    tail = _restrict(x, xmin, xmax)
+    stats_ = (float(np.log(tail).sum()), float(tail.sum()), tail.size, xmin, xmax, discrete)
+    h = np.array([1e-3, max(1e-3 * lam, 1e-9)])
+    point = np.array([alpha, lam])
+    f0 = _tpl_nll(point, *stats_)
+    hess = np.empty((2, 2))
+    for a in range(2):
+        for b in range(2):
+            ea, eb = np.eye(2)[a] * h[a], np.eye(2)[b] * h[b]
+            if a == b:
+                hess[a, a] = (_tpl_nll(point + ea, *stats_) - 2 * f0 + _tpl_nll(point - ea, *stats_)) / h[a] ** 2
+            else:
+                hess[a, b] = (_tpl_nll(point + ea + eb, *stats_) - _tpl_nll(point + ea - eb, *stats_)
+                              - _tpl_nll(point - ea + eb, *stats_) + _tpl_nll(point - ea - eb, *stats_)) / (
+                    4 * h[a] * h[b])
+    try:
+        cov = np.linalg.inv(hess)
+    except np.linalg.LinAlgError:
+        return math.nan
+    return math.sqrt(cov[0, 0]) if cov[0, 0] > 0 else math.nan
 
 
 def _refit_frames(frames, rows, base: PowerLawFit) -> float:

@@ -123,7 +123,7 @@ def test_analyze_json_keys_and_types(shear_traj, capsys):
     assert data["spanning_in_slip_enrichment"] is not None and 0 < data["spanning_in_slip_p"] <= 1
     # the human summary
     code, out, _ = run_cli(capsys, "analyze", shear_traj, "--bootstrap", 0, "--quiet")
-    assert code == 0 and "power law alpha" in out
+    assert code == 0 and "finite clusters: alpha = " in out
 
 
 def test_analyze_split_over_frames_equals_whole(shear_traj, capsys):
@@ -168,6 +168,34 @@ def test_analyze_output_file_layout(shear_traj, capsys, tmp_path):
         assert f.attrs["rule"] == "stable"
         sizes = f["seeds/size"][()]
     assert sizes.mean() == pytest.approx(data["mean_size"])
+
+
+@pytest.mark.parametrize("rule", ["literal", "stable"])
+def test_headline_alpha_is_the_independent_fit_of_the_finite_clusters(rule, shear_traj, capsys, tmp_path):
+    """The reported exponent equals a fit made from the -o file by hand: seeds whose cluster
+    spans left out, discrete MLE on 1..N_free with xmin by KS; alpha_all keeps them."""
+    out = tmp_path / f"analysis-{rule}.h5"
+    data = run_json(capsys, "analyze", shear_traj, "--json", "--bootstrap", 0, "--rule", rule, "--min-tail", 10,
+                    "-o", out)
+    with h5py.File(out, "r") as f:
+        sizes, spans = f["seeds/size"][()], f["seeds/spanning"][()]
+        c_sizes, c_span = f["cascades/size"][()], f["cascades/spanning"][()]
+    finite = sizes[~spans]
+    assert data["finite_samples"] == finite.size and data["spanning_samples"] == int(spans.sum())
+    assert data["spanning_probability"] == pytest.approx(spans.mean())
+    independent = powerlaw.fit(finite, discrete=True, xmax=data["particles"], min_tail=10)
+    assert data["alpha_power_law"] == pytest.approx(independent.alpha, rel=1e-12)
+    assert data["xmin"] == independent.xmin and data["n_tail"] == independent.n_tail
+    if data["window"] == "power_law":
+        assert data["alpha"] == data["alpha_power_law"]
+        lo, hi = data["alpha_ci"]
+        assert lo <= data["alpha"] <= hi
+    everything = powerlaw.fit(sizes.ravel(), discrete=True, xmax=data["particles"], min_tail=10)
+    assert data["alpha_all"] == pytest.approx(everything.alpha, rel=1e-12)
+    if data["cascade_alpha_power_law"] is not None:
+        finite_c = c_sizes[~c_span]
+        ref = powerlaw.fit(finite_c, discrete=True, xmax=data["particles"], min_tail=10)
+        assert data["cascade_alpha_power_law"] == pytest.approx(ref.alpha, rel=1e-12)
 
 
 def test_progress_is_called_once_per_frame(shear_traj):
