@@ -6,9 +6,11 @@ it every function raises :class:`refdem.errors.InputError` (one line on the comm
 
 * :func:`plot_series` -- shear stress, elastic energy and kinetic energy against strain
   (or time when the file has no strain), slip events shaded.
-* :func:`plot_clusters` -- log-binned PDF of the pooled fragile-cluster sizes with the
-  fitted discrete power law, several trajectories overlaid (legend: Savage number from
-  the ``savage_number`` observable when present).
+* :func:`plot_clusters` -- log-binned PDF of the finite fragile-cluster sizes with the
+  fitted law over its window and the spanning clusters as a separate marker, several
+  trajectories overlaid (legend: Savage number from the ``savage_number`` observable).
+* :func:`plot_study` -- the figures of ``refdem study``: the paper's figure 2 (the cell
+  that shows stick-slip best), its figure 3 (two Sa a decade apart) and the exponent map.
 * :func:`plot_fragile` -- the packing, disks to scale, one fragile cluster highlighted
   (default: the largest of the frame), wall particles in grey.
 """
@@ -23,7 +25,8 @@ import numpy as np
 from refdem import analysis, cascade
 from refdem.errors import InputError
 
-__all__ = ["plot_series", "plot_clusters", "plot_fragile", "log_binned_pdf", "require_matplotlib"]
+__all__ = ["plot_series", "plot_clusters", "plot_fragile", "log_binned_pdf", "require_matplotlib", "draw_size_pdf",
+           "plot_study"]
 
 #: colours (colour-blind safe: Okabe-Ito)
 _STRESS, _ENERGY, _KINETIC, _SLIP = "#0072B2", "#D55E00", "#009E73", "#E69F00"
@@ -148,9 +151,42 @@ def _savage_label(traj) -> str | None:
     return rf"Sa $= {mantissa:.2f}\times10^{{{exponent}}}$"
 
 
+def draw_size_pdf(ax, per_frame_sizes, per_frame_spanning, size_fit, colour, label, n_particles=None):
+    """Draw one cluster-size distribution on ``ax``: the log-binned PDF of the finite
+    clusters (open circles), the fitted law over its window (line), and the spanning
+    clusters as a separate marker (filled triangles: their log-binned mass per integer,
+    normalised over all clusters, so that the two series add up to P(s) of all seeds)."""
+    sizes = np.concatenate([np.asarray(f) for f in per_frame_sizes]) if per_frame_sizes else np.zeros(0, int)
+    spans = (np.concatenate([np.asarray(f, bool) for f in per_frame_spanning]) if per_frame_spanning
+             else np.zeros(0, bool))
+    finite, spanning = sizes[~spans], sizes[spans]
+    centres, pdf, _ = log_binned_pdf(finite)
+    ax.loglog(centres, pdf, "o", ms=4.5, color=colour, mfc="none", label=f"{label}: finite ({finite.size})")
+    if spanning.size:
+        c_span, pdf_span, _ = log_binned_pdf(spanning, bins_per_decade=4)
+        share = spanning.size / sizes.size
+        ax.loglog(c_span, pdf_span * share, "^", ms=6, color=colour,
+                  label=f"{label}: spanning, P = {share:.2f}")
+    fit = size_fit.fit if size_fit is not None else None
+    if fit is not None and size_fit.alpha is not None:
+        top = max(int(finite.max()) if finite.size else fit.xmin + 1, int(fit.xmin) + 1)
+        s = np.unique(np.round(np.geomspace(fit.xmin, top, 60)))
+        tail_share = fit.n_tail / max(finite.size, 1)
+        if size_fit.model == "truncated_power_law":
+            from refdem import powerlaw
+
+            model = powerlaw.truncated_power_law_pdf(s, size_fit.alpha, 1.0 / size_fit.cutoff_size, fit.xmin, fit.xmax)
+            text = rf"$\alpha = {size_fit.alpha:.2f}$, $s_c = {size_fit.cutoff_size:.3g}$"
+        else:
+            model = fit.pdf(s)
+            text = rf"$\alpha = {size_fit.alpha:.2f} \pm {size_fit.alpha_stderr:.2f}$"
+        ax.loglog(s, tail_share * model, "-", color=colour, lw=1.2, label=rf"fit {text}, $s \geq {int(fit.xmin)}$")
+
+
 def plot_clusters(trajectories, path, rule: str = cascade.DEFAULT_RULE, z_iso=None, tolerance: float = 0.0,
                   every: int = 1, start: int | None = None):
-    """Log-binned PDF of fragile-cluster sizes with the fitted power law, one series per trajectory."""
+    """PDF of the fragile-cluster sizes, one series per trajectory: finite clusters with the
+    fitted law (the headline fit of ``refdem analyze``), spanning clusters as a separate marker."""
     plt = require_matplotlib()
     if isinstance(trajectories, (str, Path)):
         trajectories = [trajectories]
@@ -159,24 +195,19 @@ def plot_clusters(trajectories, path, rule: str = cascade.DEFAULT_RULE, z_iso=No
         colour = _SERIES_COLOURS[k % len(_SERIES_COLOURS)]
         with analysis.trajectory_context(name) as tr:
             opts = analysis.AnalysisOptions(rule=rule, z_iso=z_iso, tolerance=tolerance, every=every, start=start,
-                                            bootstrap=0, seed_spanning=False)
+                                            bootstrap=0)
             plan = analysis.plan_analysis(tr, opts)
             part = analysis.analyse_frames(tr, plan.frames, plan)
-            sizes = np.concatenate([f.sizes for f in part.frames])
-            fit, _ = analysis.fit_sizes(sizes, min_tail=opts.min_tail, xmax=int(plan.free_ids.size))
             label = _savage_label(tr) or Path(str(tr.path)).name
-        centres, pdf, _ = log_binned_pdf(sizes)
-        ax.loglog(centres, pdf, "o", ms=4.5, color=colour, mfc="none",
-                  label=f"{label} ({len(plan.frames)} frames, {sizes.size} seeds)")
-        if fit is not None:
-            s = np.unique(np.round(np.geomspace(fit.xmin, max(sizes.max(), fit.xmin + 1), 60)))
-            tail_share = fit.n_tail / sizes.size
-            ax.loglog(s, tail_share * fit.pdf(s), "-", color=colour, lw=1.2,
-                      label=rf"fit $\alpha = {fit.alpha:.2f} \pm {fit.alpha_stderr:.2f}$, $s \geq {int(fit.xmin)}$")
+        sizes = [f.sizes for f in part.frames]
+        spans = [f.seed_spanning for f in part.frames]
+        size_fit = analysis.fit_size_distribution(sizes, spans, opts, int(plan.free_ids.size), "seed sizes", [],
+                                                  plan.spanning_mode != "none")
+        draw_size_pdf(ax, sizes, spans, size_fit, colour, f"{label} ({len(plan.frames)} frames)")
     ax.set_xlabel("fragile-cluster size s (particles)")
     ax.set_ylabel("P(s)")
     ax.set_title(f"fragile clusters, rule {rule!r}, z_iso {plan.z_iso}", fontsize=10)
-    ax.legend(fontsize=7.5, frameon=False, loc="lower left")
+    ax.legend(fontsize=7, frameon=False, loc="lower left")
     fig.tight_layout()
     return _save(fig, path, plt)
 
@@ -267,3 +298,106 @@ def plot_fragile(traj, path, frame: int | None = None, seed: int | None = None,
                  fontsize=8.5)
     fig.tight_layout()
     return _save(fig, path, plt, palette=True)
+
+
+# ----------------------------------------------------------------------------- study
+def fig2_score(row: dict) -> float:
+    """How well a study cell shows the paper's figure 2: stress-energy r x the fraction of stick
+    time with rising E x min(1, slips / 5) (0 when anything is missing)."""
+    parts = [row.get("stress_energy_r"), row.get("stick_energy_rising"), row.get("slip_events")]
+    if any(p is None for p in parts) or row.get("status") != "complete":
+        return 0.0
+    r, rising, slips = parts
+    return max(0.0, r) * rising * min(1.0, slips / 5.0)
+
+
+def _study_sizes(path):
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return list(f["seeds/size"][()]), list(f["seeds/spanning"][()])
+
+
+def plot_study(rows: list, root, rule: str | None = None, summary: dict | None = None) -> list:
+    """``DIR/fig2.png`` (stick-slip series of the best cell), ``DIR/fig3.png`` (finite cluster
+    PDFs of two Sa a decade apart), ``DIR/map.png`` (alpha against Sa for every rule). Returns paths."""
+    plt = require_matplotlib()
+    root = Path(root)
+    written = []
+    scored = sorted(rows, key=fig2_score, reverse=True)
+    if scored and fig2_score(scored[0]) > 0:
+        best = scored[0]
+        folder = root / "runs" / best["name"]
+        start = None
+        for js in sorted(folder.glob("analysis-*.json")):
+            import json
+
+            start = json.loads(js.read_text(encoding="utf-8")).get("first_frame")
+            break
+        written.append(plot_series(folder / "traj.h5", root / "fig2.png", start=start))
+    rules = sorted({r for row in rows for r in row.get("rules", {})})
+    pairs = (summary or {}).get("rate_independence", [])
+    choice = rule or ("stable" if "stable" in rules else (rules[0] if rules else None))
+    candidates = [p for p in pairs if p["rule"] == choice and "ks_distance" in p]
+    if candidates:
+        by_name = {row["name"]: row for row in rows}
+        pair = max(candidates, key=lambda p: min(by_name[p["fast"]]["rules"][choice]["finite_samples"] or 0,
+                                                 by_name[p["slow"]]["rules"][choice]["finite_samples"] or 0))
+        fig, ax = plt.subplots(figsize=(5.8, 4.6), dpi=100)
+        for k, name in enumerate((pair["fast"], pair["slow"])):
+            sizes, spans = _study_sizes(root / "runs" / name / f"analysis-{choice}.h5")
+            opts = analysis.AnalysisOptions(bootstrap=0, block_bootstrap=0)
+            size_fit = analysis.fit_size_distribution(sizes, spans, opts, by_name[name]["n"], "seed sizes", [], True)
+            sa = by_name[name]["savage_number"]
+            exponent = int(math.floor(math.log10(sa)))
+            draw_size_pdf(ax, sizes, spans, size_fit, _SERIES_COLOURS[k],
+                          rf"Sa $= {sa / 10**exponent:.2g}\times10^{{{exponent}}}$")
+        s = np.geomspace(1, 300, 20)
+        ax.loglog(s, 0.3 * s ** -2.1, ":", color="#555555", lw=1, label=r"$s^{-2.1}$ (the paper)")
+        ax.set_xlabel("fragile-cluster size s (particles)")
+        ax.set_ylabel("P(s)")
+        ax.set_title(f"{pair['fast']} vs {pair['slow'].split('-')[1]}, rule {choice!r}\n"
+                     f"frame-permutation KS p = {pair['p_frames']:.3g}", fontsize=8.5)
+        ax.legend(fontsize=6.5, frameon=False, loc="lower left")
+        fig.tight_layout()
+        written.append(_save(fig, root / "fig3.png", plt))
+    if rules:
+        fig, axes = plt.subplots(2, len(rules), figsize=(3.4 * len(rules), 5.6), dpi=100, squeeze=False,
+                                 sharex=True)
+        series = sorted({(row["n"], row["stiffness"], row["friction"]) for row in rows})
+        markers = "osD^v<>ph*"
+        for col, r in enumerate(rules):
+            for row_k, prefix in enumerate(("", "cascade_")):
+                ax = axes[row_k, col]
+                for k, key in enumerate(series):
+                    pts = [row for row in rows if (row["n"], row["stiffness"], row["friction"]) == key
+                           and row.get("rules", {}).get(r, {}).get(prefix + "alpha") is not None]
+                    if not pts:
+                        continue
+                    x = np.array([p["savage_number"] for p in pts])
+                    y = np.array([p["rules"][r][prefix + "alpha"] for p in pts])
+                    ci = [p["rules"][r].get(prefix + "alpha_ci") for p in pts]
+                    lo = np.array([y[i] - c[0] if c else 0.0 for i, c in enumerate(ci)])
+                    hi = np.array([c[1] - y[i] if c else 0.0 for i, c in enumerate(ci)])
+                    open_ = [p["rules"][r].get(prefix + "window") == "truncated_power_law" for p in pts]
+                    colour = _SERIES_COLOURS[k % len(_SERIES_COLOURS)]
+                    order = np.argsort(x)
+                    ax.errorbar(x[order], y[order], yerr=[np.clip(lo[order], 0, None), np.clip(hi[order], 0, None)],
+                                fmt="-", color=colour, lw=0.8, capsize=2,
+                                label=f"N {key[0]}, kn/P {key[1]:g}, mu {key[2]:g}")
+                    for xi, yi, op in zip(x, y, open_):
+                        ax.plot(xi, yi, markers[k % len(markers)], color=colour, mfc="white" if op else colour, ms=5)
+                ax.axhline(2.1, color="#555555", ls=":", lw=1)
+                ax.set_xscale("log")
+                ax.set_title(f"{'seed clusters' if not prefix else 'broken-contact cascades'}, rule {r!r}",
+                             fontsize=8.5)
+                ax.tick_params(labelsize=7.5)
+                if col == 0:
+                    ax.set_ylabel(r"finite-cluster $\alpha$", fontsize=8.5)
+                if row_k == 1:
+                    ax.set_xlabel("Savage number Sa", fontsize=8.5)
+        axes[0, 0].legend(fontsize=6, frameon=False)
+        fig.suptitle("exponent map (dotted: the paper's 2.1; open marker: truncated power law)", fontsize=9)
+        fig.tight_layout()
+        written.append(_save(fig, root / "map.png", plt))
+    return written
