@@ -15,7 +15,7 @@ from .errors import InputError
 #: defaults of the generated shear cell (docs/shear_cell.md explains each choice)
 DEFAULTS = dict(n=2000, pressure=1.0, stiffness=1e4, friction=0.7, restitution=0.7, seed=1, boundary="walls",
                 area_fraction=0.80, strain=2.0, inertial_number=1e-2, size_ratio=1.4, aspect=2.0,
-                fill_fraction=0.5, dt_over_tc=0.04, frames_per_strain=200, observe_per_frame=10)
+                fill_fraction=0.5, dt_over_tc=0.04, frames_per_strain=200, rows_per_frame=10)
 
 
 def register(sub):
@@ -40,6 +40,10 @@ def register(sub):
     cell.add_argument("--from-packing", metavar="PACKING.h5",
                       help="start from the last frame of a prepared packing (no preparation stage)")
     cell.add_argument("--prepare-only", action="store_true", help="only fill and compress (to make a packing)")
+    cell.add_argument("--frames-per-strain", type=float, default=DEFAULTS["frames_per_strain"],
+                      help="trajectory frames per unit strain (default 200)")
+    cell.add_argument("--rows-per-frame", type=int, default=DEFAULTS["rows_per_frame"],
+                      help="observable rows per frame (default 10)")
     cell.set_defaults(func=cmd_scene)
 
 
@@ -57,6 +61,10 @@ def _check(args):
         raise InputError(f"--area-fraction must be in (0.3, 0.92), got {args.area_fraction}")
     if args.strain < 0:
         raise InputError(f"--strain must be >= 0, got {args.strain}")
+    if not 0 < args.frames_per_strain <= 1e6:
+        raise InputError(f"--frames-per-strain must be in (0, 1e6], got {args.frames_per_strain}")
+    if not 1 <= args.rows_per_frame <= 10000:
+        raise InputError(f"--rows-per-frame must be in [1, 10000], got {args.rows_per_frame}")
     if args.width is not None and not args.width > 2:
         raise InputError(f"--width must be > 2 diameters, got {args.width}")
     for name in ("inertial_number", "savage_number"):
@@ -152,8 +160,8 @@ def shear_cell_toml(args) -> str:
     tc = math.pi / math.sqrt(kn / m_eff)  # undamped estimate, only for the cadence
     dt = DEFAULTS["dt_over_tc"] * tc
     steps_per_strain = 1.0 / (rate * dt)
-    observe_every = max(1, int(round(steps_per_strain / (DEFAULTS["frames_per_strain"] * DEFAULTS["observe_per_frame"]))))
-    every = observe_every * DEFAULTS["observe_per_frame"]
+    observe_every = max(1, int(round(steps_per_strain / (args.frames_per_strain * args.rows_per_frame))))
+    every = observe_every * args.rows_per_frame
     lines += [
         "[time]",
         f"dt_over_tc = {DEFAULTS['dt_over_tc']!r}             # t_c / 25",
@@ -163,7 +171,7 @@ def shear_cell_toml(args) -> str:
     lines += [
         "",
         "[output]",
-        f"every = {every}                   # steps between frames (~{DEFAULTS['frames_per_strain']} per unit strain)",
+        f"every = {every}                   # steps between frames (~{args.frames_per_strain:g} per unit strain)",
         f"observe_every = {observe_every}            # steps between observable rows",
         "",
     ]

@@ -41,6 +41,8 @@ __all__ = [
     "pearson",
     "stress_energy_correlation",
     "coincidence",
+    "stick_rise_fractions",
+    "pooled_coincidence",
 ]
 
 #: 1.4826 * median absolute deviation = standard deviation for Gaussian noise.
@@ -503,3 +505,71 @@ def coincidence(event_times, slips, time=None, n_permutations: int = 2000, seed=
                        slip_fraction=slip_fraction, p_value=(1.0 + k) / (1.0 + n_permutations),
                        n_events=int(tau.size), n_permutations=n_permutations, null=null,
                        permuted_enrichment=permuted_enrichment)
+
+
+# --------------------------------------------------------------------------- stick loading and pooled tests
+
+
+def stick_rise_fractions(time, elastic_energy, shear_stress, in_slip) -> tuple[float, float]:
+    r"""Fractions of the stick time in which :math:`dE/dt > 0` and :math:`d\tau/dt > 0`.
+
+    The paper's stick regime loads the packing: E and tau rise together. Rates are
+    second-order finite differences (:func:`energy_rate`); each sample weighs its cell
+    width. Returns (NaN, NaN) when there is no stick sample.
+    """
+    t = _time_axis(time)
+    rate_e = energy_rate(t, elastic_energy)
+    rate_s = energy_rate(t, _series(shear_stress, "shear_stress", t.size))
+    stick = ~np.asarray(in_slip, dtype=bool)
+    if stick.shape != t.shape:
+        raise InputError(f"in_slip has shape {stick.shape}, time has {t.shape}")
+    width = _cell_widths(t)
+    total = float(width[stick].sum())
+    if total == 0:
+        return math.nan, math.nan
+    return (float(width[stick & (rate_e > 0)].sum() / total), float(width[stick & (rate_s > 0)].sum() / total))
+
+
+def pooled_coincidence(records, n_permutations: int = 2000, seed=None) -> dict:
+    """Coincidence of events with slips pooled over independent records (runs).
+
+    ``records``: a sequence of ``(event_times, slip_intervals, (t0, t1))``, one per run,
+    with ``slip_intervals`` an (m, 2) array of [start, end] times. The statistic is the
+    number of events inside a slip, summed over runs; its expectation under chance is the
+    sum of (events x slip fraction of the run). Null: every run's events shifted by its own
+    uniform offset, circularly within its window (as the "circular" null of
+    :func:`coincidence`). Returns events, in_slip, expected, enrichment and p.
+    """
+    rng = np.random.default_rng(seed)
+    n_permutations = int(n_permutations)
+    if n_permutations < 1:
+        raise InputError(f"n_permutations must be >= 1, got {n_permutations}")
+    observed, expected, events = 0, 0.0, 0
+    permuted = np.zeros(n_permutations)
+
+    def inside(times, intervals):
+        hit = np.zeros(np.shape(times), dtype=bool)
+        for a, b in intervals:
+            hit |= (times >= a) & (times <= b)
+        return hit
+
+    for times, intervals, (t0, t1) in records:
+        times = np.asarray(times, dtype=float)
+        intervals = np.asarray(intervals, dtype=float).reshape(-1, 2)
+        span = float(t1 - t0)
+        if times.size == 0 or span <= 0:
+            continue
+        clipped = np.clip(intervals, t0, t1)
+        fraction = float(np.sum(clipped[:, 1] - clipped[:, 0]) / span)
+        observed += int(inside(times, intervals).sum())
+        expected += times.size * fraction
+        events += times.size
+        offsets = rng.uniform(0.0, span, size=(n_permutations, 1))
+        shifted = t0 + np.mod(times[None, :] - t0 + offsets, span)
+        permuted += inside(shifted, intervals).sum(axis=1)
+    if events == 0:
+        raise InputError("no events in any record")
+    k = int(np.sum(permuted >= observed))
+    return {"events": events, "in_slip": observed, "expected": expected,
+            "enrichment": observed / expected if expected > 0 else math.nan,
+            "p_value": (1.0 + k) / (1.0 + n_permutations), "permutations": n_permutations}
