@@ -18,7 +18,7 @@ from pathlib import Path
 from .errors import InputError, SimulationError
 
 #: modules that add subcommands: each has ``register(subparsers)`` (parsers set ``func``)
-SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.bench")
+SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.bench", "refdem.cli_tools")
 
 
 class _Parser(argparse.ArgumentParser):
