@@ -129,5 +129,5 @@ def cmd_animate(args) -> int:
     summary = animate(args.trajectory, args.output, color=args.color, seed=args.seed, max_frames=args.frames,
                       fps=args.fps, dpi=args.dpi, progress=not args.quiet)
     if not args.quiet:
-        print(summary, file=sys.stderr if args.quiet else sys.stdout)
+        print(summary)
     return 0

@@ -11,8 +11,8 @@ Two runs of one scene (refdem and its parallel run, refdem and a LAMMPS twin imp
    decorrelation time.
 2. **Statistics** over the common time window after a transient (``skip``, a fraction of
    the window): mean and error bar of each quantity; the error bar is the standard error
-   of block means (``blocks`` blocks, so that correlated rows are not counted as
-   independent). Quantities computed from the frames with one estimator for both files:
+   of block means (the larger of those from ``blocks`` and ``blocks // 2`` blocks, so that
+   correlated rows are not counted as independent; :func:`block_mean`). Quantities computed from the frames with one estimator for both files:
    ``phi_bulk`` (area fraction of the bulk slab, 3 mean diameters from each wall row, as
    the observable ``area_fraction_bulk``), ``coordination`` (contacts per free particle,
    wall contacts included), ``kinetic_energy`` (free particles), ``elastic_energy``
@@ -144,16 +144,21 @@ def _clean(obj):
 
 # ----------------------------------------------------------------------------- statistics
 def block_mean(values, blocks: int = 10) -> tuple[float, float]:
-    """(mean, standard error of the mean from ``blocks`` block means) of a time series."""
+    """(mean, error bar) of a time series: the larger of the standard errors of the mean from
+    ``blocks`` and from ``blocks // 2`` block means. Block means count correlated rows once
+    per block; taking the larger of two block lengths is a crude plateau check (when the
+    series is correlated over more than a tenth of the window the longer blocks give the
+    larger, more honest error)."""
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
     if x.size == 0:
         return math.nan, math.nan
-    nb = int(min(blocks, x.size // 2))
-    if nb < 2:
-        return float(x.mean()), math.nan
-    means = np.array([chunk.mean() for chunk in np.array_split(x, nb)])
-    return float(x.mean()), float(means.std(ddof=1) / math.sqrt(nb))
+    errors = []
+    for nb in (int(min(blocks, x.size // 2)), int(min(max(blocks // 2, 2), x.size // 2))):
+        if nb >= 2:
+            means = np.array([chunk.mean() for chunk in np.array_split(x, nb)])
+            errors.append(float(means.std(ddof=1) / math.sqrt(nb)))
+    return float(x.mean()), (max(errors) if errors else math.nan)
 
 
 def _agreement(a, sa, b, sb, options: CompareOptions) -> dict:
@@ -300,28 +305,35 @@ def cluster_statistics(path, t_start: float, t_end: float, n_boot: int = 500) ->
     return out
 
 
+def ks_distance(x, y) -> float:
+    """Two-sample Kolmogorov-Smirnov distance max |F_x - F_y| of the empirical distributions."""
+    x, y = np.sort(np.asarray(x, dtype=float)), np.sort(np.asarray(y, dtype=float))
+    grid = np.concatenate([x, y])
+    fx = np.searchsorted(x, grid, side="right") / x.size
+    fy = np.searchsorted(y, grid, side="right") / y.size
+    return float(np.max(np.abs(fx - fy)))
+
+
 def block_permutation_ks(frames_a, frames_b, blocks: int = 10, permutations: int = 2000, seed: int = 0):
     """Two-sample Kolmogorov-Smirnov test of pooled cluster sizes whose null distribution
     respects their correlation: each run's frames are cut into ``blocks`` blocks of
     consecutive frames, and the p-value is the fraction of random reassignments of the
     blocks to two groups (of the original sizes) whose KS distance is at least the observed
     one. Returns (D, p)."""
-    from scipy.stats import ks_2samp
-
     def cut(frames):
         parts = np.array_split(np.arange(len(frames)), min(blocks, len(frames)))
         return [np.concatenate([frames[k] for k in part]) if part.size else np.zeros(0) for part in parts]
 
     ba, bb = cut(frames_a), cut(frames_b)
     pool = ba + bb
-    observed = ks_2samp(np.concatenate(ba), np.concatenate(bb)).statistic
+    observed = ks_distance(np.concatenate(ba), np.concatenate(bb))
     rng = np.random.default_rng(seed)
     hits = 0
     for _ in range(permutations):
         order = rng.permutation(len(pool))
         x = np.concatenate([pool[k] for k in order[: len(ba)]])
         y = np.concatenate([pool[k] for k in order[len(ba):]])
-        if x.size and y.size and ks_2samp(x, y).statistic >= observed:
+        if x.size and y.size and ks_distance(x, y) >= observed:
             hits += 1
     return float(observed), (hits + 1) / (permutations + 1)
 
