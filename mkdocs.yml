@@ -56,6 +56,7 @@ nav:
   - Stick-slip: stickslip.md
   - Analysis: analysis.md
   - Interoperability: interop.md
+  - Videos: animate.md
   - Parallel runs: parallel.md
   - Accuracy: accuracy.md
   - Performance: performance.md
