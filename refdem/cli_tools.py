@@ -9,7 +9,6 @@ of its inputs.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from .errors import InputError

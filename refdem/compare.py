@@ -194,7 +194,11 @@ class _Run:
         if series_path is not None:
             from .interop.lammps_export import read_series
 
-            table = read_series(series_path)
+            try:
+                table = read_series(series_path)
+            except InputError:
+                t.close()
+                raise
             if "time" not in table:
                 raise InputError(f"{series_path}: the series file needs a 'time' column")
             self.extra = {name: (table["time"], value) for name, value in table.items() if name not in ("step", "time")}

@@ -18,7 +18,7 @@ from refdem.contact import restitution_damping_factor
 from refdem.interop import lammps_export
 from refdem.interop.xyz import bonds_path, read_xyz
 from refdem.io_h5md import Trajectory
-from tools_scenes import small_walls_scene, small_walls_trajectory
+from tools_scenes import lees_edwards_scene, small_walls_scene, small_walls_trajectory
 
 LMP = lammps_export.lammps_binary()
 needs_lammps = pytest.mark.skipif(LMP is None, reason="no LAMMPS binary (lmp or lmp_serial) on PATH")
@@ -99,6 +99,13 @@ def test_export_refuses_to_overwrite_its_input(tmp_path, capsys):
     assert "input" in capsys.readouterr().err
     assert main(["export", "lammps", str(tmp_path / "nothere.toml"), "-o", str(tmp_path / "x")]) == 2
     assert "cannot read scene file" in capsys.readouterr().err
+    # exporting the twin into its own folder would overwrite its start.h5 and twin.toml
+    out = tmp_path / "lmp"
+    assert main(["export", "lammps", str(scene), "-o", str(out), "--quiet"]) == 0
+    before = (out / "start.h5").read_bytes()
+    assert main(["export", "lammps", str(out / "twin.toml"), "-o", str(out)]) == 2
+    assert "would overwrite an input" in capsys.readouterr().err
+    assert (out / "start.h5").read_bytes() == before
 
 
 def _run_lammps(folder):
@@ -134,6 +141,28 @@ def test_small_cell_lammps_run_tracks_its_refdem_twin(tmp_path, capsys):
     assert {"step", "time", "shear_stress_wall_bottom", "normal_stress_bottom", "gap"} <= set(walls)
     for name in ("shear_stress", "normal_stress", "mu_eff", "phi_bulk", "coordination"):
         assert name in report["quantities"], name
+
+
+@needs_lammps
+def test_lees_edwards_export_runs_in_lammps(tmp_path, capsys):
+    """The Lees-Edwards script (triclinic box, fix deform remap v) runs and tracks its twin."""
+    out = tmp_path / "le"
+    result = lammps_export.export_lammps(lees_edwards_scene(tmp_path), out)
+    assert result.kind == "lees-edwards"
+    script = (out / "in.lmp").read_text()
+    assert "fix             shear all deform 1 xy erate 0.05 remap v flip yes" in script
+    assert "0.0 0.0 0.0 xy xz yz" in (out / "data.lmp").read_text()
+    _run_lammps(out)
+    assert main(["import", "lammps", str(out / "dump.lammpstrj"), "-o", str(out / "lammps.h5"), "--friction", "0.5",
+                 "--dt", repr(result.dt), "--quiet"]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["run", str(out / "twin.toml"), "-o", str(out / "twin.h5"), "--quiet"]) == 0
+    main(["compare", str(out / "twin.h5"), str(out / "lammps.h5"), "--json", "--no-clusters"])
+    report = json.loads(capsys.readouterr().out)
+    traj = report["quantities"]["trajectory"]
+    assert traj["rms"][0] < 1e-12 and traj["first"] < 1e-3     # measured: 8.2e-5 d after 50 steps
+    assert "lammps_pxy_virial" in lammps_export.read_series(out / "stress.dat")
 
 
 @pytest.mark.slow

@@ -73,3 +73,35 @@ def small_walls_trajectory(folder, strain=0.02, every=60, observe=20) -> Path:
         warnings.simplefilter("ignore")
         assert main(["run", str(scene), "-o", str(out), "--quiet"]) == 0
     return out
+
+
+def lees_edwards_scene(folder, steps=200, every=50) -> Path:
+    """A fully periodic 8 x 8 cell of touching disks (a triangular lattice, diameters 0.99 to
+    1.01) sheared by Lees-Edwards boundaries at rate 0.05."""
+    rng = np.random.default_rng(1)
+    rows = per_row = 8
+    pos = np.array([[(k + 0.5 + 0.5 * (r % 2)) % per_row, (r + 0.5) * np.sqrt(0.75)]
+                    for r in range(rows) for k in range(per_row)])
+    diameter = rng.uniform(0.99, 1.01, len(pos))
+    text = f"""name = "small-lees-edwards"
+[domain]
+size = [{float(per_row)!r}, {float(rows * np.sqrt(0.75))!r}]
+periodic = [true, true]
+[particles]
+position = [{", ".join(f"[{x!r}, {y!r}]" for x, y in pos.tolist())}]
+diameter = [{", ".join(repr(d) for d in diameter.tolist())}]
+[contact]
+kn = 10000.0
+restitution = 0.7
+friction = 0.5
+[shear]
+shear_rate = 0.05
+[time]
+dt_over_tc = 0.04
+steps = {steps}
+[output]
+every = {every}
+"""
+    path = Path(folder) / "lees_edwards.toml"
+    path.write_text(text)
+    return path

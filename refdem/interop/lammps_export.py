@@ -93,10 +93,12 @@ def prepared_simulation(scene, compiled=None, progress=None):
     return sim
 
 
-def _twin_start(sim, twin_time: dict, wall_speed: float = 0.0):
+def _twin_start(sim, twin_time: dict, wall_speed: float = 0.0, lees_edwards_rate: float = 0.0):
     """Make ``sim`` the state LAMMPS starts from: springs 0, top wall at rest along y and moving
     at ``wall_speed`` along x, forces of that state with the twin's time stepping (the first
-    half kick of both codes uses them)."""
+    half kick of both codes uses them). ``lees_edwards_rate``: the forces are those of the
+    sheared start (mean profile added, images sliding), as in LAMMPS's setup and in the twin's
+    first step; the stored velocities stay without the profile (the twin adds it)."""
     sim.scene = replace(sim.scene, time=replace(sim.scene.time, **twin_time))
     sim.resolved = sim.scene.time.scheme == "resolved"
     if sim.cache is not None:
@@ -109,10 +111,17 @@ def _twin_start(sim, twin_time: dict, wall_speed: float = 0.0):
     # LAMMPS does not update the pair history in its setup force evaluation: the springs stay 0
     # until the first step. dt = 0 gives refdem's start evaluation the same (no spring increment).
     dt, sim.dt = sim.dt, 0.0
+    box, velocity = sim.box, sim.state.velocity.copy()
     try:
+        if lees_edwards_rate:
+            from refdem.boundary import Box
+
+            sim.box = Box(box.size, box.periodic, shear_rate=lees_edwards_rate, shear_start=sim.state.time)
+            sim.state.velocity[:, 0] += lees_edwards_rate * (sim.state.position[:, 1] - 0.5 * box.size[1])
         sim._compute_forces(initial=True)
     finally:
-        sim.dt = dt
+        sim.dt, sim.box = dt, box
+        sim.state.velocity[:] = velocity
     if sim.cache is not None:
         sim.cache.spring = np.zeros_like(sim.cache.spring)
     sim.contacts.spring_t = np.zeros_like(sim.contacts.spring_t)
@@ -167,8 +176,11 @@ def export_lammps(scene_path, out_dir, strain=None, steps=None, compiled=None, p
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"-o {str(out_dir)!r} exists and is not a folder")
-    if out_dir.resolve() == scene_path.resolve().parent and (out_dir / "twin.toml").resolve() == scene_path.resolve():
-        raise InputError("-o would overwrite the input scene")
+    inputs = [scene_path] + ([Path(scene.start["source"])] if scene.start is not None else [])
+    for name in ("data.lmp", "masses.lmp", "in.lmp", "start.h5", "twin.toml", "run.sh"):
+        if any((out_dir / name).resolve() == Path(p).resolve() for p in inputs):
+            raise InputError(f"-o {str(out_dir)!r}: writing {name} there would overwrite an input of the scene; "
+                             "choose another folder")
     if strain is not None and not (math.isfinite(strain) and strain > 0):
         raise InputError(f"--strain must be > 0, got {strain}")
     if strain is not None and scene.shear is None:
@@ -182,7 +194,8 @@ def export_lammps(scene_path, out_dir, strain=None, steps=None, compiled=None, p
 
     sim = prepared_simulation(scene, compiled=compiled, progress=progress)
     speed = scene.shear.shear_rate * sim.walls.gap if (scene.walls is not None and scene.shear is not None) else 0.0
-    _twin_start(sim, TWIN_TIME, speed)
+    lees_edwards = scene.shear.shear_rate if (scene.walls is None and scene.shear is not None) else 0.0
+    _twin_start(sim, TWIN_TIME, speed, lees_edwards)
     files = {name: out_dir / name for name in ("data.lmp", "masses.lmp", "in.lmp", "start.h5", "twin.toml", "run.sh")}
     with TrajectoryWriter(files["start.h5"], sim) as writer:
         writer.write_frame(sim, sim.observables())
