@@ -406,11 +406,14 @@ def _compare(a: _Run, b: _Run, options: CompareOptions) -> Comparison:
     if len(means) == 2:
         (ta, sta), (tb, stb) = means["shear_stress"]
         (pa, spa), (pb, spb) = means["normal_stress"]
-        mu_a, mu_b = ta / pa, tb / pb
-        # error of a ratio of means (first order)
-        ea = abs(mu_a) * math.hypot(sta / ta if ta else math.nan, spa / pa)
-        eb = abs(mu_b) * math.hypot(stb / tb if tb else math.nan, spb / pb)
-        result.quantities["mu_eff"] = _agreement(mu_a, ea, mu_b, eb, options)
+        if pa > 0 and pb > 0:
+            mu_a, mu_b = ta / pa, tb / pb
+            # error of a ratio of means (first order)
+            ea = math.hypot(sta / pa, mu_a * spa / pa)
+            eb = math.hypot(stb / pb, mu_b * spb / pb)
+            result.quantities["mu_eff"] = _agreement(mu_a, ea, mu_b, eb, options)
+        else:
+            result.not_compared["mu_eff"] = f"a mean normal stress is not positive ({pa:.3g}, {pb:.3g})"
 
     if options.clusters:
         ca = cluster_statistics(a.path, start, t1)

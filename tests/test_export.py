@@ -144,6 +144,24 @@ def test_small_cell_lammps_run_tracks_its_refdem_twin(tmp_path, capsys):
 
 
 @needs_lammps
+def test_frictionless_lammps_run_equals_its_twin_to_round_off(tmp_path, capsys):
+    """Without friction (no tangential history, no setup difference) and before any disk
+    touches the top wall (LAMMPS counts the rigid wall's mass in m_eff, refdem an infinite
+    one), the two codes are the same to round-off: docs/interop.md."""
+    scene = small_walls_scene(tmp_path, every=60)
+    text = scene.read_text().replace("friction = 0.5", "friction = 0.0").replace("restitution = 0.7", "gamma_n = 20.0")
+    scene.write_text(text)
+    out = tmp_path / "lmp"
+    result = lammps_export.export_lammps(scene, out, steps=120)
+    assert "damping mass_velocity tangential linear_nohistory 0.0 0.0" in (out / "in.lmp").read_text()
+    _run_lammps(out)
+    _import_and_twin(out, result.dt, 0.0)
+    main(["compare", str(out / "twin.h5"), str(out / "lammps.h5"), "--json", "--no-clusters"])
+    rms = json.loads(capsys.readouterr().out)["quantities"]["trajectory"]["rms"]
+    assert len(rms) == 3 and max(rms) < 1e-13        # measured: 8.1e-16 d after 60 steps, 2.4e-15 after 120
+
+
+@needs_lammps
 def test_lees_edwards_export_runs_in_lammps(tmp_path, capsys):
     """The Lees-Edwards script (triclinic box, fix deform remap v) runs and tracks its twin."""
     out = tmp_path / "le"
