@@ -10,7 +10,7 @@ Frames (made here, no DEM run needed; lengths in units of the small diameter):
   relaxation) to a total strain of 10 %. Contacts from geometry: mean z about 4.
 * ``sparse``: the same disks at area fraction 0.81, 200 relaxation steps, then only the
   most compressed contacts are kept (``contact_graph(..., tolerance=q)`` with the overlap
-  quantile q that leaves mean z = 1.8, the value SCIENCE.md section 5 reports for a
+  quantile q that leaves mean z = 1.8, the value docs/background.md section 5 reports for a
   flowing peer-code frame). A proxy for such a frame, not a DEM snapshot.
 
 For each frame, z_iso (3 frictional, 4 frictionless) and rule, the table gives the wall time

@@ -21,7 +21,7 @@ Units are the scenes' (small diameter 1, density 1 = mass per area, kn = force p
   (the contact starts a fraction p into a step), the measured restitution is
   (v_1x - v_0x) after separation. Reported: the worst |e_meas - e|/e over e and the 8
   phases k/8, and over the 16 phases k/16; the worst contact-time error in steps,
-  |n_contact dt - t_c|/dt. Plus the peers' one-phase case of SCIENCE.md section 3
+  |n_contact dt - t_c|/dt. Plus the peers' one-phase case of docs/background.md section 3
   (e = 0.6075, phase 0).
 * ``energy``: the damped frictional gas of ``tests/test_conservation.py`` (200 bidisperse
   disks 1 : 1.4, area fraction 0.55, e = 0.6, mu = 0.5 or 0, kt/kn = 2/7, speed 1, seed 1)
@@ -132,7 +132,7 @@ def cmd_collisions(args):
     print(markdown_table(("scheme", "t_c/dt", "worst", "mean (e_meas - e)/e for e = 0.3 / 0.5 / 0.7 / 0.9",
                           "worst contact-time error [steps]"), rows))
 
-    # C. the peers' single case (SCIENCE.md section 3): e = 0.6075, one impact phase
+    # C. the peers' single case (docs/background.md section 3): e = 0.6075, one impact phase
     peer_rows, peer = [], {}
     for ratio in (10, 20, 50, 100, 1000):
         row = [ratio]
@@ -142,7 +142,7 @@ def cmd_collisions(args):
             peer[f"{scheme}/{ratio}"] = rel
             row.append(f"{rel:.2e}")
         peer_rows.append(row)
-    print("\nC. e = 0.6075, impact phase 0 (the peers' single case, SCIENCE.md section 3)")
+    print("\nC. e = 0.6075, impact phase 0 (the peers' single case, docs/background.md section 3)")
     print(markdown_table(("t_c/dt", "predicted", "half-step"), peer_rows))
     results["peer_case_e0.6075_phase0"] = peer
     return {"collisions": results}

@@ -582,7 +582,7 @@ def cmd_accuracy(args):
     return results
 
 
-#: the peer C++ code measured on this machine (SCIENCE.md sections 3 and 8): one-phase
+#: the peer C++ code measured on this machine (docs/background.md sections 3 and 8): one-phase
 #: restitution error against t_c/dt, and particle-steps/s on one core
 PEER = {"restitution_error": {5: 1.6e-1, 10: 5.7e-2, 20: 2.0e-2, 50: 1.2e-2, 100: 3.8e-3, 1000: 6.3e-4},
         "particle_steps_per_s": {"4000 disks, Lees-Edwards, area fraction 0.80": 15.7e6, "16000 disks": 27e6,
@@ -616,7 +616,7 @@ def equal_accuracy(collisions, spec, cache):
     particle and contact time is (t_c/dt at the target error) / (particle-steps/s). The
     particle-steps/s are measured here on the jammed N = 10^4 periodic packing (10^3 with
     --quick) for each scheme, with the reference force functions and, when numba is
-    installed, the compiled ones; the peer's from SCIENCE.md."""
+    installed, the compiled ones; the peer's from docs/background.md."""
     from .simulate import Simulation, force_functions
 
     n = 1000 if spec["phases"] < 16 else 10000
@@ -649,7 +649,7 @@ def equal_accuracy(collisions, spec, cache):
                          "-" if us is None else f"{us:.2f}",
                          "-" if us is None else f"{out['peer']['us_per_particle_tc'] / us:.1f}"))
         out["schemes"][label] = entry
-    rows.append(("peer C++ code (SCIENCE.md)", "-", f"{peer_ratio:.0f}", f"{peer_best / 1e6:.1f} (best case)",
+    rows.append(("peer C++ code (docs/background.md)", "-", f"{peer_ratio:.0f}", f"{peer_best / 1e6:.1f} (best case)",
                  f"{out['peer']['us_per_particle_tc']:.2f}", "1.0"))
     print(f"\nF. equal accuracy (docs/accuracy.md section F): CPU time per particle and contact time at worst restitution error {TARGET_ERROR:g} "
           f"(t_c/dt needed, from A; particle-steps/s of the jammed frictional N = {n} packing, this machine, one core)")

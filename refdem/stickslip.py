@@ -1,4 +1,4 @@
-r"""Stick-slip statistics of sheared packings (SCIENCE.md section 7).
+r"""Stick-slip statistics of sheared packings (docs/background.md section 7).
 
 In slow granular flow the elastic energy E(t) (and the shear stress) rise together in
 "stick" and drop fast in "slip", when the kinetic energy jumps. This module
