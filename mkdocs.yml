@@ -45,6 +45,7 @@ plugins:
             filters: ["!^_"]
 nav:
   - Home: index.md
+  - Background: background.md
   - Tutorial: tutorial.md
   - Physics: physics.md
   - Scenes: scenes.md
@@ -55,6 +56,8 @@ nav:
   - Power laws: powerlaw.md
   - Stick-slip: stickslip.md
   - Analysis: analysis.md
+  - Studies: study.md
+  - Reproducing the paper: reproduction.md
   - Interoperability: interop.md
   - Videos: animate.md
   - Parallel runs: parallel.md
@@ -74,6 +77,7 @@ nav:
       - reference/powerlaw.md
       - reference/stickslip.md
       - reference/analysis.md
+      - reference/study.md
       - reference/compare.md
       - reference/interop.md
       - reference/animate.md

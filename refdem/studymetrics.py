@@ -93,7 +93,9 @@ def slip_measures(traj_path, t_start: float, t_end: float, analysis_json: dict) 
     slips = stick_slip(traj_path, t_start, t_end)
     cat = slips.catalogue
     if cat is None or slips.stress is None:
-        out.update(stick_energy_rising=None, stick_stress_rising=None, slips_per_strain=None, ke_peak_ratio=None)
+        out.update(stick_energy_rising=None, stick_stress_rising=None, slips_per_strain=None, ke_peak_ratio=None,
+                   stress_slip_events=None, stress_slips_per_strain=None, stress_stick_fraction=None,
+                   stress_slip_ke_peak_ratio=None, energy_slips_matched=None, stress_slips_matched=None)
         return out
     rising = stickslip.stick_rise_fractions(slips.time, slips.energy, slips.stress, cat.in_slip)
     out["stick_energy_rising"], out["stick_stress_rising"] = rising
@@ -105,7 +107,25 @@ def slip_measures(traj_path, t_start: float, t_end: float, analysis_json: dict) 
     out["ke_peak_ratio"] = float(np.median(ratios)) if ratios else None
     drops = [e.stress_drop for e in complete if math.isfinite(e.stress_drop)]
     out["stress_drop_median"] = float(np.median(drops)) if drops else None
+    # an independent criterion: fast drops of the wall shear stress (the same detector on tau)
+    by_stress = stickslip.slip_events(slips.time, slips.stress, kinetic_energy=slips.kinetic)
+    out["stress_slip_events"] = len(by_stress.events)
+    out["stress_slips_per_strain"] = len(by_stress.events) / span if span else None
+    out["stress_stick_fraction"] = by_stress.stick_fraction
+    ratios = [e.ke_peak_ratio for e in by_stress.events if not e.censored and math.isfinite(e.ke_peak_ratio)]
+    out["stress_slip_ke_peak_ratio"] = float(np.median(ratios)) if ratios else None
+    out["energy_slips_matched"] = _matched(cat.intervals(), by_stress.intervals())
+    out["stress_slips_matched"] = _matched(by_stress.intervals(), cat.intervals())
     return out
+
+
+def _matched(a, b) -> float | None:
+    """Fraction of the intervals ``a`` that overlap at least one interval of ``b``."""
+    a, b = np.asarray(a).reshape(-1, 2), np.asarray(b).reshape(-1, 2)
+    if a.shape[0] == 0:
+        return None
+    hit = [(np.minimum(end, b[:, 1]) >= np.maximum(start, b[:, 0])).any() if b.size else False for start, end in a]
+    return float(np.mean(hit))
 
 
 def cell_row(cell, study, folder: Path) -> dict:
