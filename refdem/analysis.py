@@ -850,6 +850,16 @@ class SizeFit:
     n_finite: int
     n_spanning: int | None
     block_length: int | None
+    s_max_finite: int | None = None
+
+    @property
+    def decades(self) -> float | None:
+        """Decades of scaling the window holds: log10(upper / xmin), with upper the cut-off
+        size (truncated) or the largest finite cluster (power law)."""
+        if self.fit is None or self.s_max_finite is None:
+            return None
+        upper = min(self.cutoff_size, self.s_max_finite) if self.cutoff_size else self.s_max_finite
+        return math.log10(max(upper, self.fit.xmin) / self.fit.xmin)
 
     def to_json(self, prefix: str = "") -> dict:
         fit, fit_all, boot = self.fit, self.fit_all, self.bootstrap
@@ -864,6 +874,8 @@ class SizeFit:
             "ks": _num(fit.ks) if fit else None,
             "window": self.model,
             "cutoff_size": _num(self.cutoff_size),
+            "decades": _num(self.decades),
+            "s_max_finite": self.s_max_finite,
             "alpha_power_law": _num(fit.alpha) if fit else None,
             "alpha_at_bound": bool(fit.alpha >= powerlaw.ALPHA_BOUNDS[1]) if fit else None,
             "p_value": _num(boot.p_value) if boot else None,
@@ -909,7 +921,8 @@ def fit_size_distribution(per_frame_sizes, per_frame_spanning, opts: AnalysisOpt
         notes.append(f"{what} (finite clusters): {reason}")
     empty = SizeFit(fit=None, fit_all=fit_all, model=None, alpha=None, alpha_stderr=None, alpha_ci=None,
                     cutoff_size=None, comparisons={}, bootstrap=None, n_finite=int(pooled.size),
-                    n_spanning=n_spanning, block_length=None)
+                    n_spanning=n_spanning, block_length=None,
+                    s_max_finite=int(pooled.max()) if pooled.size else None)
     if fit is None:
         return empty
     samples = pooled[pooled > 0]

@@ -31,12 +31,13 @@ from .errors import InputError
 
 #: keys of ``refdem analyze --json`` copied into ``rules.<rule>`` of a study row
 RULE_KEYS = (
-    "alpha", "alpha_stderr", "alpha_ci", "xmin", "xmax", "n_tail", "ks", "window", "cutoff_size",
+    "alpha", "alpha_stderr", "alpha_ci", "xmin", "xmax", "n_tail", "ks", "window", "cutoff_size", "decades",
+    "s_max_finite",
     "alpha_power_law", "alpha_at_bound", "p_value", "block_length", "finite_samples", "spanning_samples",
     "spanning_probability", "alpha_all", "alpha_all_stderr", "xmin_all", "ks_all",
     "lr_lognormal_R", "lr_lognormal_p", "lr_tpl_R", "lr_tpl_p", "lr_exponential_R", "lr_exponential_p",
     "mean_size", "max_size", "samples", "frames", "z_iso", "mean_coordination",
-    "cascade_alpha", "cascade_alpha_stderr", "cascade_alpha_ci", "cascade_xmin", "cascade_window",
+    "cascade_alpha", "cascade_alpha_stderr", "cascade_alpha_ci", "cascade_xmin", "cascade_window", "cascade_decades",
     "cascade_cutoff_size", "cascade_p_value", "cascade_n_tail", "cascade_finite_samples",
     "cascade_spanning_samples", "cascade_spanning_probability", "cascade_alpha_all", "cascade_lr_lognormal_R",
     "cascade_lr_lognormal_p", "cascade_lr_tpl_R", "cascade_lr_tpl_p", "cascade_mean_size",
