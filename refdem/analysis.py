@@ -938,7 +938,7 @@ def fit_size_distribution(per_frame_sizes, per_frame_spanning, opts: AnalysisOpt
     tpl = comparisons.get("truncated_power_law")
     # the cut-off is taken when it is significant and its exponent is not stuck at a search bound
     truncated = (tpl is not None and tpl.R < 0 and tpl.p_value < CUTOFF_P and tpl.parameters["lambda"] > 0
-                 and abs(tpl.parameters["alpha"]) < powerlaw.ALPHA_BOUNDS[1] - 1e-6)
+                 and abs(tpl.parameters["alpha"]) < powerlaw.ALPHA_BOUNDS[1] - 1e-3)
     rng = np.random.default_rng(opts.seed + seed_offset + 1)
     block = default_block_length(len(finite))
     # correlation between seeds and frames: the block bootstrap of the power-law exponent

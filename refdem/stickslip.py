@@ -510,16 +510,17 @@ def coincidence(event_times, slips, time=None, n_permutations: int = 2000, seed=
 # --------------------------------------------------------------------------- stick loading and pooled tests
 
 
-def stick_rise_fractions(time, elastic_energy, shear_stress, in_slip) -> tuple[float, float]:
+def stick_rise_fractions(time, elastic_energy, shear_stress, in_slip, smooth: int = 1) -> tuple[float, float]:
     r"""Fractions of the stick time in which :math:`dE/dt > 0` and :math:`d\tau/dt > 0`.
 
     The paper's stick regime loads the packing: E and tau rise together. Rates are
-    second-order finite differences (:func:`energy_rate`); each sample weighs its cell
-    width. Returns (NaN, NaN) when there is no stick sample.
+    second-order finite differences (:func:`energy_rate`), averaged over ``smooth`` samples
+    (odd) to look past sample-to-sample noise; each sample weighs its cell width. Returns
+    (NaN, NaN) when there is no stick sample.
     """
     t = _time_axis(time)
-    rate_e = energy_rate(t, elastic_energy)
-    rate_s = energy_rate(t, _series(shear_stress, "shear_stress", t.size))
+    rate_e = energy_rate(t, elastic_energy, smooth)
+    rate_s = energy_rate(t, _series(shear_stress, "shear_stress", t.size), smooth)
     stick = ~np.asarray(in_slip, dtype=bool)
     if stick.shape != t.shape:
         raise InputError(f"in_slip has shape {stick.shape}, time has {t.shape}")

@@ -38,6 +38,7 @@ RULE_KEYS = (
     "lr_lognormal_R", "lr_lognormal_p", "lr_tpl_R", "lr_tpl_p", "lr_exponential_R", "lr_exponential_p",
     "mean_size", "max_size", "samples", "frames", "z_iso", "mean_coordination",
     "cascade_alpha", "cascade_alpha_stderr", "cascade_alpha_ci", "cascade_xmin", "cascade_window", "cascade_decades",
+    "cascade_alpha_at_bound",
     "cascade_cutoff_size", "cascade_p_value", "cascade_n_tail", "cascade_finite_samples",
     "cascade_spanning_samples", "cascade_spanning_probability", "cascade_alpha_all", "cascade_lr_lognormal_R",
     "cascade_lr_lognormal_p", "cascade_lr_tpl_R", "cascade_lr_tpl_p", "cascade_mean_size",
@@ -46,6 +47,8 @@ RULE_KEYS = (
     "spanning_in_slip_enrichment", "spanning_in_slip_p", "seed_spanning_in_slip_enrichment",
     "seed_spanning_in_slip_p",
 )
+#: observable rows of the moving average of dE/dt and dtau/dt for the smoothed rise fractions
+RISE_WINDOW = 11
 #: keys of ``refdem analyze --json`` (the same for every rule) copied to the top of a row
 SLIP_KEYS = ("slip_events", "stick_fraction", "slip_fraction", "slip_threshold", "stress_energy_r",
              "stress_energy_r_increments", "stress_observable", "slip_samples")
@@ -94,12 +97,17 @@ def slip_measures(traj_path, t_start: float, t_end: float, analysis_json: dict) 
     slips = stick_slip(traj_path, t_start, t_end)
     cat = slips.catalogue
     if cat is None or slips.stress is None:
-        out.update(stick_energy_rising=None, stick_stress_rising=None, slips_per_strain=None, ke_peak_ratio=None,
+        out.update(stick_energy_rising=None, stick_stress_rising=None, stick_energy_rising_smooth=None,
+                   stick_stress_rising_smooth=None, rise_window_rows=None, slips_per_strain=None, ke_peak_ratio=None,
                    stress_slip_events=None, stress_slips_per_strain=None, stress_stick_fraction=None,
                    stress_slip_ke_peak_ratio=None, energy_slips_matched=None, stress_slips_matched=None)
         return out
     rising = stickslip.stick_rise_fractions(slips.time, slips.energy, slips.stress, cat.in_slip)
     out["stick_energy_rising"], out["stick_stress_rising"] = rising
+    window = RISE_WINDOW if slips.time.size >= 4 * RISE_WINDOW else 1
+    rising = stickslip.stick_rise_fractions(slips.time, slips.energy, slips.stress, cat.in_slip, smooth=window)
+    out["stick_energy_rising_smooth"], out["stick_stress_rising_smooth"] = rising
+    out["rise_window_rows"] = window
     strain = slips.strain
     span = float(strain[-1] - strain[0]) if strain is not None and strain.size > 1 else None
     complete = [e for e in cat.events if not e.censored]

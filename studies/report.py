@@ -33,6 +33,8 @@ def fmt_alpha(fit: dict, prefix: str = "") -> str:
     alpha = fit.get(prefix + "alpha")
     if alpha is None:
         return "-"
+    if fit.get(prefix + "alpha_at_bound") and fit.get(prefix + "window") == "power_law":
+        return f"none (alpha at the bound 6, s>={fit.get(prefix + 'xmin')})"
     ci = fit.get(prefix + "alpha_ci")
     window = fit.get(prefix + "window")
     text = f"{alpha:.2f}"
@@ -53,7 +55,7 @@ def tables(rows: list, summary: dict) -> str:
     out = []
     out.append("### Cells: state and stick-slip\n")
     out.append("| cell | status | strain | phi_bulk | mu_eff | mean z (z - z_iso) | dE/dt slips (per strain) | "
-               "stick fraction | stick E up / tau up | KE peak ratio | r(E, tau) | stress-drop slips | "
+               "stick fraction | stick E up / tau up (over 11 rows) | KE peak ratio | r(E, tau) | stress-drop slips | "
                "matched | regime |")
     out.append("|" + "---|" * 14)
     for row in rows:
@@ -63,7 +65,8 @@ def tables(rows: list, summary: dict) -> str:
             f"{fmt(row.get('mean_z'), '.2f')} ({fmt(row.get('z_excess'), '+.2f')})",
             f"{fmt(row.get('slip_events'), 'd')} ({fmt(row.get('slips_per_strain'), '.0f')})",
             fmt(row.get("stick_fraction"), ".3f"),
-            f"{fmt(row.get('stick_energy_rising'), '.2f')} / {fmt(row.get('stick_stress_rising'), '.2f')}",
+            f"{fmt(row.get('stick_energy_rising'), '.2f')} / {fmt(row.get('stick_stress_rising'), '.2f')} "
+            f"({fmt(row.get('stick_energy_rising_smooth'), '.2f')} / {fmt(row.get('stick_stress_rising_smooth'), '.2f')})",
             fmt(row.get("ke_peak_ratio"), ".2f"), fmt(row.get("stress_energy_r"), ".2f"),
             fmt(row.get("stress_slip_events"), "d"), fmt(row.get("energy_slips_matched"), ".2f"),
             fmt(row.get("regime")),
