@@ -24,6 +24,7 @@ def run_bench(kind, tmp_path, cache):
     return status, json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_accuracy_quick(tmp_path, cache, capsys):
     status, r = run_bench("accuracy", tmp_path, cache)
     assert status == 0
@@ -50,6 +51,7 @@ def test_accuracy_quick(tmp_path, cache, capsys):
     assert "| scheme | t_c/dt |" in out and "RMS position error" in out
 
 
+@pytest.mark.slow
 def test_stability_quick(tmp_path, cache):
     status, r = run_bench("stability", tmp_path, cache)
     names = [c["name"] for c in r["cases"]]

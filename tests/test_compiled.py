@@ -135,6 +135,7 @@ def test_simulation_selects_the_compiled_functions(monkeypatch):
     assert refdem.Simulation(scene).forces is compiled
 
 
+@pytest.mark.slow
 def test_no_fused_multiply_add_in_the_kernels():
     """numba without fastmath emits no 'contract' or 'fast' flags, so LLVM fuses nothing into
     an FMA (which rounds once instead of twice). Recompiled here (the cached code cannot be
@@ -271,9 +272,17 @@ def evaluate_in_a_row(spec, evaluations=4, check=True):
     return tables
 
 
-@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_random_systems_are_byte_identical(spec):
+    evaluate_in_a_row(spec)
+
+
+@pytest.mark.slow
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems())
+def test_random_systems_are_byte_identical_thorough(spec):
+    """The same property on 1500 systems (.ci/run; the default suite draws 150)."""
     evaluate_in_a_row(spec)
 
 

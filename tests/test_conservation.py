@@ -32,6 +32,7 @@ def test_momentum_conserved_to_round_off():
     assert max_overlap > 0.05  # the disks really are soft and overlapping
 
 
+@pytest.mark.slow
 def test_elastic_energy_has_no_secular_drift():
     """e = 1, friction 0, dt = t_c/50: the total energy fluctuates by < 1e-3 and does not drift over 1e5 steps."""
     scene = packing_scene(n=80, area_fraction=0.5, friction=0.0, restitution=1.0, steps=100_000, speed=1.0)
