@@ -2,7 +2,10 @@
 
 Bad input (scene files, HDF5 files, arguments) ends with one line
 ``refdem: error: <what is wrong>`` and exit status 2, never a traceback. An unstable run
-ends with exit status 3 and keeps every frame written before it.
+ends with exit status 3 and keeps every frame written before it; a failed write (a full
+disk, an I/O error) with status 4; SIGINT and SIGTERM end a run between two frames with
+one line and status 130 and 143 (docs/reliability.md). No command overwrites one of its
+inputs, nor an existing file unless ``--force`` (:func:`ensure_writable_output`).
 """
 
 from __future__ import annotations
@@ -10,15 +13,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import shutil
+import os
+import signal
 import sys
 import warnings
 from pathlib import Path
 
-from .errors import InputError, SimulationError
+from .errors import InputError, Interrupted, SimulationError, WriteError
 
 #: modules that add subcommands: each has ``register(subparsers)`` (parsers set ``func``)
-SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.bench")
+SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.bench", "refdem.verify")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,8 +41,93 @@ def add_run_arguments(run):
     run.add_argument("--steps", type=int, help="number of steps (overrides [time]; with --restart: steps to add)")
     run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_force_argument(run)
     run.add_argument("--compiled", action="store_true",
                      help="use the compiled force functions (numba; bit-identical to the reference, docs/compiled.md)")
+
+
+def add_force_argument(parser):
+    parser.add_argument("--force", action="store_true", help="replace an existing output file (never an input)")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def ensure_writable_output(path, inputs=(), force=False, option="-o"):
+    """Refuse an output that names one of ``inputs`` (always) or an existing file (unless ``force``).
+
+    Returns the output as a Path; raises :class:`InputError` with one line."""
+    path = Path(path)
+    for given in inputs:
+        if given is None or str(given) == "-":
+            continue
+        given = Path(given)
+        if _same_file(path, given) or path.resolve() == given.resolve():
+            raise InputError(f"{option} {str(path)!r} is an input of this command; refusing to overwrite it "
+                             "(choose another output file)")
+    if path.is_dir():
+        raise InputError(f"{option} {str(path)!r} is a directory")
+    if (path.exists() or path.is_symlink()) and not force:
+        raise InputError(f"{option} {str(path)!r} exists; refusing to overwrite it (give --force to replace it, "
+                         "or choose another output file)")
+    return path
+
+
+def copy_file(source, target):
+    """Copy ``source`` to ``target`` through ``target.part`` (renamed at the end): a failed copy (a
+    full disk) leaves no partial target and is a :class:`WriteError`."""
+    import shutil
+
+    target = Path(target)
+    part = target.with_name(target.name + ".part")
+    try:
+        shutil.copyfile(source, part)
+        os.replace(part, target)
+    except OSError as exc:
+        part.unlink(missing_ok=True)
+        raise WriteError(f"cannot copy {str(source)!r} to {str(target)!r}: {exc.strerror or exc}; "
+                         f"{str(target)!r} was not written", path=target) from None
+
+
+class StopSignals:
+    """SIGINT and SIGTERM raise :class:`Interrupted` (a KeyboardInterrupt) in the main thread; the
+    request is also kept in ``signum``, which :meth:`check` raises again, so that an interrupt that
+    arrives inside a finaliser (where Python drops exceptions) still stops the run."""
+
+    def __init__(self):
+        self.signum = None
+        self.previous = {}
+
+    def _handler(self, signum, frame):
+        self.signum = signum
+        raise Interrupted(signum)
+
+    def check(self):
+        if self.signum is not None:
+            raise Interrupted(self.signum)
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def signal_name(signum) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
 
 def apply_engine(args):
@@ -85,14 +174,32 @@ def main(argv=None) -> int:
         except SimulationError as exc:
             print(f"refdem: error: {exc}", file=sys.stderr)
             return 3
-        except KeyboardInterrupt:
-            print("refdem: interrupted; every completed frame is in the file", file=sys.stderr)
-            return 130
         except BrokenPipeError:  # e.g. `refdem info OUT.h5 | head`
-            import os
-
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 0
+        except WriteError as exc:
+            print(f"refdem: error: {exc}", file=sys.stderr)
+            return 4
+        except KeyboardInterrupt as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)
+            print(f"refdem: interrupted by {signal_name(signum)}", file=sys.stderr)
+            return 128 + int(signum)
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            if not _from_h5py(exc):
+                raise
+            from .io_h5md import _first_line
+
+            print(f"refdem: error: an HDF5 file is damaged or unreadable: {_first_line(exc)} "
+                  "(refdem verify FILE tells what is usable)", file=sys.stderr)
+            return 2
+
+
+def _from_h5py(exc) -> bool:
+    """Whether an exception was raised inside h5py (a damaged file the readers did not catch)."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and "h5py" in tb.tb_frame.f_code.co_filename
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -106,48 +213,100 @@ def _positive_steps(steps):
     return steps
 
 
+def read_restart(path):
+    """(scene, data) of ``--restart TRAJ.h5``: the scene and the restart state that continues it."""
+    from .io_h5md import Trajectory
+    from .scene import scene_from_text
+
+    with Trajectory(path) as traj:
+        scene = scene_from_text(traj.scene_text, source=f"{path}:/parameters/scene")
+        data, _ = traj.restart_state()
+    return scene, data
+
+
+def restart_output(args) -> Path:
+    """The file a ``--restart`` run writes: the trajectory itself, or a checked ``-o`` copy of it."""
+    if not args.output:
+        return Path(args.restart)
+    output = Path(args.output)
+    if _same_file(output, Path(args.restart)) or output.resolve() == Path(args.restart).resolve():
+        return Path(args.restart)
+    return ensure_writable_output(output, (), getattr(args, "force", False))
+
+
+def stop_message(exc, writer, output, target_step) -> str:
+    """One line for a run stopped by a signal or a write failure: what, where, how to continue."""
+    frames = writer.committed if writer is not None else 0
+    last = writer.last_step if writer is not None else None
+    if isinstance(exc, WriteError):
+        head = f"refdem: error: {exc}"
+    else:
+        head = f"refdem: interrupted by {signal_name(getattr(exc, 'signum', signal.SIGINT))}: {str(output)!r} keeps " \
+               f"{frames} complete frames"
+    if last is None or not frames:
+        return head
+    more = "N" if target_step is None else str(max(target_step - last, 0))
+    return f"{head} (up to step {last}); continue with: refdem run --restart {output} --steps {more}"
+
+
 def cmd_run(args) -> int:
-    from .io_h5md import Trajectory, TrajectoryWriter
+    from .io_h5md import TrajectoryWriter
     from .progress import ProgressBar
-    from .scene import load_scene, scene_from_text
+    from .scene import load_scene
     from .simulate import Simulation
 
     apply_engine(args)
     steps = _positive_steps(args.steps)
-    if args.restart:
-        if args.scene:
-            raise InputError("give either a scene or --restart TRAJ.h5, not both (the scene is read from the file)")
-        if steps is None:
-            raise InputError("--restart needs --steps N (how many steps to add)")
-        with Trajectory(args.restart) as traj:
-            scene = scene_from_text(traj.scene_text, source=f"{args.restart}:/parameters/scene")
-            data = traj.restart_data()
-            if traj.n_frames == 0 or int(data["step"]) != int(traj.steps[-1]):
-                raise InputError(f"{args.restart!r}: the restart state does not match the last complete frame")
-        output = Path(args.output) if args.output else Path(args.restart)
-        if output.resolve() != Path(args.restart).resolve():
-            shutil.copyfile(args.restart, output)
-        sim = Simulation.from_restart(scene, data)
-        writer = TrajectoryWriter(output, sim, append=True)
-    else:
-        scene = load_scene(args.scene if args.scene else default_scene_path())
-        output = Path(args.output or scene.output.file or f"{scene.name}.h5")
-        sim = Simulation(scene)
-        writer = TrajectoryWriter(output, sim)
-        writer.write_frame(sim, sim.observables())
-    bars = []
+    writer = None
+    with StopSignals() as stop:
+        if args.restart:
+            if args.scene:
+                raise InputError("give either a scene or --restart TRAJ.h5, not both (the scene is read from the file)")
+            if steps is None:
+                raise InputError("--restart needs --steps N (how many steps to add)")
+            scene, data = read_restart(args.restart)
+            output = restart_output(args)
+            sim = Simulation.from_restart(scene, data)
+            if output != Path(args.restart):
+                copy_file(args.restart, output)
+        else:
+            scene_path = args.scene if args.scene else default_scene_path()
+            scene = load_scene(scene_path)
+            output = Path(args.output or scene.output.file or f"{scene.name}.h5")
+            ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
+            sim = Simulation(scene)
+        target = None if steps is None else sim.state.step + steps
+        bars = []
 
-    def progress(label, total):
-        bars.append(ProgressBar(total, scene.n, label=f"{scene.name}: {label}"))
-        return bars[-1]
+        def progress(label, total):
+            bar = None if args.quiet else ProgressBar(total, scene.n, label=f"{scene.name}: {label}")
+            if bar is not None:
+                bars.append(bar)
 
-    try:
-        if steps is not None:  # exactly N steps, whatever the stages
-            sim.run(steps, writer=writer, progress=None if args.quiet else progress("run", steps))
-        else:  # the scene's protocol: preparation, then the shear (or plain) stage
-            sim.run_scene(writer=writer, progress=None if args.quiet else progress)
-    finally:
-        writer.close()
+            def report(done, total_=None):
+                stop.check()
+                if bar is not None:
+                    bar(done, total_)
+            return report
+
+        try:
+            writer = TrajectoryWriter(output, sim, append=bool(args.restart))
+            if not args.restart:
+                writer.write_frame(sim, sim.observables())
+            stop.check()
+            if steps is not None:  # exactly N steps, whatever the stages
+                sim.run(steps, writer=writer, progress=progress("run", steps))
+            else:  # the scene's protocol: preparation, then the shear (or plain) stage
+                sim.run_scene(writer=writer, progress=progress)
+            stop.check()
+        except (KeyboardInterrupt, WriteError) as exc:
+            if writer is not None:
+                writer.close()
+            print(stop_message(exc, writer, output, target), file=sys.stderr)
+            return 4 if isinstance(exc, WriteError) else 128 + int(getattr(exc, "signum", signal.SIGINT))
+        finally:
+            if writer is not None:
+                writer.close()
     if not args.quiet:
         print(run_summary(sim, output, bars[-1] if bars else None))
         if sim.scene.shear is not None:
@@ -204,6 +363,15 @@ def run_summary(sim, output, progress=None) -> str:
 
 
 # ---------------------------------------------------------------------- info
+def restart_status(traj) -> str:
+    """One phrase: whether ``refdem run --restart`` can continue the trajectory, and from which step."""
+    try:
+        data, frame = traj.restart_state()
+    except InputError as exc:
+        return f"not usable: {exc}"
+    return f"usable (continues from step {int(data['step'])}, frame {frame})"
+
+
 def cmd_info(args) -> int:
     from .io_h5md import Trajectory
 
@@ -215,6 +383,7 @@ def cmd_info(args) -> int:
         print(f"  box {tuple(float(v) for v in traj.box_size)}, periodic {tuple(bool(p) for p in traj.periodic)}")
         offset = traj.file["contacts/offset"][: traj.n_frames + 1]
         print(f"  contacts: {int(offset[-1])} rows in all, {int(offset[-1]) / max(traj.n_frames, 1):.1f} per frame")
+        print(f"  restart: {restart_status(traj)}")
         print("  observables (last frame):")
         for name in traj.observable_names():
             _, _, value = traj.observable(name)

@@ -12,20 +12,31 @@ Layout (``docs/trajectory.md`` has the full table)::
     /contacts/{i,j,overlap,force_n,force_t,spring_t,sliding}   concatenated over frames
     /restart                   the complete state of the last frame (to continue bit for bit)
 
-The number of complete frames is the attribute ``frames`` of the root group, written last
-in each frame, after which the file is flushed: a run killed part-way leaves every
-completed frame readable.
+Crash consistency (docs/trajectory.md section 4, docs/reliability.md): a frame's data and
+its restart state (``/restart_next``, carrying the frame's index, step and checksum) are
+written and flushed first; then ``/restart_next`` becomes ``/restart`` and the root
+attribute ``frames`` grows by one, and the file is flushed again. Readers use the first
+``frames`` frames; :meth:`Trajectory.restart_data` returns only a restart state whose
+checksums match a complete frame. Every growable dataset carries HDF5's fletcher32
+checksum, so a damaged chunk is reported with the dataset's name. The writer goes through
+:class:`GuardedFile`: the first failed write (a full disk, an I/O error) stops the run with
+:class:`~refdem.errors.WriteError` and every later write is dropped, so the file on disk
+keeps the frames committed before the failure.
 """
 
 from __future__ import annotations
 
+import errno
+import os
+import struct
+import zlib
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, WriteError
 
 CONTACT_COLUMNS = {
     "i": np.int64, "j": np.int64, "overlap": np.float64, "force_n": np.float64,
@@ -33,9 +44,142 @@ CONTACT_COLUMNS = {
 }
 
 
+#: growable datasets carry HDF5's fletcher32 checksum filter (a damaged chunk fails to read)
+CHECKSUM_FILTER = True
+
+
 def _growable(group, name, shape_tail, dtype, chunk_rows=1):
     return group.create_dataset(name, shape=(0, *shape_tail), maxshape=(None, *shape_tail), dtype=dtype,
-                                chunks=(chunk_rows, *shape_tail) if shape_tail else (max(chunk_rows, 1024),))
+                                chunks=(chunk_rows, *shape_tail) if shape_tail else (max(chunk_rows, 1024),),
+                                fletcher32=CHECKSUM_FILTER)
+
+
+def checksum(*arrays) -> int:
+    """CRC-32 of the bytes of the arrays, in order (restart states and the frames they belong to)."""
+    value = 0
+    for array in arrays:
+        value = zlib.crc32(np.ascontiguousarray(array).tobytes(), value)
+    return value
+
+
+def superblock_eoa(path) -> int | None:
+    """End of allocation recorded in the HDF5 superblock (version 0 or 1, 8-byte addresses), or None."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError:
+        return None
+    if len(head) < 56 or head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] not in (0, 1) or head[13] != 8:
+        return None
+    return struct.unpack("<Q", head[40 + (4 if head[8] == 1 else 0):48 + (4 if head[8] == 1 else 0)])[0]
+
+
+class GuardedFile:
+    """A file object for h5py's ``fileobj`` driver that turns the first failed write into a clean stop.
+
+    The first ``OSError`` of a write (ENOSPC, EDQUOT, EIO, ...) is kept in ``error`` and that
+    write and every later one are dropped (reported as done, so HDF5 never enters its error
+    paths, which end in a segmentation fault at close). The owner checks ``error`` after each
+    flush. ``size`` pads a file whose tail was lost: reads beyond the end return zeros and the
+    reported size is at least ``size``. An exclusive ``flock`` keeps other writers out (as
+    HDF5's own file locking does).
+    """
+
+    def __init__(self, path, create=False, size=0, readonly=False):
+        self.path = str(path)
+        flags = os.O_RDONLY if readonly else os.O_RDWR | (os.O_CREAT if create else 0)
+        self.raw = os.fdopen(os.open(path, flags, 0o644), "rb" if readonly else "r+b", buffering=0)
+        self.size = int(size)
+        self.error = None
+        self._pos = 0
+        if readonly:
+            return
+        import fcntl
+
+        try:
+            fcntl.flock(self.raw.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.raw.close()
+            raise InputError(f"{self.path!r} is open in another process (a running job?)") from None
+        if create:
+            self.raw.truncate(0)
+
+    def _real_size(self):
+        return os.fstat(self.raw.fileno()).st_size
+
+    def seek(self, pos, whence=0):
+        if whence == 2:
+            self._pos = max(self._real_size(), self.size) + pos
+        elif whence == 1:
+            self._pos += pos
+        else:
+            self._pos = pos
+        return self._pos
+
+    def tell(self):
+        return self._pos
+
+    def readinto(self, buffer):
+        view = memoryview(buffer).cast("B")
+        self.raw.seek(self._pos)
+        n = self.raw.readinto(view) or 0
+        if n < len(view) and self.size > self._pos + n:  # the lost tail reads as zeros
+            pad = min(len(view), self.size - self._pos)
+            view[n:pad] = bytes(pad - n)
+            n = pad
+        self._pos += n
+        return n
+
+    def read(self, n=-1):
+        if n is None or n < 0:
+            n = max(self._real_size(), self.size) - self._pos
+        buffer = bytearray(max(n, 0))
+        got = self.readinto(buffer)
+        return bytes(buffer[:got])
+
+    def write(self, data):
+        view = memoryview(data).cast("B")
+        if self.error is None:
+            try:
+                self._write(view)
+            except OSError as exc:
+                self.error = exc
+        self._pos += len(view)
+        return len(view)
+
+    def _write(self, view):
+        self.raw.seek(self._pos)
+        done = 0
+        while done < len(view):
+            done += self.raw.write(view[done:])
+
+    def truncate(self, size=None):
+        if self.error is None:
+            try:
+                self.raw.truncate(self._pos if size is None else size)
+            except OSError as exc:
+                self.error = exc
+        return self._pos if size is None else size
+
+    def flush(self):
+        pass
+
+    def close(self):
+        self.raw.close()
+
+
+def open_guarded(path, mode):
+    """(h5py.File, GuardedFile) for writing: mode "w" (create) or "r+" (append; a lost tail is padded)."""
+    size = 0
+    if mode == "r+":
+        eoa = superblock_eoa(path)
+        size = eoa if eoa is not None else 0
+    guard = GuardedFile(path, create=mode == "w", size=size)
+    try:
+        return h5py.File(guard, mode), guard
+    except BaseException:
+        guard.close()
+        raise
 
 
 def _append(dataset, value):
@@ -93,23 +237,35 @@ class TrajectoryWriter:
     """Write frames of a :class:`~refdem.simulate.Simulation` to an H5MD file.
 
     ``append=True`` continues an existing file (restart); otherwise the file is created
-    (an existing one is replaced).
+    (an existing one is replaced: the command line refuses that unless ``--force``).
+    A write failure raises :class:`~refdem.errors.WriteError`; the file then keeps the
+    frames committed before it (``committed``). SIGINT and SIGTERM are held back while a
+    frame is written, so an interrupt lands between frames.
     """
 
     def __init__(self, path, simulation, append=False):
         self.path = Path(path)
-        if append:
-            try:
-                self.file = h5py.File(self.path, "r+")
-            except OSError as exc:
-                raise InputError(f"cannot open {str(self.path)!r} to append: {exc}") from None
-            self._truncate_to_complete()
-            return
+        self.file = self.guard = None
+        self.committed = 0
+        #: step of the last committed frame (None before the first)
+        self.last_step = None
         try:
-            self.file = h5py.File(self.path, "w")
+            self.file, self.guard = open_guarded(self.path, "r+" if append else "w")
+        except InputError:
+            raise
         except OSError as exc:
-            raise InputError(f"cannot create {str(self.path)!r}: {exc}") from None
-        self._create(simulation)
+            what = "open" if append else "create"
+            reason = exc.strerror if getattr(exc, "strerror", None) else exc
+            raise InputError(f"cannot {what} {str(self.path)!r}{' to append' if append else ''}: {reason}") from None
+        try:
+            if append:
+                self._truncate_to_complete()
+            else:
+                self._create(simulation)
+            self._flush("the file layout")
+        except BaseException:
+            self.close()
+            raise
 
     def _create(self, sim):
         scene, state = sim.scene, sim.state
@@ -127,9 +283,26 @@ class TrajectoryWriter:
         )
 
     def _truncate_to_complete(self):
-        """Drop rows written after the last complete frame (a run killed part-way)."""
+        """Drop rows written after the last complete frame (a run killed part-way).
+
+        A frame whose data and restart state were flushed but whose commit was cut off
+        (``/restart_next`` or ``/restart`` one frame ahead of ``frames``, checksums matching)
+        is complete: it is committed first."""
         f = self.file
+        state = find_restart(f, str(self.path))
         frames = int(f.attrs["frames"])
+        if state is not None:
+            name, attrs = state
+            if int(attrs["frame"]) == frames:  # flushed, not committed: commit it now
+                frames += 1
+                f.attrs["observable_rows"] = int(attrs["observable_rows"])
+                f.attrs["frames"] = frames
+            if name != "restart":
+                if "restart" in f:
+                    del f["restart"]
+                f.move(name, "restart")
+        if "restart_next" in f:
+            del f["restart_next"]
         rows = int(f.attrs.get("observable_rows", frames))
         for name in ("position", "velocity", "angular_velocity"):
             for part in ("step", "time", "value"):
@@ -144,9 +317,28 @@ class TrajectoryWriter:
         for g in f["observables"].values():
             for part in ("step", "time", "value"):
                 g[part].resize(rows, axis=0)
+        self.committed = frames
+        self.last_step = int(f["particles/all/position/step"][frames - 1]) if frames else None
+
+    def _flush(self, what):
+        """Flush; raise :class:`WriteError` if any write since the last check failed."""
+        self.file.flush()
+        if self.guard is not None and self.guard.error is not None:
+            exc = self.guard.error
+            reason = exc.strerror or str(exc)
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                reason += " (free space or raise the quota)"
+            raise WriteError(f"cannot write {what} to {str(self.path)!r}: {reason}; the file keeps its "
+                             f"{self.committed} complete frames", path=self.path, frames=self.committed)
 
     def write_observables(self, sim, observables: dict, flush=False):
         """Append one row of every observable (between frames: cheap time series)."""
+        with hold_signals():
+            self._write_observables(sim, observables)
+            if flush:
+                self._flush(f"observables of step {sim.state.step}")
+
+    def _write_observables(self, sim, observables):
         state = sim.state
         obs = self.file["observables"]
         for name, value in observables.items():
@@ -160,19 +352,25 @@ class TrajectoryWriter:
             _append(g["step"], [state.step])
             _append(g["time"], [state.time])
             _append(g["value"], value)
-        if flush:
-            self.file.flush()
 
     def write_frame(self, sim, observables: dict):
-        """Append the current frame (state, contacts, observables) and the restart state; flush."""
+        """Append the current frame (state, contacts, observables) and its restart state; flush; commit; flush."""
+        if self.guard is not None and self.guard.error is not None:
+            self._flush(f"frame {self.committed}")
+        with hold_signals():
+            self._write_frame(sim, observables)
+
+    def _write_frame(self, sim, observables):
         f, state = self.file, sim.state
+        frame = self.committed
+        rows_before = int(f.attrs.get("observable_rows", frame))
         for name, value in (("position", state.position), ("velocity", state.velocity),
                             ("angular_velocity", state.omega)):
             g = f["particles/all"][name]
             _append(g["step"], [state.step])
             _append(g["time"], [state.time])
             _append(g["value"], value)
-        self.write_observables(sim, observables)
+        self._write_observables(sim, observables)
         contacts = f["contacts"]
         table = sim.contacts
         if sim.scene.output.contacts:
@@ -183,32 +381,154 @@ class TrajectoryWriter:
         _append(contacts["step"], [state.step])
         _append(contacts["time"], [state.time])
         _append(contacts["offset"], [contacts["i"].shape[0]])
-        self._write_restart(sim)
-        f.attrs["observable_rows"] = int(f["observables/kinetic_energy/step"].shape[0])
-        f.attrs["frames"] = int(f.attrs["frames"]) + 1
-        f.flush()
-
-    def _write_restart(self, sim):
-        f = self.file
+        rows = int(f["observables/kinetic_energy/step"].shape[0])
+        self._write_restart(sim, frame, rows_before, rows)
+        self._flush(f"frame {frame} (step {state.step})")
+        # commit: the restart state becomes /restart, the frame counts
         if "restart" in f:
             del f["restart"]
-        g = f.create_group("restart")
-        for name, value in sim.restart_data().items():
+        f.move("restart_next", "restart")
+        f.attrs["observable_rows"] = rows
+        f.attrs["frames"] = frame + 1
+        self._flush(f"frame {frame} (step {state.step})")
+        self.committed = frame + 1
+        self.last_step = int(state.step)
+
+    def _write_restart(self, sim, frame, rows_before, rows):
+        f = self.file
+        if "restart_next" in f:
+            del f["restart_next"]
+        g = f.create_group("restart_next")
+        data = sim.restart_data()
+        for name, value in data.items():
             if isinstance(value, np.ndarray):
                 g.create_dataset(name, data=value)
             else:
                 g.attrs[name] = value
+        g.attrs["frame"] = frame
+        g.attrs["observable_rows_before"] = rows_before
+        g.attrs["observable_rows"] = rows
+        g.attrs["frame_checksum"] = frame_checksum(f, frame, rows_before, rows)
+        g.attrs["checksum"] = restart_checksum(g)
 
     def close(self):
-        if self.file:
-            self.file.close()
-            self.file = None
+        """Close the file (after a write failure the remaining writes are dropped, never an HDF5 error)."""
+        file, guard = self.file, self.guard
+        self.file = self.guard = None
+        try:
+            if file is not None:
+                with hold_signals():
+                    file.close()
+        finally:
+            if guard is not None:
+                guard.close()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def frame_checksum(f, frame, rows_before, rows) -> int:
+    """CRC-32 of frame ``frame`` of an open trajectory: positions, velocities, angular velocities,
+    its contact rows, and the observable rows ``rows_before:rows`` (written with the frame)."""
+    parts = []
+    for name in ("position", "velocity", "angular_velocity"):
+        g = f["particles/all"][name]
+        parts += [g["step"][frame], g["value"][frame]]
+    offset = f["contacts/offset"][frame:frame + 2]
+    parts.append(offset)
+    for name in CONTACT_COLUMNS:
+        parts.append(f["contacts"][name][int(offset[0]):int(offset[1])])
+    for name in sorted(f["observables"]):
+        g = f["observables"][name]
+        parts += [g["step"][rows_before:rows], g["value"][rows_before:rows]]
+    return checksum(*parts)
+
+
+def restart_checksum(group) -> int:
+    """CRC-32 of a restart group: its datasets by name, then its attributes but ``checksum`` (as text)."""
+    parts = [np.frombuffer(name.encode(), np.uint8) for name in sorted(group)]
+    parts += [group[name][()] for name in sorted(group)]
+    attrs = {k: group.attrs[k] for k in group.attrs if k != "checksum"}
+    parts.append(np.frombuffer(repr(sorted((k, _plain(v)) for k, v in attrs.items())).encode(), np.uint8))
+    return checksum(*parts)
+
+
+def _plain(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def restart_problem(f, name, frames):
+    """Why the restart group ``name`` of an open file cannot continue the file, or None.
+
+    A usable state belongs to frame ``frames - 1`` (committed) or ``frames`` (flushed, commit
+    cut off), has its own checksum right and matches that frame's checksum and step."""
+    try:
+        g = f[name]
+        attrs = {k: g.attrs[k] for k in g.attrs}
+        if "checksum" not in attrs:  # a file of an older refdem: the step check only
+            if frames and int(attrs["step"]) == int(f["particles/all/position/step"][frames - 1]):
+                return None
+            return f"/{name} (step {int(attrs['step'])}) is not the state of the last complete frame"
+        if int(restart_checksum(g)) != int(attrs["checksum"]):
+            return f"/{name} is damaged (its checksum does not match its data)"
+        frame = int(attrs["frame"])
+        if frame not in (frames - 1, frames):
+            return f"/{name} belongs to frame {frame}, the file has {frames} complete frames"
+        if f["particles/all/position/value"].shape[0] <= frame or f["contacts/offset"].shape[0] <= frame + 1:
+            return f"/{name} belongs to frame {frame}, whose data is not in the file"
+        if int(f["particles/all/position/step"][frame]) != int(attrs["step"]):
+            return f"/{name} (step {int(attrs['step'])}) does not match frame {frame}"
+        got = frame_checksum(f, frame, int(attrs["observable_rows_before"]), int(attrs["observable_rows"]))
+        if int(got) != int(attrs["frame_checksum"]):
+            return f"/{name} does not match the data of frame {frame} (frame checksum)"
+    except (OSError, KeyError, ValueError, RuntimeError, TypeError) as exc:
+        return f"/{name} cannot be read ({type(exc).__name__}: {str(exc).splitlines()[0][:80] if str(exc) else ''})"
+    return None
+
+
+def find_restart(f, path="the file"):
+    """(group name, attributes) of the restart state that continues an open file, or raise InputError.
+
+    None for a file without any restart group (an imported trajectory)."""
+    names = [name for name in ("restart", "restart_next") if name in f]
+    if not names:
+        return None
+    frames = int(f.attrs.get("frames", 0))
+    problems = []
+    for name in names:
+        problem = restart_problem(f, name, frames)
+        if problem is None:
+            g = f[name]
+            return name, {k: g.attrs[k] for k in g.attrs}
+        problems.append(problem)
+    raise InputError(f"{path!r}: no usable restart state: {'; '.join(problems)} "
+                     f"(refdem verify {path} tells what is usable)")
+
+
+class hold_signals:
+    """Hold SIGINT and SIGTERM back (main thread only) while a frame is written; they arrive after it."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.mask = None
+        if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
+            self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        return self
+
+    def __exit__(self, *exc):
+        if self.mask is not None:
+            import signal
+
+            signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)
 
 
 class Trajectory:
@@ -219,22 +539,84 @@ class Trajectory:
 
     def __init__(self, path):
         self.path = Path(path)
+        #: (bytes in the file, bytes the file should have) when its tail was lost, else None
+        self.truncated = None
+        self._guard = None
         if not self.path.exists():
             raise InputError(f"no such file: {str(self.path)!r}")
         try:
             self.file = h5py.File(self.path, "r")
         except OSError:
-            raise InputError(f"{str(self.path)!r} is not a readable HDF5 file (truncated, not HDF5, or still open "
-                             "for writing by a running job)") from None
-        for required in ("h5md", "particles/all/position/value", "contacts/offset", "parameters/scene"):
-            if required not in self.file:
-                raise InputError(f"{str(self.path)!r} is not a refdem trajectory: /{required} is missing")
-        self.n_frames = int(self.file.attrs.get("frames", 0))
-        if self.file["particles/all/position/value"].shape[0] < self.n_frames:
-            raise InputError(f"{str(self.path)!r} is truncated: fewer position frames than recorded")
+            self.file = self._open_truncated()
+        try:
+            self._check_layout()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_truncated(self):
+        """Open a file whose tail was lost (its size is below the superblock's end of allocation):
+        the lost bytes read as zeros; frames with data there are not counted (:meth:`_readable_frames`)."""
+        eoa = superblock_eoa(self.path)
+        size = self.path.stat().st_size
+        if eoa is not None and size < eoa:
+            guard = GuardedFile(self.path, size=eoa, readonly=True)
+            try:
+                f = h5py.File(guard, "r")
+            except (OSError, RuntimeError, ValueError):
+                guard.close()
+            else:
+                self._guard, self.truncated = guard, (size, eoa)
+                return f
+        raise InputError(f"{str(self.path)!r} is not a readable HDF5 file (truncated, not HDF5, or still open "
+                         "for writing by a running job)") from None
+
+    def _check_layout(self):
+        try:
+            for required in ("h5md", "particles/all/position/value", "contacts/offset", "parameters/scene",
+                             "observables"):
+                if required not in self.file:
+                    raise InputError(f"{str(self.path)!r} is not a refdem trajectory: /{required} is missing")
+            self.n_frames = int(self.file.attrs.get("frames", 0))
+            if self.file["particles/all/position/value"].shape[0] < self.n_frames:
+                raise InputError(f"{str(self.path)!r} is truncated: fewer position frames than recorded")
+            if self.truncated is not None:
+                self.n_frames = self._readable_frames(self.n_frames)
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            raise InputError(f"{str(self.path)!r} is damaged: {_first_line(exc)} (refdem verify tells what is "
+                             "usable)") from None
+
+    def _readable_frames(self, frames):
+        """The frames of a truncated file whose chunks all lie inside the bytes that are left."""
+        size = self.truncated[0]
+        ok = frames
+        for name in ("position", "velocity", "angular_velocity"):
+            for part in ("value", "step", "time"):
+                ok = min(ok, _rows_inside(self.file["particles/all"][name][part], ok, size))
+        ok = min(ok, _rows_inside(self.file["contacts/offset"], ok + 1, size) - 1)
+        if ok > 0:
+            end = int(self.file["contacts/offset"][ok])
+            for name in CONTACT_COLUMNS:
+                inside = _rows_inside(self.file["contacts"][name], end, size)
+                while ok > 0 and int(self.file["contacts/offset"][ok]) > inside:
+                    ok -= 1
+        return max(ok, 0)
+
+    def read(self, name, selection=()):
+        """``self.file[name][selection]``; a damaged dataset (checksum, lost chunk) is an InputError naming it."""
+        try:
+            return self.file[name][selection]
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise InputError(f"{str(self.path)!r}: /{name} cannot be read: {_first_line(exc)} (the file is "
+                             "damaged; refdem verify tells what is usable)") from None
 
     def close(self):
-        self.file.close()
+        if getattr(self, "file", None) is not None:
+            self.file.close()
+            self.file = None
+        if self._guard is not None:
+            self._guard.close()
+            self._guard = None
 
     def __enter__(self):
         return self
@@ -249,16 +631,16 @@ class Trajectory:
 
     @property
     def scene_text(self) -> str:
-        value = self.file["parameters/scene"][()]
+        value = self.read("parameters/scene")
         return value.decode() if isinstance(value, bytes) else str(value)
 
     @property
     def steps(self):
-        return self.file["particles/all/position/step"][: self.n_frames]
+        return self.read("particles/all/position/step", slice(0, self.n_frames))
 
     @property
     def times(self):
-        return self.file["particles/all/position/time"][: self.n_frames]
+        return self.read("particles/all/position/time", slice(0, self.n_frames))
 
     @property
     def box_size(self):
@@ -269,23 +651,25 @@ class Trajectory:
         return tuple(bool(b == b"periodic") for b in self.file["particles/all/box"].attrs["boundary"])
 
     def particle_array(self, name):
-        return self.file["particles/all"][name][()]
+        if name not in self.file["particles/all"]:
+            raise InputError(f"{str(self.path)!r} has no /particles/all/{name}")
+        return self.read(f"particles/all/{name}")
 
     def position(self, k):
-        return self.file["particles/all/position/value"][self._frame(k)]
+        return self.read("particles/all/position/value", self._frame(k))
 
     def velocity(self, k):
-        return self.file["particles/all/velocity/value"][self._frame(k)]
+        return self.read("particles/all/velocity/value", self._frame(k))
 
     def angular_velocity(self, k):
-        return self.file["particles/all/angular_velocity/value"][self._frame(k)]
+        return self.read("particles/all/angular_velocity/value", self._frame(k))
 
     def contacts(self, k) -> dict:
         """Contact table of frame k: dict of columns (see ``CONTACT_COLUMNS``)."""
         k = self._frame(k)
-        offset = self.file["contacts/offset"]
-        lo, hi = int(offset[k]), int(offset[k + 1])
-        return {name: self.file["contacts"][name][lo:hi] for name in CONTACT_COLUMNS}
+        offset = self.read("contacts/offset", slice(k, k + 2))
+        lo, hi = int(offset[0]), int(offset[1])
+        return {name: self.read(f"contacts/{name}", slice(lo, hi)) for name in CONTACT_COLUMNS}
 
     def observable_names(self):
         return sorted(self.file["observables"].keys())
@@ -296,9 +680,11 @@ class Trajectory:
         Observables may be written more often than frames ([output].observe_every)."""
         if name not in self.file["observables"]:
             raise InputError(f"{str(self.path)!r} has no observable {name!r} (has: {', '.join(self.observable_names())})")
-        g = self.file["observables"][name]
         rows = int(self.file.attrs.get("observable_rows", self.n_frames))
-        return g["step"][:rows], g["time"][:rows], g["value"][:rows]
+        if self.truncated is not None:  # rows up to the last readable frame
+            steps = self.read(f"observables/{name}/step", slice(0, rows))
+            rows = int(np.searchsorted(steps, self.steps[-1], side="right")) if self.n_frames else 0
+        return tuple(self.read(f"observables/{name}/{part}", slice(0, rows)) for part in ("step", "time", "value"))
 
     def frame_observable(self, name):
         """An observable at the frames only (rows whose step is a frame step)."""
@@ -306,10 +692,44 @@ class Trajectory:
         keep = np.isin(step, self.steps)
         return step[keep], time[keep], value[keep]
 
-    def restart_data(self) -> dict:
-        if "restart" not in self.file:
+    def restart_state(self):
+        """(data, frame): the restart state that continues this file and the index of its frame.
+
+        ``frame`` is ``n_frames - 1``, or ``n_frames`` when the run was cut off between writing a
+        frame and committing it (appending commits it). An InputError names why no state fits."""
+        if self.truncated is not None:
+            raise InputError(f"{str(self.path)!r} lost its last {self.truncated[1] - self.truncated[0]} bytes: it "
+                             "cannot be continued (refdem verify tells which frames are usable)")
+        found = find_restart(self.file, str(self.path))
+        if found is None:
             raise InputError(f"{str(self.path)!r} has no /restart group: it cannot be continued")
-        g = self.file["restart"]
-        data = {name: g[name][()] for name in g}
-        data.update({name: g.attrs[name] for name in g.attrs})
-        return data
+        name, attrs = found
+        g = self.file[name]
+        data = {key: self.read(f"{name}/{key}") for key in g}
+        data.update(attrs)
+        frame = int(attrs.get("frame", self.n_frames - 1))
+        if self.n_frames == 0 and frame < 0:
+            raise InputError(f"{str(self.path)!r} has no complete frame: it cannot be continued")
+        return data, frame
+
+    def restart_data(self) -> dict:
+        """The restart state (datasets and attributes) that continues this file (see :meth:`restart_state`)."""
+        return self.restart_state()[0]
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:160]
+
+
+def _rows_inside(dataset, rows, size) -> int:
+    """How many of the first ``rows`` rows of a chunked dataset lie in chunks inside the first ``size`` bytes."""
+    if dataset.chunks is None:
+        offset = dataset.id.get_offset()
+        return rows if offset is None or offset + dataset.id.get_storage_size() <= size else 0
+    per = dataset.chunks[0]
+    for c in range((rows + per - 1) // per):
+        info = dataset.id.get_chunk_info_by_coord((c * per,) + (0,) * (dataset.ndim - 1))
+        if info.byte_offset is None or info.byte_offset + info.size > size:
+            return c * per
+    return rows
