@@ -14,13 +14,12 @@ and aborts all ranks (no hang).
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import traceback
 import warnings
 from pathlib import Path
 
-from refdem.errors import InputError, SimulationError
+from refdem.errors import InputError, SimulationError, WriteError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,17 +56,18 @@ def _collective(comm, fn):
     error, value = None, None
     try:
         value = fn()
-    except (InputError, SimulationError) as exc:
+    except (InputError, SimulationError, WriteError) as exc:
         error = (type(exc).__name__, str(exc))
     errors = [e for e in comm.allgather(error) if e is not None]
     if errors:
         kind, message = errors[0]
-        raise (InputError if kind == "InputError" else SimulationError)(message)
+        raise {"InputError": InputError, "WriteError": WriteError}.get(kind, SimulationError)(message)
     return value
 
 
 def cmd_run(args, comm) -> int:
-    from refdem.cli import _positive_steps, apply_engine, default_scene_path, run_summary, shear_summary
+    from refdem.cli import (_positive_steps, apply_engine, copy_file, default_scene_path, ensure_writable_output,
+                            restart_output, run_summary, shear_summary)
     from refdem.io_h5md import Trajectory, TrajectoryWriter
     from refdem.progress import ProgressBar
     from refdem.scene import load_scene, scene_from_text
@@ -90,20 +90,17 @@ def cmd_run(args, comm) -> int:
                 return None
             with Trajectory(args.restart) as traj:
                 text = traj.scene_text
-                data = traj.restart_data()
-                if traj.n_frames == 0 or int(data["step"]) != int(traj.steps[-1]):
-                    raise InputError(f"{args.restart!r}: the restart state does not match the last complete frame")
-            return text, data
+                data, _ = traj.restart_state()
+            return text, data, restart_output(args)
 
-        text, data = comm.bcast(_collective(comm, read), root=0)
-        output = Path(args.output) if args.output else Path(args.restart)
+        text, data, output = comm.bcast(_collective(comm, read), root=0)
 
         def setup():
             scene = scene_from_text(text, source=f"{args.restart}:/parameters/scene")
             serial = Simulation.from_restart(scene, data)
             if root:
-                if output.resolve() != Path(args.restart).resolve():
-                    shutil.copyfile(args.restart, output)
+                if output != Path(args.restart):
+                    copy_file(args.restart, output)
                 holder["writer"] = TrajectoryWriter(output, serial, append=True)
             return scene, serial
 
@@ -112,8 +109,10 @@ def cmd_run(args, comm) -> int:
         def setup():
             scene = load_scene(args.scene if args.scene else default_scene_path())
             serial = Simulation(scene)
-            out = Path(args.output or scene.output.file or f"{scene.name}.h5")
+            scene_path = args.scene if args.scene else default_scene_path()
+            out = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             if root:
+                ensure_writable_output(out, (scene_path,), args.force)
                 holder["writer"] = TrajectoryWriter(out, serial)
                 holder["writer"].write_frame(serial, serial.observables())
             return scene, serial, out
@@ -152,6 +151,10 @@ def cmd_analyze(args, comm) -> int:
     from refdem.cli_analysis import _analysis_options, frame_progress, report_analysis
 
     def plan_frames():
+        if args.output and comm.rank == 0:
+            from refdem.cli import ensure_writable_output
+
+            ensure_writable_output(args.output, (args.trajectory,), args.force)
         with trajectory_context(args.trajectory) as traj:
             plan = plan_analysis(traj, _analysis_options(args))
             frames = list(plan.frames)[comm.rank::comm.size]
@@ -191,6 +194,11 @@ def main(argv=None) -> int:
             if comm.rank == 0:
                 print(f"refdem: error: {exc}", file=sys.stderr)
             return 3
+        except WriteError as exc:  # raised on rank 0 (the writer) in the middle of the run: stop every rank
+            print(f"refdem: error: {exc}", file=sys.stderr)
+            sys.stderr.flush()
+            comm.Abort(4)
+            return 4
         except BaseException as exc:  # noqa: BLE001 - any other failure must stop every rank
             print(f"parallel: rank {comm.rank}: {type(exc).__name__}: {exc}", file=sys.stderr)
             if "PARALLEL_TRACEBACK" in __import__("os").environ:

@@ -272,7 +272,7 @@ def cmd_run(args) -> int:
         else:
             scene_path = args.scene if args.scene else default_scene_path()
             scene = load_scene(scene_path)
-            output = Path(args.output or scene.output.file or f"{scene.name}.h5")
+            output = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
             sim = Simulation(scene)
         target = None if steps is None else sim.state.step + steps

@@ -14,6 +14,7 @@ import math
 import sys
 import time
 
+from .cli import add_force_argument, ensure_writable_output
 from .errors import InputError
 
 RULE_CHOICES = ("literal", "stable", "core")
@@ -47,6 +48,7 @@ def register(subparsers):
     a.add_argument("--no-seed-spanning", action="store_true",
                    help="skip the spanning flag of every seed's cluster")
     a.add_argument("-o", "--output", metavar="ANALYSIS.h5", help="write per-frame sizes and cascades (HDF5)")
+    add_force_argument(a)
     a.add_argument("--json", action="store_true", help="print JSON (default: a short summary)")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=cmd_analyze)
@@ -92,6 +94,7 @@ def register(subparsers):
     lm.add_argument("--density", type=float, default=1.0,
                     help="mass per area when the dump has no mass column (default 1)")
     lm.add_argument("--quiet", action="store_true", help="no summary")
+    add_force_argument(lm)
     lm.set_defaults(func=cmd_import_lammps)
 
 
@@ -174,6 +177,8 @@ def _analysis_options(args, **extra):
 def cmd_analyze(args) -> int:
     from .analysis import analyse_frames, combine, trajectory_context, plan_analysis
 
+    if args.output:
+        ensure_writable_output(args.output, (args.trajectory,), args.force)
     with trajectory_context(args.trajectory) as traj:
         plan = plan_analysis(traj, _analysis_options(args))
         bar = None if args.quiet else frame_progress(len(plan.frames), f"analyze {args.trajectory}")
@@ -262,11 +267,32 @@ def read_column(path: str):
     return np.array(values)
 
 
+#: fewest tail samples of a trustworthy fit (``refdem powerlaw`` refuses fewer unless --min-tail is given)
+MIN_TAIL = 50
+
+
+def _fit_warning(fit):
+    """A flag for a fit that rests on too little: fewer than MIN_TAIL tail samples, or a constant tail."""
+    if fit.n_tail < MIN_TAIL:
+        return f"the fit rests on {fit.n_tail} tail samples (fewer than {MIN_TAIL}): not reliable"
+    if not math.isfinite(fit.alpha) or not math.isfinite(fit.alpha_stderr):
+        return "the fit did not converge (constant or degenerate tail)"
+    return None
+
+
 def cmd_powerlaw(args) -> int:
+    import numpy as np
+
     from . import powerlaw
 
     x = read_column(args.file)
-    min_tail = args.min_tail if args.min_tail is not None else min(50, x.size)
+    name = "<stdin>" if args.file == "-" else args.file
+    if np.unique(x).size < 2:
+        raise InputError(f"{name}: all {x.size} values are equal ({x[0]:g}); a power law needs a spread of sizes")
+    if args.min_tail is None and x.size < MIN_TAIL:
+        raise InputError(f"{name} holds {x.size} samples; a power-law fit needs at least {MIN_TAIL} in the tail "
+                         "(give --min-tail N to fit fewer anyway; the result is then flagged)")
+    min_tail = args.min_tail if args.min_tail is not None else MIN_TAIL
     fit = powerlaw.fit(x, discrete=args.discrete, xmin=args.xmin, xmax=args.xmax, min_tail=min_tail)
     p = None
     if args.bootstrap < 0:
@@ -279,12 +305,15 @@ def cmd_powerlaw(args) -> int:
             "min_tail": min_tail, "loglikelihood": fit.loglikelihood, "p_value": p, "bootstrap_sets": args.bootstrap,
             "seed": args.seed}
     data = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in data.items()}
+    data["warning"] = _fit_warning(fit)
     if args.json:
         print(_dumps(data))
     else:
         print(f"{args.file}: {fit.n_total} samples, {'discrete' if args.discrete else 'continuous'} power law "
               f"alpha = {fit.alpha:.4g} +- {fit.alpha_stderr:.2g} for x >= {fit.xmin:g} (n = {fit.n_tail}), "
               f"KS {fit.ks:.3g}" + (f", p = {p:.3g} ({args.bootstrap} sets)" if p is not None else ""))
+        if data["warning"]:
+            print(f"  warning: {data['warning']}")
     return 0
 
 
@@ -292,6 +321,7 @@ def cmd_powerlaw(args) -> int:
 def cmd_plot(args) -> int:
     from . import plot
 
+    ensure_writable_output(args.output, args.trajectories, force=True)  # never an input
     if args.kind != "clusters" and len(args.trajectories) > 1:
         raise InputError(f"--kind {args.kind} takes one trajectory, got {len(args.trajectories)}")
     if args.kind == "series":
@@ -309,6 +339,7 @@ def cmd_plot(args) -> int:
 def cmd_import_lammps(args) -> int:
     from .interop.lammps import import_dump, parse_fixed_types
 
+    ensure_writable_output(args.output, (args.dump,), args.force)
     summary = import_dump(args.dump, args.output, fixed_types=parse_fixed_types(args.fixed_types),
                           box_periodic=args.box_periodic, friction=args.friction, dt=args.dt,
                           density=args.density)

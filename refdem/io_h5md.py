@@ -29,6 +29,7 @@ from __future__ import annotations
 import errno
 import os
 import struct
+import sys
 import zlib
 from pathlib import Path
 
@@ -358,7 +359,14 @@ class TrajectoryWriter:
         if self.guard is not None and self.guard.error is not None:
             self._flush(f"frame {self.committed}")
         with hold_signals():
-            self._write_frame(sim, observables)
+            try:
+                self._write_frame(sim, observables)
+            except (OSError, RuntimeError, ValueError, KeyError):
+                # after a dropped write HDF5 may read back what never reached the disk: the write failure is the cause
+                if self.guard is not None and self.guard.error is not None and not isinstance(sys.exc_info()[1],
+                                                                                              WriteError):
+                    self._flush(f"frame {self.committed} (step {sim.state.step})")
+                raise
 
     def _write_frame(self, sim, observables):
         f, state = self.file, sim.state
@@ -382,6 +390,7 @@ class TrajectoryWriter:
         _append(contacts["time"], [state.time])
         _append(contacts["offset"], [contacts["i"].shape[0]])
         rows = int(f["observables/kinetic_energy/step"].shape[0])
+        self._flush(f"frame {frame} (step {state.step})")  # the data first (the checksum reads it back)
         self._write_restart(sim, frame, rows_before, rows)
         self._flush(f"frame {frame} (step {state.step})")
         # commit: the restart state becomes /restart, the frame counts
@@ -583,8 +592,16 @@ class Trajectory:
             if self.truncated is not None:
                 self.n_frames = self._readable_frames(self.n_frames)
         except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            if self.truncated is not None:
+                raise InputError(f"{str(self.path)!r} is not a readable HDF5 file: it lost its last "
+                                 f"{self.truncated[1] - self.truncated[0]} bytes ({_first_line(exc)})") from None
             raise InputError(f"{str(self.path)!r} is damaged: {_first_line(exc)} (refdem verify tells what is "
                              "usable)") from None
+        except InputError as exc:
+            if self.truncated is not None:
+                raise InputError(f"{str(self.path)!r} is not a readable HDF5 file: it lost its last "
+                                 f"{self.truncated[1] - self.truncated[0]} bytes ({exc})") from None
+            raise
 
     def _readable_frames(self, frames):
         """The frames of a truncated file whose chunks all lie inside the bytes that are left."""

@@ -258,11 +258,61 @@ class Scene:
     def n(self) -> int:
         return self.initial.n
 
+    @property
+    def file_stem(self) -> str:
+        """The scene's name as a file name (the default trajectory is ``<file_stem>.h5``)."""
+        return file_stem(self.name)
+
     def with_steps(self, steps: int) -> "Scene":
         """The same scene run for a different number of steps."""
         from dataclasses import replace
 
         return replace(self, time=replace(self.time, steps=int(steps)))
+
+
+def file_stem(name: str) -> str:
+    """A name made safe as a file name in the current folder: characters other than letters, digits,
+    ``-``, ``_`` and ``.`` become ``_``; no leading dots (no hidden files, no ``..``); never empty."""
+    import re
+
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", name).lstrip(".")
+    return stem or "scene"
+
+
+#: largest ratio of a box edge to the smallest diameter (positions keep about 6 digits below a diameter)
+MAX_SCALE_RATIO = 1e9
+#: smallest time step in units of the time a unit speed takes to cross the smallest diameter, and
+#: the largest number of steps of a run: below / above them a run cannot work in float64
+MIN_DT_OVER_CROSSING = 1e-12
+MAX_STEPS = 10**12
+#: bytes a particle needs at least (state, neighbour list, contacts), for the memory check
+BYTES_PER_PARTICLE = 2000
+
+
+def _memory_bytes():
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_count(count, where):
+    memory = _memory_bytes()
+    if memory is not None and count * BYTES_PER_PARTICLE > memory:
+        raise InputError(f"{where} = {count} needs more than {count * BYTES_PER_PARTICLE / 1e9:.3g} GB of memory; "
+                         f"this machine has {memory / 1e9:.3g} GB")
+
+
+def _check_scales(box, diameter, where):
+    d_min, d_max = float(np.min(diameter)), float(np.max(diameter))
+    ratio = max(box.size) / d_min
+    if not ratio <= MAX_SCALE_RATIO:
+        raise InputError(f"[domain].size {list(box.size)} is {ratio:.3g} times the smallest diameter {d_min:g} ({where}); "
+                         f"at most {MAX_SCALE_RATIO:g} (positions would lose the precision of a contact)")
+    if d_max > min(box.size):
+        raise InputError(f"{where}: the largest diameter {d_max:g} exceeds the box {list(box.size)}")
 
 
 def load_scene(path) -> Scene:
@@ -271,9 +321,12 @@ def load_scene(path) -> Scene:
     A relative ``[particles].from`` path is taken relative to the scene file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"cannot read scene file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"scene file {str(path)!r} is not UTF-8 text (byte {exc.start}: {exc.object[exc.start:exc.start + 1]!r}); "
+                         "a scene is a TOML text file") from None
     return scene_from_text(text, source=str(path), base=path.parent)
 
 
@@ -283,7 +336,12 @@ def scene_from_text(text: str, source="<scene>", base=None) -> Scene:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{source} is not valid TOML: {exc}") from None
-    return scene_from_dict(raw, text=text, base=base)
+    except RecursionError:
+        raise InputError(f"{source}: arrays or tables are nested too deeply") from None
+    try:
+        return scene_from_dict(raw, text=text, base=base)
+    except RecursionError:
+        raise InputError(f"{source}: arrays are nested too deeply (a scene needs at most [[x, y], ...])") from None
 
 
 def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
@@ -294,6 +352,8 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
     if text is None:
         text = _dump_toml(raw)
     name = _string(_get(raw, "", "name", "scene"), "name")
+    if len(name) > 200:
+        raise InputError(f"name is {len(name)} characters long; at most 200")
     seed = _number(_get(raw, "", "seed", 0), "seed", integer=True, nonnegative=True)
 
     # domain
@@ -378,6 +438,7 @@ def _particles(raw, box: Box, scene_seed: int, walls=None) -> State:
         for key, arr in (("diameter", diameter), ("velocity", velocity), ("angular_velocity", omega)):
             if arr is not None and len(arr) != n:
                 raise InputError(f"[particles].{key} has {len(arr)} entries but [particles].position has {n}")
+        _check_scales(box, diameter, "[particles].diameter")
     else:
         for key in ("velocity", "angular_velocity"):
             if key in section:
@@ -532,6 +593,7 @@ def _generate(section, box: Box, scene_seed, walls=None):
     """Particles from a size distribution, placed at random without overlaps (random sequential addition)."""
     where = "[particles]"
     count = _number(section["count"], f"{where}.count", integer=True, positive=True)
+    _check_count(count, f"{where}.count")
     d_small = _number(section.get("diameter", 1.0), f"{where}.diameter", positive=True)
     seed = _number(section.get("seed", scene_seed), f"{where}.seed", integer=True, nonnegative=True)
     rng = np.random.default_rng(seed)
@@ -549,6 +611,7 @@ def _generate(section, box: Box, scene_seed, walls=None):
         n_large = int(round(fraction * count))
         diameter = np.full(count, d_small)
         diameter[rng.permutation(count)[:n_large]] = d_small * ratio
+    _check_scales(box, diameter, f"{where}.diameter")
     region = (0.0, box.size[1]) if walls is None else (walls.diameter, box.size[1] - walls.diameter)
     phi_box = float(np.sum(np.pi * diameter**2 / 4) / (box.size[0] * (region[1] - region[0])))
     phi = section.get("area_fraction")
@@ -683,6 +746,12 @@ def _contact_law(raw) -> ContactLaw:
     tangential_damping = _number(_get(raw, "contact", "tangential_damping", 0.5), "[contact].tangential_damping",
                                  nonnegative=True)
     clip = _bool(_get(raw, "contact", "clip_tension", False), "[contact].clip_tension")
+    with np.errstate(over="ignore"):
+        for key, value in (("kn", kn), ("friction", friction * max(kn, kt_over_kn * kn)),
+                           ("kt_over_kn", kt_over_kn * kn), ("gamma_n", (gamma_n or 0.0) * kn)):
+            if not value < 1e150:
+                raise InputError(f"[contact].{key}: the contact forces it makes overflow (a product of {value:.3g}); "
+                                 "use values a run can represent (kn, friction * kn < 1e150)")
     return ContactLaw(kn=kn, kt=kt_over_kn * kn, friction=friction, restitution=restitution, gamma_n=gamma_n,
                       tangential_damping=tangential_damping, clip_tension=clip)
 
@@ -757,6 +826,11 @@ def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeSteppi
             raise InputError("[time].dt_over_tc: the lightest pair is overdamped (no contact time); give [time].dt")
         dt = fraction * tc
         where = "[time].dt_over_tc"
+    d_min = 2.0 * float(state.radius.min())
+    if dt < MIN_DT_OVER_CROSSING * d_min:
+        raise InputError(f"{where}: time step {dt:.4g} is below {MIN_DT_OVER_CROSSING:g} of the time a unit speed "
+                         f"takes to cross the smallest diameter ({d_min:g}): particles would not move in float64 "
+                         "(a stiffness [contact].kn that large cannot work)")
     if dt >= limit:
         raise InputError(
             f"{where}: time step {dt:.4g} is beyond the stability limit {limit:.4g} of velocity Verlet for the "
@@ -779,6 +853,9 @@ def _time_stepping(raw, law: ContactLaw, state: State, shear=None) -> TimeSteppi
     else:
         duration = _number(raw["time"]["duration"], "[time].duration", nonnegative=True)
         steps = int(round(duration / dt))
+    if steps > MAX_STEPS:
+        raise InputError(f"[time]: {steps:.3g} steps (a time step below {1 / MAX_STEPS:g} of the run's duration); at "
+                         f"most {MAX_STEPS:g}")
     return TimeStepping(dt=float(dt), steps=int(steps), tc_min=tc, stability_limit=limit,
                         dashpot_velocity=dashpot_velocity)
 

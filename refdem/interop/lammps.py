@@ -26,7 +26,11 @@ Mapping: particles are sorted by LAMMPS id; refdem id k is the k-th smallest LAM
 Positions are moved so that frame 0's lower box corner is the origin; periodic directions
 are wrapped into the frame's box (a triclinic ``xy`` tilt is a Lees-Edwards offset).
 Atoms of the ``fixed_types`` are wall particles, labelled bottom (1) or top (2) by their
-frame-0 height relative to the middle of the box. Contacts are rebuilt from geometry:
+own frame-0 heights: the fixed atoms split into two rows at the widest gap in y (the lower
+row bottom, the upper one top), so a box with headroom above the top wall changes nothing;
+fixed atoms at one height form one wall, bottom if they lie below the free particles.
+A dump cut part-way (a run still writing, a full disk) keeps its complete frames; a
+warning says where it stops. Contacts are rebuilt from geometry:
 pairs with overlap ``r_i + r_j - |x_ij| > 0``, minimum image in periodic directions
 (:func:`refdem.network.contacts_from_disks`); forces and tangential springs are not in a
 dump and are written as NaN. Every error is an :class:`refdem.errors.InputError` naming the
@@ -80,6 +84,10 @@ class DumpFrame:
         return name in self.columns
 
 
+class TruncatedDump(InputError):
+    """The dump ends in the middle of a frame (``line``: where the cut frame starts)."""
+
+
 class _Lines:
     """Line reader with line numbers and one line of look-ahead."""
 
@@ -109,8 +117,8 @@ class _Lines:
     def need(self, what):
         line = self.read()
         if line is None:
-            raise InputError(f"{self.name}:{self.number + 1}: the dump ends where {what} was expected "
-                             f"(truncated dump?)")
+            raise TruncatedDump(f"{self.name}:{self.number + 1}: the dump ends where {what} was expected "
+                                f"(truncated dump?)")
         return line
 
     def expect_item(self, item):
@@ -186,11 +194,15 @@ def _read_atoms(n: int, columns: tuple, lines: _Lines, step: int):
         line = lines.read()
         if line is None or line.strip().startswith("ITEM:"):
             where = lines.number + (1 if line is None else 0)
-            raise InputError(f"{lines.name}:{where}: the frame at timestep {step} ends after {k} of {n} atoms "
-                             f"(truncated dump?)")
+            kind = TruncatedDump if line is None else InputError
+            raise kind(f"{lines.name}:{where}: the frame at timestep {step} ends after {k} of {n} atoms "
+                       f"(truncated dump?)")
         parts = line.split()
         if len(parts) != len(columns):
-            raise lines.error(f"expected {len(columns)} values ({' '.join(columns)}), got {len(parts)}")
+            error = lines.error(f"expected {len(columns)} values ({' '.join(columns)}), got {len(parts)}")
+            if lines.read() is None:  # the last line, cut part-way
+                raise TruncatedDump(str(error))
+            raise error
         tokens.extend(parts)
         rows.append(line)
     try:
@@ -456,7 +468,19 @@ def import_dump(dump, output, fixed_types=(), box_periodic=None, friction=None, 
     summary = {}
     try:
         previous_step = None
-        for frame in read_dump(dump):
+        frames = read_dump(dump)
+        while True:
+            try:
+                frame = next(frames)
+            except StopIteration:
+                break
+            except TruncatedDump as exc:
+                if writer is None:
+                    raise
+                warnings.warn(f"{exc}: imported the {len(steps)} complete frames before it (timesteps "
+                              f"{steps[0]}..{steps[-1]})", stacklevel=2)
+                summary["cut"] = True
+                break
             where = f"{dump_name}:{frame.atoms_line}"
             ids = frame.column("id")
             if np.any(ids != np.round(ids)):
@@ -498,7 +522,7 @@ def import_dump(dump, output, fixed_types=(), box_periodic=None, friction=None, 
                 if np.all(fixed):
                     raise InputError("--fixed-types: every atom is fixed; nothing is free")
                 y0 = _positions(frame, order, origin, periodic)[:, 1]
-                wall = np.where(fixed, np.where(y0 < 0.5 * box0[1], 1, 2), 0).astype(np.int8)
+                wall = wall_labels(y0, fixed)
                 has_v = frame.has("vx") and frame.has("vy")
                 has_w = frame.has("omegaz")
                 steps_hint = None
@@ -584,6 +608,27 @@ def import_dump(dump, output, fixed_types=(), box_periodic=None, friction=None, 
             f"(timesteps {steps[0]}..{steps[-1]}), box {summary['box'][0]:g} x {summary['box'][1]:g}, "
             f"periodic {per}; mean contacts per free particle {np.mean(z_counts):.3f}"
             + ("" if friction is not None else "; friction unknown (z_iso 3 assumed: --friction MU sets it)"))
+
+
+def wall_labels(y, fixed) -> np.ndarray:
+    """Wall labels (0 free, 1 bottom, 2 top) from the fixed atoms' own heights ``y`` (not the box).
+
+    The fixed atoms split into two rows at the widest gap between their sorted heights: below
+    it bottom, above it top. Fixed atoms at one height form a single wall: bottom if they lie
+    below the mean height of the free atoms, else top."""
+    wall = np.zeros(len(y), dtype=np.int8)
+    yf = np.sort(y[fixed])
+    if yf.size == 0:
+        return wall
+    gaps = np.diff(yf)
+    free_mean = float(np.mean(y[~fixed])) if np.any(~fixed) else float(np.mean(yf))
+    if yf.size == 1 or gaps.max() <= 0.0 or (yf[0] < free_mean) == (yf[-1] < free_mean):
+        wall[fixed] = 1 if float(np.mean(yf)) < free_mean else 2
+        return wall
+    k = int(np.argmax(gaps))
+    split = 0.5 * (yf[k] + yf[k + 1])
+    wall[fixed] = np.where(y[fixed] < split, 1, 2)
+    return wall
 
 
 def _positions(frame: DumpFrame, order, origin, periodic) -> np.ndarray:
