@@ -103,8 +103,11 @@ class StopSignals:
         self.previous = {}
 
     def _handler(self, signum, frame):
+        from .io_h5md import defer_signal
+
         self.signum = signum
-        raise Interrupted(signum)
+        if not defer_signal(signum):  # between frames: now; while a frame is written: after it
+            raise Interrupted(signum)
 
     def check(self):
         if self.signum is not None:

@@ -381,6 +381,7 @@ class TrajectoryWriter:
         self._write_observables(sim, observables)
         contacts = f["contacts"]
         table = sim.contacts
+        columns = {}
         if sim.scene.output.contacts:
             columns = {"i": table.i, "j": table.j, "overlap": table.overlap, "force_n": table.force_n,
                        "force_t": table.force_t, "spring_t": table.spring_t, "sliding": table.sliding}
@@ -390,8 +391,12 @@ class TrajectoryWriter:
         _append(contacts["time"], [state.time])
         _append(contacts["offset"], [contacts["i"].shape[0]])
         rows = int(f["observables/kinetic_energy/step"].shape[0])
-        self._flush(f"frame {frame} (step {state.step})")  # the data first (the checksum reads it back)
-        self._write_restart(sim, frame, rows_before, rows)
+        end = int(contacts["i"].shape[0])
+        start = int(contacts["offset"][frame]) if end else 0
+        written = [np.asarray(value, dtype=CONTACT_COLUMNS[name]) for name, value in columns.items()] \
+            if sim.scene.output.contacts else [np.zeros(0, dtype) for dtype in CONTACT_COLUMNS.values()]
+        crc = checksum(*_frame_parts(state.step, state.position, state.velocity, state.omega, (start, end), written))
+        self._write_restart(sim, frame, rows_before, rows, crc)
         self._flush(f"frame {frame} (step {state.step})")
         # commit: the restart state becomes /restart, the frame counts
         if "restart" in f:
@@ -403,22 +408,24 @@ class TrajectoryWriter:
         self.committed = frame + 1
         self.last_step = int(state.step)
 
-    def _write_restart(self, sim, frame, rows_before, rows):
+    def _write_restart(self, sim, frame, rows_before, rows, frame_crc):
         f = self.file
         if "restart_next" in f:
             del f["restart_next"]
         g = f.create_group("restart_next")
         data = sim.restart_data()
+        arrays = {}
         for name, value in data.items():
             if isinstance(value, np.ndarray):
                 g.create_dataset(name, data=value)
+                arrays[name] = value
             else:
                 g.attrs[name] = value
         g.attrs["frame"] = frame
         g.attrs["observable_rows_before"] = rows_before
         g.attrs["observable_rows"] = rows
-        g.attrs["frame_checksum"] = frame_checksum(f, frame, rows_before, rows)
-        g.attrs["checksum"] = restart_checksum(g)
+        g.attrs["frame_checksum"] = frame_crc
+        g.attrs["checksum"] = restart_checksum(g, arrays)
 
     def close(self):
         """Close the file (after a write failure the remaining writes are dropped, never an HDF5 error)."""
@@ -439,27 +446,33 @@ class TrajectoryWriter:
         self.close()
 
 
-def frame_checksum(f, frame, rows_before, rows) -> int:
-    """CRC-32 of frame ``frame`` of an open trajectory: positions, velocities, angular velocities,
-    its contact rows, and the observable rows ``rows_before:rows`` (written with the frame)."""
-    parts = []
-    for name in ("position", "velocity", "angular_velocity"):
-        g = f["particles/all"][name]
-        parts += [g["step"][frame], g["value"][frame]]
+def _frame_parts(step, position, velocity, omega, offsets, contact_columns):
+    """What a frame checksum covers, in order: the step, the particle arrays, the contact offsets and rows."""
+    step = np.int64(step)
+    return [step, position, step, velocity, step, omega, np.asarray(offsets, dtype=np.int64), *contact_columns]
+
+
+def frame_checksum(f, frame, rows_before=None, rows=None) -> int:
+    """CRC-32 of frame ``frame`` of an open trajectory as stored: its step, positions, velocities,
+    angular velocities, contact offsets and contact rows (``_frame_parts``; the writer computes the
+    same from memory). Observables are covered by the fletcher32 filter only."""
+    particles = f["particles/all"]
     offset = f["contacts/offset"][frame:frame + 2]
-    parts.append(offset)
-    for name in CONTACT_COLUMNS:
-        parts.append(f["contacts"][name][int(offset[0]):int(offset[1])])
-    for name in sorted(f["observables"]):
-        g = f["observables"][name]
-        parts += [g["step"][rows_before:rows], g["value"][rows_before:rows]]
-    return checksum(*parts)
+    lo, hi = int(offset[0]), int(offset[1])
+    steps = {int(particles[name]["step"][frame]) for name in ("position", "velocity", "angular_velocity")}
+    if len(steps) != 1:
+        return -1
+    return checksum(*_frame_parts(steps.pop(), particles["position/value"][frame], particles["velocity/value"][frame],
+                                  particles["angular_velocity/value"][frame], (lo, hi),
+                                  [f["contacts"][name][lo:hi] for name in CONTACT_COLUMNS]))
 
 
-def restart_checksum(group) -> int:
-    """CRC-32 of a restart group: its datasets by name, then its attributes but ``checksum`` (as text)."""
-    parts = [np.frombuffer(name.encode(), np.uint8) for name in sorted(group)]
-    parts += [group[name][()] for name in sorted(group)]
+def restart_checksum(group, arrays=None) -> int:
+    """CRC-32 of a restart group: its dataset names and data (``arrays``: the same, from memory), then
+    its attributes but ``checksum`` (as text)."""
+    names = sorted(group)
+    parts = [np.frombuffer(name.encode(), np.uint8) for name in names]
+    parts += [group[name][()] if arrays is None else np.asarray(arrays[name]) for name in names]
     attrs = {k: group.attrs[k] for k in group.attrs if k != "checksum"}
     parts.append(np.frombuffer(repr(sorted((k, _plain(v)) for k, v in attrs.items())).encode(), np.uint8))
     return checksum(*parts)
@@ -494,8 +507,7 @@ def restart_problem(f, name, frames):
             return f"/{name} belongs to frame {frame}, whose data is not in the file"
         if int(f["particles/all/position/step"][frame]) != int(attrs["step"]):
             return f"/{name} (step {int(attrs['step'])}) does not match frame {frame}"
-        got = frame_checksum(f, frame, int(attrs["observable_rows_before"]), int(attrs["observable_rows"]))
-        if int(got) != int(attrs["frame_checksum"]):
+        if int(frame_checksum(f, frame)) != int(attrs["frame_checksum"]):
             return f"/{name} does not match the data of frame {frame} (frame checksum)"
     except (OSError, KeyError, ValueError, RuntimeError, TypeError) as exc:
         return f"/{name} cannot be read ({type(exc).__name__}: {str(exc).splitlines()[0][:80] if str(exc) else ''})"
@@ -522,22 +534,34 @@ def find_restart(f, path="the file"):
 
 
 class hold_signals:
-    """Hold SIGINT and SIGTERM back (main thread only) while a frame is written; they arrive after it."""
+    """Hold interrupts back while a frame is written: a handler that calls :func:`defer_signal` (the
+    command line's SIGINT/SIGTERM handler does) records the signal instead of raising, and it is
+    raised as :class:`~refdem.errors.Interrupted` when the outermost block ends (the frame is then
+    complete). Python runs signal handlers in the main thread, whatever thread the signal hit."""
+
+    depth = 0
+    pending = None
 
     def __enter__(self):
-        import signal
-        import threading
-
-        self.mask = None
-        if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
-            self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        hold_signals.depth += 1
         return self
 
     def __exit__(self, *exc):
-        if self.mask is not None:
-            import signal
+        hold_signals.depth -= 1
+        if hold_signals.depth == 0 and hold_signals.pending is not None:
+            signum, hold_signals.pending = hold_signals.pending, None
+            if exc[0] is None:
+                from .errors import Interrupted
 
-            signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)
+                raise Interrupted(signum)
+
+
+def defer_signal(signum) -> bool:
+    """Record ``signum`` if a frame is being written (True: the caller must not raise now)."""
+    if hold_signals.depth > 0:
+        hold_signals.pending = signum
+        return True
+    return False
 
 
 class Trajectory:

@@ -338,19 +338,21 @@ def scene_from_text(text: str, source="<scene>", base=None) -> Scene:
         raise InputError(f"{source} is not valid TOML: {exc}") from None
     except RecursionError:
         raise InputError(f"{source}: arrays or tables are nested too deeply") from None
-    try:
-        return scene_from_dict(raw, text=text, base=base)
-    except RecursionError:
-        raise InputError(f"{source}: arrays are nested too deeply (a scene needs at most [[x, y], ...])") from None
+    return scene_from_dict(raw, text=text, base=base)
 
 
 def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
     """Validate a scene given as nested dicts (the parsed TOML). The one place that checks input.
 
     ``base`` : folder against which a relative ``[particles].from`` is resolved."""
+    try:
+        return _scene_from_dict(raw, text, base)
+    except RecursionError:
+        raise InputError("arrays are nested too deeply (a scene needs at most [[x, y], ...])") from None
+
+
+def _scene_from_dict(raw: dict, text, base) -> Scene:
     _check_keys(raw)
-    if text is None:
-        text = _dump_toml(raw)
     name = _string(_get(raw, "", "name", "scene"), "name")
     if len(name) > 200:
         raise InputError(f"name is {len(name)} characters long; at most 200")
@@ -399,6 +401,8 @@ def scene_from_dict(raw: dict, text: str | None = None, base=None) -> Scene:
         if box.periodic[axis] and box.size[axis] <= 2.0 * cutoff:
             raise InputError(f"[domain].size: the periodic {edge} = {box.size[axis]:g} is too small: it must exceed twice the largest "
                              f"diameter plus skin ({2.0 * cutoff:g}) so that each pair has one nearest image")
+    if text is None:  # every value is valid now, so it renders
+        text = _dump_toml(raw)
     return Scene(
         name=name, box=box, law=law, time=time, output=Output(every, file, contacts, observe_every, dissipation), skin=skin,
         initial=initial, text=text, seed=seed, walls=walls, shear=shear, prepare=prepare, start=start,

@@ -77,7 +77,10 @@ def verify(path) -> dict:
                 read(name, slice(0, rows))
             else:
                 read(name)
-        f.visititems(visit)
+        try:
+            f.visititems(visit)
+        except (OSError, RuntimeError, ValueError, KeyError) as exc:
+            damaged.setdefault("(groups)", f"the group structure is damaged: {_first_line(exc)}")
         observables_ok = not any(name.startswith("observables/") for name in damaged)
         usable = next((k for k in range(frames) if k in bad_frames), frames)
         restart = {}
