@@ -242,10 +242,10 @@ def test_full_disk_tmpfs(scene_file, reference, tmp_path):
 def test_full_disk_injected(scene_file, reference, tmp_path, monkeypatch, capsys):
     """ENOSPC injected into the writer's low-level write after a seeded random number of bytes."""
     rng = np.random.default_rng(5)
-    tried = lost = 0
+    tried = lost = before_first = 0
     real_write = GuardedFile._write
     for case in range(3 * SCALE):
-        budget = {"left": int(rng.integers(200_000, 3_000_000))}
+        budget = {"left": int(rng.integers(100_000, 3_000_000))}
 
         def write(self, view, budget=budget):
             budget["left"] -= len(view)
@@ -260,10 +260,14 @@ def test_full_disk_injected(scene_file, reference, tmp_path, monkeypatch, capsys
         err = capsys.readouterr().err
         tried += 1
         assert code == 4 and err.count("\n") == 1 and "No space left on device" in err, err
+        with Trajectory(out) as traj:
+            if traj.n_frames == 0:  # the disk was full before the first frame: a clean stop, nothing to keep
+                before_first += 1
+                continue
         check_interrupted_file(out)
         if not continue_and_compare(out, reference, tmp_path, f"enospc-{case}"):
             lost += 1
-    report("disk full (injected ENOSPC)", tried=tried, clean_errors=tried, lost=lost)
+    report("disk full (injected ENOSPC)", tried=tried, clean_errors=tried, lost=lost, before_first_frame=before_first)
     assert lost == 0
 
 

@@ -201,7 +201,7 @@ def _read_atoms(n: int, columns: tuple, lines: _Lines, step: int):
         if len(parts) != len(columns):
             error = lines.error(f"expected {len(columns)} values ({' '.join(columns)}), got {len(parts)}")
             if lines.read() is None:  # the last line, cut part-way
-                raise TruncatedDump(str(error))
+                raise TruncatedDump(f"{error}: the dump ends in this line (truncated dump?)")
             raise error
         tokens.extend(parts)
         rows.append(line)
