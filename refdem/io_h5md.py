@@ -647,7 +647,7 @@ class Trajectory:
         """``self.file[name][selection]``; a damaged dataset (checksum, lost chunk) is an InputError naming it."""
         try:
             return self.file[name][selection]
-        except (OSError, RuntimeError, ValueError) as exc:
+        except (OSError, RuntimeError, ValueError, KeyError) as exc:
             raise InputError(f"{str(self.path)!r}: /{name} cannot be read: {_first_line(exc)} (the file is "
                              "damaged; refdem verify tells what is usable)") from None
 
@@ -713,7 +713,11 @@ class Trajectory:
         return {name: self.read(f"contacts/{name}", slice(lo, hi)) for name in CONTACT_COLUMNS}
 
     def observable_names(self):
-        return sorted(self.file["observables"].keys())
+        try:
+            return sorted(self.file["observables"].keys())
+        except (OSError, RuntimeError, ValueError, KeyError) as exc:
+            raise InputError(f"{str(self.path)!r}: /observables cannot be read: {_first_line(exc)} (the file is "
+                             "damaged; refdem verify tells what is usable)") from None
 
     def observable(self, name):
         """(step, time, value) arrays of an observable: every row written up to the last complete frame.

@@ -215,7 +215,8 @@ def test_full_disk_tmpfs(scene_file, reference, tmp_path):
         result = subprocess.run([sys.executable, "-m", "refdem", "run", str(scene_file), "-o", str(out)],
                                 capture_output=True, text=True, env=env(), timeout=300)
         assert result.returncode == 4, result.stderr
-        assert result.stderr.count("\n") == 1 and "No space left on device" in result.stderr, result.stderr
+        lines = [line for line in result.stderr.splitlines() if not line.startswith("faults: ")]  # progress bar
+        assert len(lines) == 1 and "No space left on device" in lines[0], result.stderr
         assert "continue with: refdem run --restart" in result.stderr
         assert "trajectory:" not in result.stdout  # no summary claiming success
         r = check_interrupted_file(out)
