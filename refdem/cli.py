@@ -278,7 +278,8 @@ def cmd_run(args) -> int:
             output = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
             sim = Simulation(scene)
-        target = None if steps is None else sim.state.step + steps
+        target = sim.state.step + steps if steps is not None else \
+            (scene.time.steps if scene.prepare is None and not args.restart else None)  # else: not known ahead
         bars = []
 
         def progress(label, total):

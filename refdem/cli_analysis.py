@@ -59,7 +59,8 @@ def register(subparsers):
     w.add_argument("--xmin", type=float, default=None, help="fixed xmin (default: chosen by minimum KS distance)")
     w.add_argument("--xmax", type=float, default=None, help="upper end of the support (default: none)")
     w.add_argument("--min-tail", type=int, default=None, metavar="N",
-                   help="fewest samples above xmin (default: 50, or all samples if fewer)")
+                   help="fewest samples above xmin (default 50; fewer samples are refused unless N is given, "
+                        "and a fit on fewer than 50 is flagged)")
     w.add_argument("--bootstrap", type=int, default=0, metavar="N", help="bootstrap sets for a p-value (default 0)")
     w.add_argument("--seed", type=int, default=0, metavar="S")
     w.add_argument("--json", action="store_true", help="print JSON (default: a short summary)")

@@ -218,7 +218,9 @@ def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_
     box.attrs["shear_rate"] = float(shear_rate)
     box.create_dataset("edges", data=np.asarray(box_size, dtype=float))
     for name, data in static.items():
-        particles.create_dataset(name, data=data)
+        data = np.asarray(data)
+        particles.create_dataset(name, data=data, chunks=data.shape if data.size else None,
+                                 fletcher32=CHECKSUM_FILTER and data.size > 0)
     n = len(static["id"])
     for name, tail in (("position", (n, 2)), ("velocity", (n, 2)), ("angular_velocity", (n,))):
         g = particles.create_group(name)

@@ -351,7 +351,8 @@ def scene_text(dump_name, size, periodic, diameter, dt, friction) -> str:
 # ----------------------------------------------------------------------------- HDF5 writer
 def _growable(group, name, tail, dtype):
     chunk = (1, *tail) if tail else (1024,)
-    return group.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=chunk)
+    return group.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=chunk,
+                                fletcher32=True)  # as refdem's own trajectories: a damaged chunk fails to read
 
 
 def _append(dataset, values):
