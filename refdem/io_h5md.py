@@ -519,18 +519,24 @@ def restart_problem(f, name, frames):
 def find_restart(f, path="the file"):
     """(group name, attributes) of the restart state that continues an open file, or raise InputError.
 
+    Of two usable states (``/restart`` and ``/restart_next``) the one of the later frame wins.
+
     None for a file without any restart group (an imported trajectory)."""
     names = [name for name in ("restart", "restart_next") if name in f]
     if not names:
         return None
     frames = int(f.attrs.get("frames", 0))
-    problems = []
+    problems, usable = [], []
     for name in names:
         problem = restart_problem(f, name, frames)
         if problem is None:
             g = f[name]
-            return name, {k: g.attrs[k] for k in g.attrs}
-        problems.append(problem)
+            usable.append((int(g.attrs.get("frame", frames - 1)), name, {k: g.attrs[k] for k in g.attrs}))
+        else:
+            problems.append(problem)
+    if usable:  # the most advanced state that matches a complete frame
+        _, name, attrs = max(usable, key=lambda item: item[0])
+        return name, attrs
     raise InputError(f"{path!r}: no usable restart state: {'; '.join(problems)} "
                      f"(refdem verify {path} tells what is usable)")
 
@@ -613,10 +619,14 @@ class Trajectory:
                 if required not in self.file:
                     raise InputError(f"{str(self.path)!r} is not a refdem trajectory: /{required} is missing")
             self.n_frames = int(self.file.attrs.get("frames", 0))
+            #: rows of the observables up to the last complete frame
+            self.observable_rows = int(self.file.attrs.get("observable_rows", self.n_frames))
             if self.file["particles/all/position/value"].shape[0] < self.n_frames:
                 raise InputError(f"{str(self.path)!r} is truncated: fewer position frames than recorded")
             if self.truncated is not None:
                 self.n_frames = self._readable_frames(self.n_frames)
+            else:
+                self._count_flushed_frame()
         except (OSError, RuntimeError, KeyError, ValueError) as exc:
             if self.truncated is not None:
                 raise InputError(f"{str(self.path)!r} is not a readable HDF5 file: it lost its last "
@@ -628,6 +638,17 @@ class Trajectory:
                 raise InputError(f"{str(self.path)!r} is not a readable HDF5 file: it lost its last "
                                  f"{self.truncated[1] - self.truncated[0]} bytes ({exc})") from None
             raise
+
+    def _count_flushed_frame(self):
+        """A run cut between the two flushes of a frame's commit leaves that frame complete (its data and
+        a restart state whose checksums match it are on disk) but not yet counted in ``frames``: count it,
+        as appending does (:meth:`TrajectoryWriter._truncate_to_complete`)."""
+        for name in ("restart", "restart_next"):
+            if name in self.file and int(self.file[name].attrs.get("frame", -1)) == self.n_frames:
+                if restart_problem(self.file, name, self.n_frames) is None:
+                    self.observable_rows = int(self.file[name].attrs["observable_rows"])
+                    self.n_frames += 1
+                    return
 
     def _readable_frames(self, frames):
         """The frames of a truncated file whose chunks all lie inside the bytes that are left."""
@@ -727,7 +748,7 @@ class Trajectory:
         Observables may be written more often than frames ([output].observe_every)."""
         if name not in self.file["observables"]:
             raise InputError(f"{str(self.path)!r} has no observable {name!r} (has: {', '.join(self.observable_names())})")
-        rows = int(self.file.attrs.get("observable_rows", self.n_frames))
+        rows = self.observable_rows
         if self.truncated is not None:  # rows up to the last readable frame
             steps = self.read(f"observables/{name}/step", slice(0, rows))
             rows = int(np.searchsorted(steps, self.steps[-1], side="right")) if self.n_frames else 0

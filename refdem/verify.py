@@ -96,7 +96,8 @@ def verify(path) -> dict:
             "damaged_frames": sorted(bad_frames), "usable_frames": usable,
             "damaged_datasets": {"/" + k: v for k, v in damaged.items()}, "observables_intact": observables_ok,
             "restart": restart, "continuable": continuable,
-            "intact": not damaged and not bad_frames and frames == recorded and continuable,
+            "flushed_frame_counted": frames == recorded + 1,
+            "intact": not damaged and not bad_frames and frames >= recorded and continuable,
         }
 
 
@@ -118,6 +119,9 @@ def cmd_verify(args) -> int:
 def summary(r: dict) -> str:
     lines = [f"{r['file']}: {r['frames_recorded']} frames recorded, {r['frames_readable']} readable"
              + (f" (the file lost its last {r['truncated_bytes']} bytes)" if r["truncated_bytes"] else "")]
+    if r["flushed_frame_counted"]:
+        lines.append(f"  frame {r['frames_recorded']} was written but its commit was cut off; its data and restart "
+                     "state match, so it counts (appending commits it)")
     for name, problem in r["damaged_datasets"].items():
         lines.append(f"  damaged: {name}: {problem}")
     if r["damaged_frames"]:

@@ -494,3 +494,53 @@ def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(scene_file, reference
     check_interrupted_file(out)
     assert continue_and_compare(out, reference, tmp_path, "mpi")
     report("killed MPI rank", tried=1, lost=0)
+
+
+CUT_SCRIPT = """
+import os, sys
+import h5py
+from refdem.cli import main
+mode, frame = sys.argv[1], int(sys.argv[2])
+if mode == "after-move":  # /restart_next renamed and on disk, /@frames not yet: the commit cut in the middle
+    move = h5py.Group.move
+    def cut(self, source, dest):
+        move(self, source, dest)
+        if int(self.file.attrs["frames"]) == frame:
+            self.file.flush()
+            os._exit(9)
+    h5py.Group.move = cut
+else:  # "after-data": the frame and /restart_next flushed, the commit not started
+    from refdem import io_h5md
+    flush = io_h5md.TrajectoryWriter._flush
+    def cut(self, what):
+        flush(self, what)
+        if self.committed == frame and "restart_next" in self.file:
+            os._exit(9)
+    io_h5md.TrajectoryWriter._flush = cut
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["after-data", "after-move"])
+def test_cut_between_the_two_flushes(mode, scene_file, reference, tmp_path):
+    """A run cut after the frame's data and restart state were flushed (``after-data``), or after
+    /restart_next became /restart but before /@frames grew (``after-move``): the flushed frame is
+    complete (its data and a restart state whose checksums match it are on disk), so the reader
+    counts it, ``--restart`` continues from it (and commits it), and the continuation is the
+    uninterrupted run bit for bit."""
+    out = tmp_path / "cut.h5"
+    script = tmp_path / "cut.py"
+    script.write_text(CUT_SCRIPT)
+    result = subprocess.run([sys.executable, str(script), mode, "7", "run", str(scene_file), "-o", str(out),
+                             "--quiet"], capture_output=True, text=True, env=env(), timeout=300)
+    assert result.returncode == 9, result.stderr
+    with h5py.File(out, "r") as f:
+        assert int(f.attrs["frames"]) == 7
+        assert ("restart_next" in f) == (mode == "after-data")
+    with Trajectory(out) as traj:
+        _, frame = traj.restart_state()
+        assert traj.n_frames == 8  # the flushed frame is complete: it counts
+    assert frame == 7
+    check_interrupted_file(out)
+    assert continue_and_compare(out, reference, tmp_path, mode)
