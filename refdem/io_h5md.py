@@ -63,6 +63,10 @@ def checksum(*arrays) -> int:
     return value
 
 
+#: byte offset of the end-of-allocation address in a version-0 superblock with 8-byte addresses
+EOA_OFFSET = 40
+
+
 def superblock_eoa(path) -> int | None:
     """End of allocation recorded in the HDF5 superblock (version 0 or 1, 8-byte addresses), or None."""
     try:
@@ -70,9 +74,9 @@ def superblock_eoa(path) -> int | None:
             head = fh.read(64)
     except OSError:
         return None
-    if len(head) < 56 or head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] not in (0, 1) or head[13] != 8:
+    if len(head) < 56 or head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] != 0 or head[13] != 8:
         return None
-    return struct.unpack("<Q", head[40 + (4 if head[8] == 1 else 0):48 + (4 if head[8] == 1 else 0)])[0]
+    return struct.unpack("<Q", head[EOA_OFFSET:EOA_OFFSET + 8])[0]
 
 
 class GuardedFile:
@@ -86,8 +90,11 @@ class GuardedFile:
     HDF5's own file locking does).
     """
 
-    def __init__(self, path, create=False, size=0, readonly=False):
+    def __init__(self, path, create=False, size=0, readonly=False, eoa=None):
         self.path = str(path)
+        #: end of allocation shown to HDF5 in place of the superblock's (a cut flush may have left the
+        #: superblock's value behind the objects written after it)
+        self.eoa = eoa
         flags = os.O_RDONLY if readonly else os.O_RDWR | (os.O_CREAT if create else 0)
         self.raw = os.fdopen(os.open(path, flags, 0o644), "rb" if readonly else "r+b", buffering=0)
         self.size = int(size)
@@ -128,6 +135,10 @@ class GuardedFile:
             pad = min(len(view), self.size - self._pos)
             view[n:pad] = bytes(pad - n)
             n = pad
+        if self.eoa is not None and self._pos < EOA_OFFSET + 8 and self._pos + n > EOA_OFFSET:
+            field = struct.pack("<Q", self.eoa)
+            for k in range(max(EOA_OFFSET, self._pos), min(EOA_OFFSET + 8, self._pos + n)):
+                view[k - self._pos] = field[k - EOA_OFFSET]
         self._pos += n
         return n
 
@@ -171,11 +182,12 @@ class GuardedFile:
 
 def open_guarded(path, mode):
     """(h5py.File, GuardedFile) for writing: mode "w" (create) or "r+" (append; a lost tail is padded)."""
-    size = 0
+    size, eoa = 0, None
     if mode == "r+":
         eoa = superblock_eoa(path)
-        size = eoa if eoa is not None else 0
-    guard = GuardedFile(path, create=mode == "w", size=size)
+        if eoa is not None:
+            size, eoa = eoa, max(eoa, os.path.getsize(path))
+    guard = GuardedFile(path, create=mode == "w", size=size, eoa=eoa)
     try:
         return h5py.File(guard, mode), guard
     except BaseException:
@@ -398,6 +410,9 @@ class TrajectoryWriter:
         written = [np.asarray(value, dtype=CONTACT_COLUMNS[name]) for name, value in columns.items()] \
             if sim.scene.output.contacts else [np.zeros(0, dtype) for dtype in CONTACT_COLUMNS.values()]
         crc = checksum(*_frame_parts(state.step, state.position, state.velocity, state.omega, (start, end), written))
+        # the frame's data reaches the file before its restart state exists: a restart state on disk
+        # (which makes the frame count) implies all of the frame's rows, observables included
+        self._flush(f"frame {frame} (step {state.step})")
         self._write_restart(sim, frame, rows_before, rows, crc)
         self._flush(f"frame {frame} (step {state.step})")
         # commit: the restart state becomes /restart, the frame counts
@@ -590,7 +605,15 @@ class Trajectory:
         except OSError:
             self.file = self._open_truncated()
         try:
-            self._check_layout()
+            try:
+                self._check_layout()
+            except InputError:
+                eoa = superblock_eoa(self.path)
+                if self._guard is not None or eoa is None or self.path.stat().st_size <= eoa:
+                    raise
+                self.file.close()  # objects beyond a stale end of allocation: read through the guard
+                self.file = self._open_truncated()
+                self._check_layout()
         except BaseException:
             self.close()
             raise
@@ -600,14 +623,17 @@ class Trajectory:
         the lost bytes read as zeros; frames with data there are not counted (:meth:`_readable_frames`)."""
         eoa = superblock_eoa(self.path)
         size = self.path.stat().st_size
-        if eoa is not None and size < eoa:
-            guard = GuardedFile(self.path, size=eoa, readonly=True)
+        if eoa is not None:
+            # a lost tail (size < eoa) reads as zeros; objects past a stale end of allocation (a flush cut
+            # after the objects were written but before the superblock) become addressable
+            guard = GuardedFile(self.path, size=eoa, readonly=True, eoa=max(eoa, size))
             try:
                 f = h5py.File(guard, "r")
             except (OSError, RuntimeError, ValueError):
                 guard.close()
             else:
-                self._guard, self.truncated = guard, (size, eoa)
+                self._guard = guard
+                self.truncated = (size, eoa) if size < eoa else None
                 return f
         raise InputError(f"{str(self.path)!r} is not a readable HDF5 file (truncated, not HDF5, or still open "
                          "for writing by a running job)") from None
@@ -640,9 +666,9 @@ class Trajectory:
             raise
 
     def _count_flushed_frame(self):
-        """A run cut between the two flushes of a frame's commit leaves that frame complete (its data and
-        a restart state whose checksums match it are on disk) but not yet counted in ``frames``: count it,
-        as appending does (:meth:`TrajectoryWriter._truncate_to_complete`)."""
+        """A run cut after a frame's restart state was flushed, before its commit, leaves that frame
+        complete (its data and a restart state whose checksums match it are on disk) but not yet
+        counted in ``frames``: count it, as appending does (:meth:`TrajectoryWriter._truncate_to_complete`)."""
         for name in ("restart", "restart_next"):
             if name in self.file and int(self.file[name].attrs.get("frame", -1)) == self.n_frames:
                 if restart_problem(self.file, name, self.n_frames) is None:

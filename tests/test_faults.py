@@ -156,8 +156,13 @@ def test_signal_at_random_instants(sig, cases, scene_file, reference, tmp_path):
             assert "continue with: refdem run --restart" in err
         else:
             assert proc.returncode == -signal.SIGKILL
-        with Trajectory(out) as traj:
-            frames = traj.n_frames
+        try:
+            with Trajectory(out) as traj:
+                frames = traj.n_frames
+        except InputError as exc:  # killed while the empty layout was written: no frame was ever committed
+            assert "is not a refdem trajectory" in str(exc) or "not a readable HDF5 file" in str(exc), exc
+            before_first += 1
+            continue
         if frames == 0:
             before_first += 1
             continue
@@ -544,3 +549,28 @@ def test_cut_between_the_two_flushes(mode, scene_file, reference, tmp_path):
     assert frame == 7
     check_interrupted_file(out)
     assert continue_and_compare(out, reference, tmp_path, mode)
+
+
+def test_stale_end_of_allocation_is_read_through(small_trajectory, tmp_path):
+    """A flush cut after the objects were written but before the superblock: the superblock's end of
+    allocation lags behind objects in the file. The reader shows HDF5 the file's size instead, so
+    every frame still reads as written; appending repairs the superblock."""
+    import struct
+
+    from refdem.io_h5md import EOA_OFFSET, superblock_eoa
+
+    original = read_everything(small_trajectory)
+    path = tmp_path / "stale.h5"
+    shutil.copyfile(small_trajectory, path)
+    eoa = superblock_eoa(path)
+    with open(path, "r+b") as fh:
+        fh.seek(EOA_OFFSET)
+        fh.write(struct.pack("<Q", eoa // 2))
+    with pytest.raises((KeyError, OSError, RuntimeError)):  # HDF5 alone no longer reaches the objects past eoa // 2
+        with h5py.File(path, "r") as f:
+            f.visititems(lambda name, obj: obj.shape if isinstance(obj, h5py.Dataset) else None)
+    assert same(read_everything(path), original)
+    assert main(["run", "--restart", str(path), "--steps", "4", "--quiet"]) == 0
+    assert superblock_eoa(path) >= path.stat().st_size
+    with h5py.File(path, "r") as f:
+        assert int(f.attrs["frames"]) == len([k for k in original if k.startswith("position ")]) + 2  # every = 2
