@@ -308,7 +308,9 @@ class TrajectoryWriter:
         frames = int(f.attrs["frames"])
         if state is not None:
             name, attrs = state
-            if int(attrs["frame"]) == frames:  # flushed, not committed: commit it now
+            # a file from before the two-phase commit has no "frame" attribute: its restart
+            # state belongs to its last frame
+            if int(attrs.get("frame", frames - 1)) == frames:  # flushed, not committed: commit it now
                 frames += 1
                 f.attrs["observable_rows"] = int(attrs["observable_rows"])
                 f.attrs["frames"] = frames

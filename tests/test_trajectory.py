@@ -113,6 +113,24 @@ def test_restart_is_bit_identical(scene_file, tmp_path):
             assert got[name] == ref[name], name
 
 
+def test_file_of_an_older_refdem_is_continued_bit_for_bit(scene_file, tmp_path):
+    """A trajectory written before the two-phase commit (its /restart has no frame index and
+    no checksums) is continued in place, and the result equals one uninterrupted run."""
+    full, old = tmp_path / "full.h5", tmp_path / "old.h5"
+    main(["run", str(scene_file), "-o", str(full), "--quiet"])
+    main(["run", str(scene_file), "-o", str(old), "--steps", "250", "--quiet"])
+    with h5py.File(old, "r+") as f:
+        for key in ("frame", "checksum", "frame_checksum"):
+            if key in f["restart"].attrs:
+                del f["restart"].attrs[key]
+    assert main(["run", "--restart", str(old), "--steps", "350", "--quiet"]) == 0
+    ref, got = datasets(full), datasets(old)
+    for name in ref:
+        if name.startswith("restart") or name == "parameters/scene":
+            continue
+        assert got[name] == ref[name], name
+
+
 def test_restart_needs_steps_and_valid_file(tmp_path, capsys):
     bogus = tmp_path / "bogus.h5"
     bogus.write_bytes(b"not hdf5 at all")
