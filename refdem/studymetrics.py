@@ -47,6 +47,8 @@ RULE_KEYS = (
     "spanning_in_slip_enrichment", "spanning_in_slip_p", "seed_spanning_in_slip_enrichment",
     "seed_spanning_in_slip_p",
 )
+#: two Savage numbers are "a decade apart" when their ratio is within this factor of 10
+DECADE_TOLERANCE = 1.25
 #: observable rows of the moving average of dE/dt and dtau/dt for the smoothed rise fractions
 RISE_WINDOW = 11
 #: keys of ``refdem analyze --json`` (the same for every rule) copied to the top of a row
@@ -234,13 +236,14 @@ def frame_permutation_ks(frames_a: list, frames_b: list, n_permutations: int = 5
 
 
 def rate_pairs(study, rows: list, root: Path, n_permutations: int = 500) -> list:
-    """Rate independence: cells a decade apart in Sa (I apart by sqrt(10) within 5 %), all else equal."""
+    """Rate independence: cells a decade apart in Sa (their Sa ratio within a factor
+    :data:`DECADE_TOLERANCE` of 10, so I = 1e-2, 3e-3, 1e-3 ... pair up), all else equal."""
     by_name = {row["name"]: row for row in rows}
     out = []
     for a in study.cells:
         for b in study.cells:
-            ratio = a.inertial_number / b.inertial_number
-            if not abs(ratio / math.sqrt(10.0) - 1.0) < 0.05:
+            sa_ratio = (a.inertial_number / b.inertial_number) ** 2
+            if not 10.0 / DECADE_TOLERANCE <= sa_ratio <= 10.0 * DECADE_TOLERANCE:
                 continue
             if replace(a, inertial_number=b.inertial_number) != b:
                 continue
