@@ -599,9 +599,9 @@ def _schedule(tasks: dict, jobs: int, log, order: str = "cheap-first"):
                     task.done = not task.failed
                     if task.failed:
                         log(f"{task.label} failed: {task.failed}")
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C, SIGTERM (refdem.errors.Interrupted), any failure: stop the children
         for task in running:
-            task.process.terminate()
+            task.process.terminate()   # a refdem run finishes its frame and exits 143
         for task in running:
             task.process.wait()
         raise
