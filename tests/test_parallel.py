@@ -219,10 +219,12 @@ def cli_runs(tmp_path_factory):
     return tmp
 
 
+@pytest.mark.slow
 def test_cli_restart_with_other_rank_count_equals_serial_file(cli_runs):
     assert _same_file(cli_runs / "serial.h5", cli_runs / "cont.h5") == []
 
 
+@pytest.mark.slow
 def test_cli_protocol_run_equals_refdem_run(tmp_path):
     """Without --steps: the scene protocol (preparation, switch to shear) on 3 ranks, Lees-Edwards."""
     toml = tmp_path / "le.toml"
@@ -233,6 +235,7 @@ def test_cli_protocol_run_equals_refdem_run(tmp_path):
     assert _same_file(tmp_path / "serial.h5", tmp_path / "par.h5") == []
 
 
+@pytest.mark.slow
 def test_cli_analyze_json_equals_refdem(cli_runs):
     path = str(cli_runs / "cont.h5")
     serial = _refdem("analyze", path, "--json", "--quiet", "--bootstrap", "10").stdout
