@@ -50,6 +50,7 @@ nav:
   - Physics: physics.md
   - Scenes: scenes.md
   - Trajectories: trajectory.md
+  - Reliability: reliability.md
   - Python API: api.md
   - Shear cell: shear_cell.md
   - Fragile clusters: fragile_clusters.md
