@@ -17,6 +17,7 @@ it every function raises :class:`refdem.errors.InputError` (one line on the comm
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -328,12 +329,9 @@ def plot_study(rows: list, root, rule: str | None = None, summary: dict | None =
     if scored and fig2_score(scored[0]) > 0:
         best = scored[0]
         folder = root / "runs" / best["name"]
-        start = None
-        for js in sorted(folder.glob("analysis-*.json")):
-            import json
-
-            start = json.loads(js.read_text(encoding="utf-8")).get("first_frame")
-            break
+        # the series starts where the analyses did (after the start-up strain)
+        first = next(iter(sorted(folder.glob("analysis-*.json"))), None)
+        start = None if first is None else json.loads(first.read_text(encoding="utf-8")).get("first_frame")
         written.append(plot_series(folder / "traj.h5", root / "fig2.png", start=start))
     rules = sorted({r for row in rows for r in row.get("rules", {})})
     pairs = (summary or {}).get("rate_independence", [])

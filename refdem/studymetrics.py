@@ -216,9 +216,10 @@ def frame_permutation_ks(frames_a: list, frames_b: list, n_permutations: int = 5
         raise InputError("need at least 2 frames in each run for the frame-permutation test")
 
     def distance(labels_a):
-        a = np.concatenate([frames[k] for k in labels_a])
-        rest = np.setdiff1d(np.arange(len(frames)), labels_a)
-        b = np.concatenate([frames[k] for k in rest])
+        in_a = np.zeros(len(frames), dtype=bool)
+        in_a[labels_a] = True
+        a = np.concatenate([frames[k] for k in np.flatnonzero(in_a)])
+        b = np.concatenate([frames[k] for k in np.flatnonzero(~in_a)])
         if a.size == 0 or b.size == 0:
             return 0.0
         return float(stats.ks_2samp(a, b).statistic)
