@@ -8,7 +8,10 @@ prints.
 
 Bad input: one line ``refdem: error: ...`` from rank 0 and exit status 2 on every rank; an
 unstable run: status 3. Any other exception on any rank prints ``parallel: rank R: ...``
-and aborts all ranks (no hang).
+and aborts all ranks (no hang). SIGINT and SIGTERM (mpirun passes them to every rank) stop
+every rank at the same step, after the frame being written: one line from rank 0, status
+130 / 143. A rank that dies (``kill -9``) is named by a watcher beside rank 0
+(:mod:`parallel.watch`), with what the file keeps.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import traceback
 import warnings
 from pathlib import Path
 
-from refdem.errors import InputError, SimulationError, WriteError
+from refdem.errors import InputError, Interrupted, SimulationError, WriteError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,17 +68,25 @@ def _collective(comm, fn):
     return value
 
 
-def cmd_run(args, comm) -> int:
+def cmd_run(args, comm, stop, watch) -> int:
     from refdem.cli import (_positive_steps, apply_engine, copy_file, default_scene_path, ensure_writable_output,
-                            restart_output, run_summary, shear_summary)
+                            restart_output, run_summary, shear_summary, stop_message)
     from refdem.io_h5md import Trajectory, TrajectoryWriter
     from refdem.progress import ProgressBar
     from refdem.scene import load_scene, scene_from_text
     from refdem.simulate import Simulation
 
+    from .reduce import global_max
     from .simulate import ParallelSimulation, RootWriter
 
     root = comm.rank == 0
+
+    def check_signals():
+        """Every rank stops at the same step: the largest signal number recorded on any rank."""
+        signum = int(global_max(comm, [stop.signum or 0])[0])
+        if signum:
+            raise Interrupted(signum)
+
     apply_engine(args)
     steps = _positive_steps(args.steps)
     holder = {}
@@ -118,21 +129,36 @@ def cmd_run(args, comm) -> int:
             return scene, serial, out
 
         scene, serial, output = _collective(comm, setup)
+    target = serial.state.step + steps if steps is not None else \
+        (scene.time.steps if scene.prepare is None and not args.restart else None)
+    watch.output(output, target)
     sim = ParallelSimulation(comm, serial)
     del serial
     writer = RootWriter(holder.get("writer"))
     bars = []
+    show = root and not args.quiet
 
     def progress(label, total):
-        bars.append(ProgressBar(total, scene.n, label=f"{scene.name}: {label} ({comm.size} ranks)"))
-        return bars[-1]
+        bar = ProgressBar(total, scene.n, label=f"{scene.name}: {label} ({comm.size} ranks)") if show else None
+        bars.extend([bar] if bar is not None else [])
 
-    show = root and not args.quiet
+        def report(done, total_=None):
+            check_signals()
+            if bar is not None:
+                bar(done, total_)
+        return report
+
     try:
+        check_signals()
         if steps is not None:
-            sim.run(steps, writer=writer, progress=progress("run", steps) if show else None)
+            sim.run(steps, writer=writer, progress=progress("run", steps))
         else:
-            sim.run_scene(writer=writer, progress=progress if show else None)
+            sim.run_scene(writer=writer, progress=progress)
+    except Interrupted as exc:
+        writer.close()
+        if root:
+            print(stop_message(exc, writer.writer, output, target), file=sys.stderr)
+        return 128 + int(exc.signum)
     finally:
         writer.close()
     view = sim.global_view()
@@ -146,7 +172,7 @@ def cmd_run(args, comm) -> int:
     return 0
 
 
-def cmd_analyze(args, comm) -> int:
+def cmd_analyze(args, comm, stop, watch) -> int:
     from refdem.analysis import analyse_frames, combine, plan_analysis, trajectory_context
     from refdem.cli_analysis import _analysis_options, frame_progress, report_analysis
 
@@ -179,24 +205,30 @@ def cmd_analyze(args, comm) -> int:
 def main(argv=None) -> int:
     from mpi4py import MPI
 
+    from refdem.cli import StopSignals
+
+    from .watch import Watch
+
     comm = MPI.COMM_WORLD
     args = build_parser().parse_args(argv)
-    with warnings.catch_warnings():
+    watch = Watch(comm)
+    with warnings.catch_warnings(), StopSignals(insist=False) as stop:
         warnings.simplefilter("always" if comm.rank == 0 else "ignore")
         warnings.showwarning = _show_warning
         try:
-            return int(args.func(args, comm) or 0)
+            status = int(args.func(args, comm, stop, watch) or 0)
         except InputError as exc:
             if comm.rank == 0:
                 print(f"refdem: error: {exc}", file=sys.stderr)
-            return 2
+            status = 2
         except SimulationError as exc:
             if comm.rank == 0:
                 print(f"refdem: error: {exc}", file=sys.stderr)
-            return 3
+            status = 3
         except WriteError as exc:  # raised on rank 0 (the writer) in the middle of the run: stop every rank
             print(f"refdem: error: {exc}", file=sys.stderr)
             sys.stderr.flush()
+            watch.done()
             comm.Abort(4)
             return 4
         except BaseException as exc:  # noqa: BLE001 - any other failure must stop every rank
@@ -204,8 +236,12 @@ def main(argv=None) -> int:
             if "PARALLEL_TRACEBACK" in __import__("os").environ:
                 traceback.print_exc()
             sys.stderr.flush()
+            watch.done()
             comm.Abort(1)
             return 1
+    watch.done()  # before any rank may end: the watcher must not take a finished rank for a lost one
+    comm.Barrier()
+    return status
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):

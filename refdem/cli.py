@@ -95,19 +95,27 @@ def copy_file(source, target):
 
 
 class StopSignals:
-    """SIGINT and SIGTERM raise :class:`Interrupted` (a KeyboardInterrupt) in the main thread; the
-    request is also kept in ``signum``, which :meth:`check` raises again, so that an interrupt that
-    arrives inside a finaliser (where Python drops exceptions) still stops the run."""
+    """SIGINT and SIGTERM stop a run at the next step boundary.
 
-    def __init__(self):
+    The handler only records the signal (``signum``); :meth:`check`, called once per step and
+    between the phases of a run, raises :class:`Interrupted` (a KeyboardInterrupt). Raising
+    from the handler itself would let the exception land anywhere: inside a compiled (numba)
+    call it becomes a ``SystemError``, inside a finaliser Python drops it. A second signal
+    while the first is still pending raises at once (the user insists), except while a frame
+    is being written (:class:`~refdem.io_h5md.hold_signals`). ``insist=False`` (the MPI run,
+    whose ranks must stop at the same step) never raises from the handler.
+    """
+
+    def __init__(self, insist: bool = True):
         self.signum = None
+        self.insist = insist
         self.previous = {}
 
     def _handler(self, signum, frame):
         from .io_h5md import defer_signal
 
-        self.signum = signum
-        if not defer_signal(signum):  # between frames: now; while a frame is written: after it
+        first, self.signum = self.signum is None, signum
+        if self.insist and not first and not defer_signal(signum):
             raise Interrupted(signum)
 
     def check(self):
@@ -125,6 +133,17 @@ class StopSignals:
     def __exit__(self, *exc):
         for sig, handler in self.previous.items():
             signal.signal(sig, handler)
+
+
+def interrupt_in(exc):
+    """The :class:`KeyboardInterrupt` behind ``exc`` (numba wraps one in ``SystemError``), or None."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def signal_name(signum) -> str:
@@ -184,8 +203,11 @@ def main(argv=None) -> int:
         except WriteError as exc:
             print(f"refdem: error: {exc}", file=sys.stderr)
             return 4
-        except KeyboardInterrupt as exc:
-            signum = getattr(exc, "signum", signal.SIGINT)
+        except (KeyboardInterrupt, SystemError) as exc:
+            interrupt = interrupt_in(exc)
+            if interrupt is None:
+                raise
+            signum = getattr(interrupt, "signum", signal.SIGINT)
             print(f"refdem: interrupted by {signal_name(signum)}", file=sys.stderr)
             return 128 + int(signum)
         except (OSError, RuntimeError, KeyError, ValueError) as exc:
@@ -304,7 +326,10 @@ def cmd_run(args) -> int:
             else:  # the scene's protocol: preparation, then the shear (or plain) stage
                 sim.run_scene(writer=writer, progress=progress)
             stop.check()
-        except (KeyboardInterrupt, WriteError) as exc:
+        except (KeyboardInterrupt, SystemError, WriteError) as exc:
+            exc = exc if isinstance(exc, WriteError) else interrupt_in(exc)
+            if exc is None:  # a SystemError of its own
+                raise
             if writer is not None:
                 writer.close()
             print(stop_message(exc, writer, output, target), file=sys.stderr)

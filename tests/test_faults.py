@@ -16,6 +16,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -196,6 +197,36 @@ def test_interrupt_is_held_until_the_frame_is_written(scene_file, tmp_path, monk
     assert calls == [3]
     r = verify(out)
     assert r["intact"] and r["frames_readable"] == 4
+
+
+def test_signal_is_recorded_and_raised_at_the_next_check():
+    """The first SIGTERM is only recorded (nothing raises inside compiled code); check() raises it; a
+    second one raises at once; insist=False (the MPI ranks) never raises from the handler."""
+    from refdem.cli import StopSignals, interrupt_in
+    from refdem.errors import Interrupted
+
+    with StopSignals() as stop:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)
+        assert stop.signum == signal.SIGTERM
+        with pytest.raises(Interrupted):
+            stop.check()
+        with pytest.raises(Interrupted):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+    with StopSignals(insist=False) as stop:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            os.kill(os.getpid(), sig)
+            time.sleep(0.01)
+        assert stop.signum == signal.SIGTERM
+    try:  # numba turns an exception raised in a callback into a SystemError: the interrupt is found behind it
+        try:
+            raise Interrupted(signal.SIGINT)
+        except Interrupted as inner:
+            raise SystemError("returned a result with an exception set") from inner
+    except SystemError as exc:
+        assert interrupt_in(exc).signum == signal.SIGINT
+    assert interrupt_in(SystemError("other")) is None
 
 
 # ----------------------------------------------------------------------------- disk full
@@ -474,31 +505,85 @@ def _descendants(pid):
     return out
 
 
-@pytest.mark.slow
-def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(scene_file, reference, tmp_path):
-    """kill -9 of one rank of ``mpirun -n 2 python -m parallel run``: mpirun ends (no hang), the file
-    keeps every committed frame and a serial --restart continues it bit for bit."""
+def start_mpi_run(scene_file, out):
+    """``mpirun -n 2 python -m parallel run``, and its two rank pids once the file exists (None: too late)."""
     pytest.importorskip("mpi4py")
     mpirun = shutil.which("mpirun") or shutil.which("mpiexec")
     if mpirun is None:
         pytest.skip("no mpirun")
-    out = tmp_path / "mpi.h5"
     proc = subprocess.Popen([mpirun, "-n", "2", sys.executable, "-m", "parallel", "run", str(scene_file), "-o",
                              str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env())
     while not out.exists() and proc.poll() is None:
         time.sleep(0.05)
     time.sleep(2.0)
-    ranks = [p for p in _descendants(proc.pid) if b"parallel" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    ranks = [p for p in _descendants(proc.pid) if b"parallel\x00run" in Path(f"/proc/{p}/cmdline").read_bytes()]
     if proc.poll() is not None or len(ranks) < 2:
         proc.communicate()
-        pytest.skip("the MPI run ended before a rank could be killed")
-    os.kill(max(ranks), signal.SIGKILL)
+        pytest.skip("the MPI run ended before a rank could be signalled")
+    return proc, ranks
+
+
+@pytest.mark.slow
+def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(scene_file, reference, tmp_path):
+    """kill -9 of one rank of ``mpirun -n 2 python -m parallel run``: mpirun ends (no hang), the lost rank
+    is named with what the file keeps, and a serial --restart continues the file bit for bit."""
+    out = tmp_path / "mpi.h5"
+    proc, ranks = start_mpi_run(scene_file, out)
+    killed = max(ranks)
+    os.kill(killed, signal.SIGKILL)
     start = time.monotonic()
     _, err = proc.communicate(timeout=60)
     assert time.monotonic() - start < 30 and proc.returncode != 0
+    named = [line for line in err.splitlines() if line.startswith("parallel: rank ")]
+    assert len(named) == 1 and f"(pid {killed}) was lost before the run finished" in named[0], err
+    assert f"{str(out)!r} keeps " in named[0] and "continue with: refdem run --restart" in named[0], err
     check_interrupted_file(out)
     assert continue_and_compare(out, reference, tmp_path, "mpi")
     report("killed MPI rank", tried=1, lost=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_to_mpirun_stops_every_rank_at_one_step(sig, scene_file, reference, tmp_path):
+    """SIGTERM/SIGINT to mpirun (which passes it to every rank): every rank stops at the same step after
+    the frame being written, rank 0 prints one line, the status is 128 + the signal, the file continues."""
+    out = tmp_path / "mpi.h5"
+    proc, _ = start_mpi_run(scene_file, out)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + int(sig), err
+    lines = [line for line in err.splitlines() if line.startswith(("refdem", "parallel"))]
+    assert len(lines) == 1 and lines[0].startswith(f"refdem: interrupted by {signal.Signals(sig).name}"), err
+    assert "continue with: refdem run --restart" in lines[0]
+    check_interrupted_file(out)
+    assert continue_and_compare(out, reference, tmp_path, f"mpi-{int(sig)}")
+    report(f"MPI run, {signal.Signals(sig).name} to mpirun", tried=1, lost=0)
+
+
+def test_watcher_names_the_first_process_to_end(tmp_path):
+    """parallel.watch.watch: the first watched process to end before ``done`` is named; ``done`` ends silently."""
+    from parallel.watch import watch
+
+    def sleepers():
+        return [subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"]) for _ in range(2)]
+
+    procs = sleepers()
+    read, write = os.pipe()
+    os.write(write, f"output 40 {tmp_path / 'missing.h5'}\n".encode())
+    procs[1].kill()
+    threading.Timer(0.5, procs[0].kill).start()  # rank 0 ends after the lost rank, as mpirun makes it
+    line = watch({0: procs[0].pid, 1: procs[1].pid}, read)
+    assert line.startswith(f"parallel: rank 1 (pid {procs[1].pid}) was lost before the run finished; "), line
+    assert "missing.h5" in line
+    for p in procs:
+        p.wait()
+    procs = sleepers()
+    read, write = os.pipe()
+    os.write(write, b"output -1 x.h5\ndone\n")
+    assert watch({0: procs[0].pid, 1: procs[1].pid}, read) is None
+    for p in procs:
+        p.kill()
+        p.wait()
 
 
 CUT_SCRIPT = """
