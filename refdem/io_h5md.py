@@ -256,11 +256,22 @@ class TrajectoryWriter:
     A write failure raises :class:`~refdem.errors.WriteError`; the file then keeps the
     frames committed before it (``committed``). SIGINT and SIGTERM are held back while a
     frame is written, so an interrupt lands between frames.
+
+    Observable rows between frames are kept in memory and written in one block per
+    observable with the next frame (or every :attr:`ROWS_PER_BLOCK` rows): a row counts only
+    once a frame after it is committed, so nothing a reader sees changes, and one resize per
+    block replaces one per row and dataset.
     """
+
+    #: observable rows held in memory before they are written (uncommitted) to the file
+    ROWS_PER_BLOCK = 256
 
     def __init__(self, path, simulation, append=False):
         self.path = Path(path)
         self.file = self.guard = None
+        #: observable rows not yet in the file: {name: [(step, time, value), ...]}
+        self.pending_rows = {}
+        self.pending_count = 0
         self.committed = 0
         #: step of the last committed frame (None before the first)
         self.last_step = None
@@ -349,26 +360,35 @@ class TrajectoryWriter:
                              f"{self.committed} complete frames", path=self.path, frames=self.committed)
 
     def write_observables(self, sim, observables: dict, flush=False):
-        """Append one row of every observable (between frames: cheap time series)."""
-        with hold_signals():
-            self._write_observables(sim, observables)
-            if flush:
-                self._flush(f"observables of step {sim.state.step}")
+        """Add one row of every observable (between frames: cheap time series); written with the next frame."""
+        self._keep_row(sim, observables)
+        if flush or self.pending_count >= self.ROWS_PER_BLOCK:
+            with hold_signals():
+                self._write_pending_rows()
+                if flush:
+                    self._flush(f"observables of step {sim.state.step}")
 
-    def _write_observables(self, sim, observables):
-        state = sim.state
-        obs = self.file["observables"]
+    def _keep_row(self, sim, observables):
+        step, time = sim.state.step, sim.state.time
         for name, value in observables.items():
-            value = np.asarray(value, dtype=float)
+            self.pending_rows.setdefault(name, []).append((step, time, np.array(value, dtype=float)))
+        self.pending_count += 1
+
+    def _write_pending_rows(self):
+        """Append the rows kept in memory, one block per observable and dataset."""
+        obs = self.file["observables"]
+        for name, rows in self.pending_rows.items():
+            values = np.stack([value for _, _, value in rows])
             if name not in obs:
                 g = obs.create_group(name)
                 _growable(g, "step", (), np.int64, chunk_rows=256)
                 _growable(g, "time", (), np.float64, chunk_rows=256)
-                _growable(g, "value", value.shape, np.float64, chunk_rows=256 if value.ndim == 0 else 16)
+                _growable(g, "value", values.shape[1:], np.float64, chunk_rows=256 if values.ndim == 1 else 16)
             g = obs[name]
-            _append(g["step"], [state.step])
-            _append(g["time"], [state.time])
-            _append(g["value"], value)
+            _append(g["step"], np.array([step for step, _, _ in rows], dtype=np.int64))
+            _append(g["time"], np.array([time for _, time, _ in rows], dtype=np.float64))
+            _append(g["value"], values)
+        self.pending_rows, self.pending_count = {}, 0
 
     def write_frame(self, sim, observables: dict):
         """Append the current frame (state, contacts, observables) and its restart state; flush; commit; flush."""
@@ -394,7 +414,8 @@ class TrajectoryWriter:
             _append(g["step"], [state.step])
             _append(g["time"], [state.time])
             _append(g["value"], value)
-        self._write_observables(sim, observables)
+        self._keep_row(sim, observables)
+        self._write_pending_rows()
         contacts = f["contacts"]
         table = sim.contacts
         columns = {}

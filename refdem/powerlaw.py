@@ -501,8 +501,11 @@ def fit(samples, discrete: bool = True, xmin: float | None = None, xmax: float |
     max_candidates : int or None
         At most this many xmin candidates, picked log-spaced in value (for large
         continuous data sets, where each distinct value is a candidate).
+
+    The samples are sorted first, so the result does not depend on their order, bit for bit
+    (a sum of logarithms in another order rounds differently).
     """
-    x = _as_samples(samples, discrete)
+    x = np.sort(_as_samples(samples, discrete))
     xmin, xmax = _check_range(xmin, xmax, discrete)
     min_tail = int(min_tail)
     if min_tail < 1:

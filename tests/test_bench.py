@@ -68,6 +68,7 @@ def test_stability_quick(tmp_path, cache):
     assert status == 0 and r["passed"]
 
 
+@pytest.mark.slow
 def test_throughput_quick(tmp_path, cache):
     status, r = run_bench("throughput", tmp_path, cache)
     assert status == 0

@@ -41,7 +41,7 @@ def prepared(tmp_path_factory):
     """A small packing prepared under P (walls) and written to a file."""
     folder = tmp_path_factory.mktemp("packing")
     scene = folder / "prep.toml"
-    scene.write_text(shear_cell_toml(cell_args(n=150, prepare_only=True, width=16.0)))
+    scene.write_text(shear_cell_toml(cell_args(n=150, prepare_only=True, width=16.0, stiffness=1e3)))  # kn/P 1e3: settles in 4x fewer steps than 1e4
     out = folder / "packing.h5"
     assert main(["run", str(scene), "-o", str(out), "--quiet"]) == 0
     return folder, out
@@ -115,7 +115,7 @@ def test_lees_edwards_dilute_shear_keeps_the_imposed_profile():
 # ---------------------------------------------------------------- walls
 def test_walls_are_rigid_and_bottom_fixed(prepared):
     folder, packing = prepared
-    text = shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, strain=0.02))
+    text = shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, strain=0.02, stiffness=1e3))
     scene = refdem.scene_from_text(text)
     sim = refdem.Simulation(scene)
     s = sim.state
@@ -145,7 +145,7 @@ def test_pressure_control_static_packing(prepared):
     assert kinetic[-1] < 1e-3 * kinetic.max()
     # hold it a while longer without shear: the wall stays put and the load stays at P
     scene = refdem.scene_from_text(shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0,
-                                                             prepare_only=True)).replace("steps = 0", "steps = 2000"))
+                                                             prepare_only=True, stiffness=1e3)).replace("steps = 0", "steps = 2000"))
     sim = refdem.Simulation(scene)
     gaps, loads = [], []
     for _ in range(20):
@@ -160,7 +160,7 @@ def test_shear_from_packing_two_rates_restart(prepared, tmp_path):
     """Two Savage numbers a decade apart from one packing; a restart continues bit for bit."""
     _, packing = prepared
     for sa in (1e-3, 1e-4):
-        text = shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, savage_number=sa, strain=0.01))
+        text = shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, savage_number=sa, strain=0.01, stiffness=1e3))
         scene = refdem.scene_from_text(text)
         assert scene.shear.inertial_number == pytest.approx(np.sqrt(sa))
         sim = refdem.Simulation(scene)
@@ -173,7 +173,7 @@ def test_shear_from_packing_two_rates_restart(prepared, tmp_path):
                                                                                                       rel=0.01)
     # restart across the run
     path = tmp_path / "shear.toml"
-    path.write_text(shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, strain=0.004)))
+    path.write_text(shear_cell_toml(cell_args(n=150, from_packing=str(packing), width=16.0, strain=0.004, stiffness=1e3)))
     full, part = tmp_path / "full.h5", tmp_path / "part.h5"
     main(["run", str(path), "-o", str(full), "--quiet", "--steps", "1200"])
     main(["run", str(path), "-o", str(part), "--quiet", "--steps", "600"])
