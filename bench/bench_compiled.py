@@ -7,7 +7,7 @@ initial speed 0.01; "gas": 0.80, speed 1), N = 10^3 and 10^4 (and 10^5 with ``--
 frictional (mu = 0.5) and frictionless, and both integration schemes (``[time] scheme``:
 refdem's default "resolved" first, then "plain"; both with the predicted dashpot
 velocity), two simulations of the same scene run side by side: ``Simulation(scene)`` with
-refdem's numpy functions and ``Simulation(scene, compiled=True)`` with those of
+refdem's numpy functions and ``Simulation(scene, engine="compiled")`` with those of
 :mod:`refdem.compiled`.
 
 After ``--warmup`` steps each (which also compiles or loads the kernels), the two are timed
@@ -194,9 +194,9 @@ def pass_split(sim, calls=20, repeats=5):
 
 def measure(scene, steps, warmup, repeats, profile_steps):
     """Reference and compiled runs of ``scene``, timed in alternating chunks."""
-    ref = refdem.Simulation(scene, compiled=False)
+    ref = refdem.Simulation(scene, engine="reference")
     t0 = time.process_time()
-    fast = refdem.Simulation(scene, compiled=True)
+    fast = refdem.Simulation(scene, engine="compiled")
     first_call = time.process_time() - t0  # includes compiling or loading the kernels on first use
     timed(ref, warmup)
     timed(fast, warmup)

@@ -1,6 +1,6 @@
 """``mpirun -n K python -m parallel run|analyze ...``: refdem's run and analyze over MPI ranks.
 
-``run [SCENE.toml] -o OUT.h5 [--steps N] [--restart OUT.h5] [--quiet]`` has the semantics of
+``run [SCENE.toml] -o OUT.h5 [--steps N] [--restart OUT.h5] [--engine E] [--quiet]`` has the semantics of
 ``refdem run`` (without --steps: the scene's protocol, preparation then shear); the file is
 the one ``refdem run`` writes, bit for bit, whatever K. ``analyze TRAJ.h5 [refdem analyze
 options]`` splits the frames over the ranks and prints, on rank 0, what ``refdem analyze``
@@ -69,7 +69,7 @@ def _collective(comm, fn):
 
 
 def cmd_run(args, comm, stop, watch) -> int:
-    from refdem.cli import (_positive_steps, apply_engine, copy_file, default_scene_path, ensure_writable_output,
+    from refdem.cli import (_positive_steps, copy_file, default_scene_path, ensure_writable_output,
                             restart_output, run_summary, shear_summary, stop_message)
     from refdem.io_h5md import Trajectory, TrajectoryWriter
     from refdem.progress import ProgressBar
@@ -87,7 +87,6 @@ def cmd_run(args, comm, stop, watch) -> int:
         if signum:
             raise Interrupted(signum)
 
-    apply_engine(args)
     steps = _positive_steps(args.steps)
     holder = {}
     if args.restart:
@@ -108,7 +107,7 @@ def cmd_run(args, comm, stop, watch) -> int:
 
         def setup():
             scene = scene_from_text(text, source=f"{args.restart}:/parameters/scene")
-            serial = Simulation.from_restart(scene, data)
+            serial = Simulation.from_restart(scene, data, engine=args.engine)
             if root:
                 if output != Path(args.restart):
                     copy_file(args.restart, output)
@@ -119,7 +118,7 @@ def cmd_run(args, comm, stop, watch) -> int:
     else:
         def setup():
             scene = load_scene(args.scene if args.scene else default_scene_path())
-            serial = Simulation(scene)
+            serial = Simulation(scene, engine=args.engine)
             scene_path = args.scene if args.scene else default_scene_path()
             out = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             if root:

@@ -47,7 +47,8 @@ class ParallelSimulation(Simulation):
     Parameters
     ----------
     comm : an mpi4py communicator (``MPI.COMM_SELF`` runs the same code on one rank).
-    serial : the global serial Simulation to start from (identical on every rank).
+    serial : the global serial Simulation to start from (identical on every rank); its engine
+        (``serial.engine``, ``serial.forces``) is the engine of the parallel run.
     cuts : slab cut points (K + 1,) along x; default: equal-count x quantiles of ``serial``.
     """
 
@@ -59,7 +60,7 @@ class ParallelSimulation(Simulation):
         self.dt = serial.dt
         self.frictional = serial.frictional
         self.resolved = serial.resolved
-        self.forces = serial.forces
+        self.engine, self.forces = serial.engine, serial.forces  # the serial run's engine
         self.kick_force = self.kick_torque = None
         self.track_dissipation = serial.track_dissipation
         self.stage = serial.stage
@@ -102,14 +103,14 @@ class ParallelSimulation(Simulation):
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
-    def start(cls, comm, scene, cuts=None):
-        """Start ``scene`` from its beginning (as ``refdem.Simulation(scene)`` does)."""
-        return cls(comm, Simulation(scene), cuts)
+    def start(cls, comm, scene, cuts=None, engine="reference"):
+        """Start ``scene`` from its beginning (as ``refdem.Simulation(scene, engine=engine)`` does)."""
+        return cls(comm, Simulation(scene, engine=engine), cuts)
 
     @classmethod
-    def from_restart(cls, comm, scene, data, cuts=None):
+    def from_restart(cls, comm, scene, data, cuts=None, engine="reference"):
         """Continue from restart data (``Trajectory.restart_data``), whatever wrote it."""
-        return cls(comm, Simulation.from_restart(scene, data), cuts)
+        return cls(comm, Simulation.from_restart(scene, data, engine=engine), cuts)
 
     def _install(self, owned_state, owned_springs):
         """Ghost selection, local Verlet list and pair cache for new owned particles (collective)."""

@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import InputError, Interrupted, SimulationError, WriteError
 
 #: modules that add subcommands: each has ``register(subparsers)`` (parsers set ``func``)
-SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.bench", "refdem.study", "refdem.cli_tools",
+SUBCOMMAND_MODULES = ("refdem.cli_analysis", "refdem.cli_scene", "refdem.cli_bench", "refdem.study", "refdem.cli_tools",
                       "refdem.verify")
 
 
@@ -43,8 +43,19 @@ def add_run_arguments(run):
     run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_force_argument(run)
-    run.add_argument("--compiled", action="store_true",
-                     help="use the compiled force functions (numba; bit-identical to the reference, docs/compiled.md)")
+    add_engine_argument(run)
+
+
+def add_engine_argument(parser, default="reference", help_default="reference"):
+    """``--engine reference|compiled|auto`` and its alias ``--compiled`` (= ``--engine compiled``):
+    ``args.engine``, the ``engine`` argument of :class:`~refdem.simulate.Simulation`."""
+    from .simulate import ENGINES
+
+    parser.add_argument("--engine", choices=ENGINES, default=default,
+                        help=f"force functions: reference (numpy), compiled (numba, bit-identical to the reference, "
+                             f"docs/compiled.md) or auto (compiled where numba imports); default {help_default}")
+    parser.add_argument("--compiled", dest="engine", action="store_const", const="compiled",
+                        help="the same as --engine compiled")
 
 
 def add_force_argument(parser):
@@ -151,16 +162,6 @@ def signal_name(signum) -> str:
         return signal.Signals(signum).name
     except ValueError:
         return f"signal {signum}"
-
-
-def apply_engine(args):
-    """``--compiled``: select the compiled force functions for every Simulation of this process."""
-    import os
-
-    from .simulate import COMPILED_ENV
-
-    if getattr(args, "compiled", False):
-        os.environ[COMPILED_ENV] = "1"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -281,7 +282,6 @@ def cmd_run(args) -> int:
     from .scene import load_scene
     from .simulate import Simulation
 
-    apply_engine(args)
     steps = _positive_steps(args.steps)
     writer = None
     with StopSignals() as stop:
@@ -292,7 +292,7 @@ def cmd_run(args) -> int:
                 raise InputError("--restart needs --steps N (how many steps to add)")
             scene, data = read_restart(args.restart)
             output = restart_output(args)
-            sim = Simulation.from_restart(scene, data)
+            sim = Simulation.from_restart(scene, data, engine=args.engine)
             if output != Path(args.restart):
                 copy_file(args.restart, output)
         else:
@@ -300,7 +300,7 @@ def cmd_run(args) -> int:
             scene = load_scene(scene_path)
             output = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
-            sim = Simulation(scene)
+            sim = Simulation(scene, engine=args.engine)
         target = sim.state.step + steps if steps is not None else \
             (scene.time.steps if scene.prepare is None and not args.restart else None)  # else: not known ahead
         bars = []

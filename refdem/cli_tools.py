@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from .cli import add_engine_argument
 from .errors import InputError
 
 
@@ -25,7 +26,7 @@ def register(subparsers):
     lm.add_argument("--strain", type=float, default=None, help="length of the shear stage (default: the scene's)")
     lm.add_argument("--steps", type=int, default=None, help="length of a run without [shear].strain")
     lm.add_argument("--every", type=int, default=None, help="steps between dump frames (default [output].every)")
-    lm.add_argument("--compiled", action="store_true", help="prepare with the compiled force functions")
+    add_engine_argument(lm)
     lm.add_argument("--quiet", action="store_true")
     lm.set_defaults(func=cmd_export_lammps)
     for fmt, what in (("xyz", "extended XYZ (OVITO, ASE): per-particle fields, contacts as a second file"),
@@ -77,11 +78,9 @@ def refuse_overwrite(output, *inputs):
 
 
 def cmd_export_lammps(args) -> int:
-    from .cli import apply_engine
     from .interop.lammps_export import export_lammps
     from .progress import ProgressBar
 
-    apply_engine(args)
     refuse_overwrite(args.output, args.scene)
     bar = None
 
@@ -92,7 +91,7 @@ def cmd_export_lammps(args) -> int:
         bar(done, total)
 
     result = export_lammps(args.scene, args.output, strain=args.strain, steps=args.steps, every=args.every,
-                           progress=None if args.quiet else progress)
+                           engine=args.engine, progress=None if args.quiet else progress)
     if not args.quiet:
         print(result.summary())
     return 0

@@ -13,8 +13,8 @@ values, byte for byte:
 ``particle_dissipation``    :func:`refdem.forces.particle_dissipation`
 ==========================  ==============================================
 
-``refdem.Simulation(scene, compiled=True)`` (or ``REFDEM_COMPILED=1``, ``refdem run
---compiled``) uses them; ``FUNCTIONS`` maps the names to the functions. ``available()``
+``refdem.Simulation(scene, engine="compiled")`` (or ``refdem run --engine compiled``)
+uses them; ``FUNCTIONS`` maps the names to the functions. ``available()``
 tells whether numba can be imported; without numba the module still imports, and calling
 a compiled function raises an ImportError that says what to install.
 

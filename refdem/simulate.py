@@ -41,34 +41,35 @@ from .observe import exact_sum, frame_observables, shear_observables
 from .state import State
 from .walls import Walls
 
-#: environment variable that selects the compiled force functions ("1": required, "auto": if numba is installed)
-COMPILED_ENV = "REFDEM_COMPILED"
+#: the values of ``engine``: "reference" (numpy, :mod:`refdem.forces`), "compiled" (numba,
+#: :mod:`refdem.compiled`, bit-identical, docs/compiled.md), "auto" (compiled where numba imports)
+ENGINES = ("reference", "compiled", "auto")
 
 
-def force_functions(compiled=None):
-    """The module of force functions a Simulation uses.
+def engine_name(engine: str = "reference") -> str:
+    """The engine ``engine`` selects: "reference" or "compiled" ("auto": compiled where numba
+    imports). An unknown value, or "compiled" without numba, is an :class:`InputError`."""
+    if engine not in ENGINES:
+        raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "reference":
+        return engine
+    from . import compiled
 
-    ``compiled`` : False -> :mod:`refdem.forces` (the readable reference); True ->
-    :mod:`refdem.compiled` (numba, bit-identical, docs/compiled.md; an error without numba);
-    "auto" -> compiled when numba is installed; None -> from the environment variable
-    ``REFDEM_COMPILED`` ("1"/"true", "auto", unset/"0": the reference).
-    """
-    import os
+    if compiled.available():
+        return "compiled"
+    if engine == "auto":
+        return "reference"
+    raise InputError("the compiled engine needs numba: pip install 'refdem[compiled]' (or numba)")
 
-    if compiled is None:
-        value = os.environ.get(COMPILED_ENV, "0").strip().lower()
-        if value not in ("", "0", "false", "no", "1", "true", "yes", "auto"):
-            raise InputError(f"{COMPILED_ENV} must be 0, 1 or auto, got {value!r}")
-        compiled = "auto" if value == "auto" else value in ("1", "true", "yes")
-    if compiled is False:
+
+def force_functions(engine: str = "reference"):
+    """The module of force functions of an engine (:func:`engine_name`): :mod:`refdem.forces`
+    (the readable reference) or :mod:`refdem.compiled` (numba, bit-identical)."""
+    if engine_name(engine) == "reference":
         return reference_forces
-    from . import compiled as fast
+    from . import compiled
 
-    if fast.available():
-        return fast
-    if compiled == "auto":
-        return reference_forces
-    raise InputError("the compiled force functions need numba: pip install 'refdem[compiled]' (or numba)")
+    return compiled
 
 
 #: stages of a scene: "prepare" (compression), "shear", "run" (a scene without stages), "done"
@@ -91,12 +92,17 @@ class Simulation:
     scene : a validated :class:`~refdem.scene.Scene`.
     state : start from this state instead of ``scene.initial`` (restart).
     contacts : the contact table of the last force evaluation of ``state`` (restart).
+    engine : "reference" (numpy, the default), "compiled" (numba, bit-identical; an
+        :class:`InputError` without numba) or "auto" (compiled where numba imports).
     """
 
-    def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None, compiled=None):
+    def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None,
+                 engine: str = "reference"):
         self.scene = scene
+        #: the engine in use: "reference" or "compiled" ("auto" resolved)
+        self.engine = engine_name(engine)
         #: the force functions: refdem.forces (the reference) or refdem.compiled (bit-identical)
-        self.forces = force_functions(compiled)
+        self.forces = force_functions(self.engine)
         self.box = scene.box
         self.law = scene.law
         self.dt = scene.time.dt
@@ -490,8 +496,9 @@ class Simulation:
         return data
 
     @classmethod
-    def from_restart(cls, scene, data: dict, compiled=None) -> "Simulation":
-        """Continue from :meth:`restart_data` (as read back by :meth:`Trajectory.restart_data`)."""
+    def from_restart(cls, scene, data: dict, engine: str = "reference") -> "Simulation":
+        """Continue from :meth:`restart_data` (as read back by :meth:`Trajectory.restart_data`)
+        with the engine ``engine`` (as in :class:`Simulation`; the bytes do not depend on it)."""
         s = scene.initial.copy()
         n = s.n
         try:
@@ -513,7 +520,7 @@ class Simulation:
             s.radius = np.array(data["radius"], dtype=float)
         sim = cls.__new__(cls)
         sim._restore = data
-        sim.__init__(scene, state=s, contacts=table, compiled=compiled)
+        sim.__init__(scene, state=s, contacts=table, engine=engine)
         return sim
 
     def _restore_stage(self, data):

@@ -306,7 +306,8 @@ class Task:
 
 
 def _engine_flag(engine):
-    return ["--compiled"] if engine == "compiled" else []
+    """The ``refdem run`` option that passes the study's engine to a child process."""
+    return ["--engine", engine]
 
 
 def _refdem(*args):
@@ -443,10 +444,16 @@ def estimate(study: Study, engine: str) -> dict:
             "throughput": rate, "cells": len(study.cells), "packings_count": len(packings)}
 
 
-def run_study(study: Study, root, jobs: int = 2, engine: str = "compiled", quiet: bool = False,
+def run_study(study: Study, root, jobs: int = 2, engine: str = "auto", quiet: bool = False,
               stream=sys.stderr, runs_only: bool = False, analyse_only: bool = False,
               order: str = "cheap-first") -> list:
-    """Run, analyse and tabulate a study in ``root`` (resumable). Returns the rows of study.json."""
+    """Run, analyse and tabulate a study in ``root`` (resumable). Returns the rows of study.json.
+
+    ``engine``: the engine of every ``refdem run`` of the study (:class:`refdem.simulate.Simulation`;
+    "auto": compiled where numba imports). The bytes do not depend on it, the CPU time does."""
+    from .simulate import engine_name
+
+    engine = engine_name(engine)
     root = Path(root)
     try:
         root.mkdir(parents=True, exist_ok=True)
@@ -656,13 +663,14 @@ def write_tables(rows: list, root: Path):
 
 # ----------------------------------------------------------------------------- the command
 def register(sub):
+    from .cli import add_engine_argument
+
     p = sub.add_parser("study", help="run, analyse and tabulate a grid of shear cells (resumable)")
     p.add_argument("grid", nargs="?", metavar="GRID.toml", help="the grid (docs/study.md)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="the study directory")
     p.add_argument("--quick", action="store_true", help="the built-in quick grid (tiny cells, under 2 minutes)")
     p.add_argument("--jobs", type=int, default=2, help="processes at a time (default 2)")
-    p.add_argument("--engine", choices=("compiled", "reference"), default=None,
-                   help="default: compiled where numba imports")
+    add_engine_argument(p, default="auto", help_default="auto (compiled where numba imports)")
     p.add_argument("--estimate", action="store_true", help="print the CPU estimate and stop")
     p.add_argument("--order", choices=ORDERS, default="cheap-first",
                    help="which ready task starts first (default cheap-first: complete cells early)")
@@ -674,16 +682,14 @@ def register(sub):
 
 
 def cmd_study(args) -> int:
+    from .simulate import engine_name
+
     if (args.grid is None) == (not args.quick):
         raise InputError("give a GRID.toml or --quick (not both)")
     if args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
     study = study_from_dict(QUICK_GRID, source="--quick") if args.quick else load_study(args.grid)
-    engine = args.engine
-    if engine is None:
-        from . import compiled
-
-        engine = "compiled" if compiled.available() else "reference"
+    engine = engine_name(args.engine)  # every child `refdem run` gets this one ("auto" resolved here)
     if args.estimate:
         cost = estimate(study, engine)
         print(json.dumps(cost, indent=1))

@@ -77,6 +77,19 @@ def test_good_scene_runs(tmp_path):
     assert main(["run", str(path), "-o", str(tmp_path / "out.h5"), "--quiet"]) == 0
 
 
+@pytest.mark.parametrize("option", [["--engine", "compiled"], ["--compiled"]])
+def test_compiled_engine_without_numba_one_line(option, tmp_path, capsys, monkeypatch):
+    from refdem import compiled
+
+    monkeypatch.setattr(compiled, "available", lambda: False)
+    path = tmp_path / "good.toml"
+    path.write_text(scene_text())
+    assert main(["run", str(path), "-o", str(tmp_path / "out.h5"), "--quiet", *option]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("refdem: error: the compiled engine needs numba") and err.count("\n") == 1, err
+    assert not (tmp_path / "out.h5").exists()
+
+
 def test_large_step_warns(tmp_path, capsys):
     path = tmp_path / "coarse.toml"
     path.write_text(scene_text(time="dt_over_tc = 0.2\nsteps = 10"))
@@ -90,6 +103,7 @@ def test_large_step_warns(tmp_path, capsys):
     (["run", "--steps", "-3"], "--steps must be >= 0"),
     (["run", "--steps", "many"], "invalid int value"),
     (["frobnicate"], "invalid choice"),
+    (["run", "--engine", "numba"], "argument --engine: invalid choice: 'numba'"),
 ])
 def test_bad_arguments_subprocess(argv, expected, tmp_path):
     """Through the real entry point: no traceback, one line, exit 2."""

@@ -5,7 +5,7 @@ in place: springs and contact history) must have the same dtype, shape and bytes
 reference's, in both integration schemes (``resolved``: also the sub-step events, every
 field): random small systems evaluated several times in a row (hypothesis), rounding ties
 of the minimum image, Lees-Edwards, a rough-wall shear cell, whole trajectories of
-``Simulation(scene, compiled=True)`` (one with a restart), and (``-m mpi``) a parallel run
+``Simulation(scene, engine="compiled")`` (one with a restart), and (``-m mpi``) a parallel run
 from a compiled Simulation.
 
     python -m pytest tests/test_compiled.py
@@ -129,10 +129,22 @@ def test_available_and_signatures_match_the_reference():
 
 def test_simulation_selects_the_compiled_functions(monkeypatch):
     scene = packing_scene(n=20, area_fraction=0.5)
-    assert refdem.Simulation(scene, compiled=True).forces is compiled
-    assert refdem.Simulation(scene, compiled=False).forces is forces
-    monkeypatch.setenv("REFDEM_COMPILED", "1")
-    assert refdem.Simulation(scene).forces is compiled
+    assert refdem.Simulation(scene, engine="compiled").forces is compiled
+    assert refdem.Simulation(scene, engine="reference").forces is forces
+    assert refdem.Simulation(scene, engine="auto").engine == "compiled"
+    assert refdem.Simulation(scene).engine == "reference"
+    monkeypatch.setenv("REFDEM_COMPILED", "1")  # no longer read: the engine is an argument
+    assert refdem.Simulation(scene).forces is forces
+    with pytest.raises(refdem.InputError, match="engine must be one of reference, compiled, auto, got 'numba'"):
+        refdem.Simulation(scene, engine="numba")
+
+
+def test_compiled_engine_without_numba_is_one_error(monkeypatch):
+    scene = packing_scene(n=20, area_fraction=0.5)
+    monkeypatch.setattr(compiled, "available", lambda: False)
+    with pytest.raises(refdem.InputError, match="the compiled engine needs numba"):
+        refdem.Simulation(scene, engine="compiled")
+    assert refdem.Simulation(scene, engine="auto").forces is forces
 
 
 @pytest.mark.slow
@@ -530,7 +542,7 @@ def run_trajectory(scene, compiled_functions, steps=400, restart_at=None):
     top wall moving); ``restart_at``: a restart from ``restart_data()`` after that many steps."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = refdem.Simulation(scene, compiled=compiled_functions)
+        sim = refdem.Simulation(scene, engine="compiled" if compiled_functions else "reference")
         plan = [steps, "shear", steps] if sim.walls is not None else [steps]
         done = 0
         for item in plan:
@@ -539,7 +551,8 @@ def run_trajectory(scene, compiled_functions, steps=400, restart_at=None):
                 continue
             for _ in range(item):
                 if restart_at is not None and done == restart_at:
-                    sim = refdem.Simulation.from_restart(scene, sim.restart_data(), compiled=compiled_functions)
+                    sim = refdem.Simulation.from_restart(scene, sim.restart_data(),
+                                                        engine="compiled" if compiled_functions else "reference")
                     assert sim.forces is (compiled if compiled_functions else forces)
                 sim.run(1)
                 done += 1
@@ -598,7 +611,7 @@ def test_pair_collision_has_both_events():
     """The oblique pair of the trajectories touches, slides and separates: the resolved scheme
     sees its start and its end, with friction (compared byte for byte above)."""
     scene = TRAJECTORIES["oblique pair, sliding"]("resolved")
-    sim = refdem.Simulation(scene, compiled=True)
+    sim = refdem.Simulation(scene, engine="compiled")
     kinds = []
     for _ in range(400):
         sim.step()
@@ -612,7 +625,7 @@ def test_pair_collision_has_both_events():
 @pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("lees-edwards", "resolved"),
                                           ("shear cell", "resolved"), ("frictional", "plain")])
 def test_restart_continues_byte_identically(case, scheme, reference_runs):
-    """Compiled run, restart from ``restart_data()`` with ``compiled=True`` after 150 steps
+    """Compiled run, restart from ``restart_data()`` with ``engine="compiled"`` after 150 steps
     (the history of the resolved scheme is rebuilt from the contact table), compared with the
     uninterrupted reference run."""
     reference = reference_run(reference_runs, case, scheme)
@@ -625,7 +638,7 @@ def test_restart_continues_byte_identically(case, scheme, reference_runs):
 @pytest.mark.mpi(min_size=2)
 @pytest.mark.parametrize("case", ["frictional", "lees-edwards"])
 def test_parallel_run_from_a_compiled_simulation(case):
-    """``ParallelSimulation`` started from ``Simulation(scene, compiled=True)`` on COMM_WORLD
+    """``ParallelSimulation`` started from ``Simulation(scene, engine="compiled")`` on COMM_WORLD
     (it uses the same force functions) against a serial reference run: the gathered global
     state and contact table, byte for byte, every 100 steps."""
     MPI = pytest.importorskip("mpi4py.MPI")
@@ -635,9 +648,9 @@ def test_parallel_run_from_a_compiled_simulation(case):
     scene = TRAJECTORIES[case]("resolved")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        serial = refdem.Simulation(scene, compiled=False)
-        par = ParallelSimulation(comm, refdem.Simulation(scene, compiled=True))
-        assert par.forces is compiled
+        serial = refdem.Simulation(scene, engine="reference")
+        par = ParallelSimulation(comm, refdem.Simulation(scene, engine="compiled"))
+        assert par.forces is compiled and par.engine == "compiled"
         bad = []
         for step in range(1, 601):
             serial.step()

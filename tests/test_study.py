@@ -110,7 +110,7 @@ def test_a_run_in_chunks_is_bit_identical_to_one_run(tmp_path, monkeypatch):
     assert len(seen) > 3 and seen[-1][1] == plan["steps"]
     folder = root / "runs" / cell.name
     subprocess.run([sys.executable, "-m", "refdem", "run", "scene.toml", "-o", "whole.h5", "--steps",
-                    str(plan["steps"]), "--quiet"] + (["--compiled"] if engine == "compiled" else []),
+                    str(plan["steps"]), "--quiet", "--engine", engine],
                    cwd=folder, check=True)
     with Trajectory(folder / "traj.h5") as chunked, Trajectory(folder / "whole.h5") as whole:
         assert chunked.n_frames == whole.n_frames

@@ -74,14 +74,14 @@ def lammps_binary():
     return shutil.which("lmp") or shutil.which("lmp_serial")
 
 
-def prepared_simulation(scene, compiled=None, progress=None):
+def prepared_simulation(scene, engine="reference", progress=None):
     """A :class:`refdem.simulate.Simulation` at the start of the scene's shear (or plain) stage,
     *before* the shear starts (walls at rest along x, no Lees-Edwards profile added).
 
     A scene with ``[prepare]`` is run through its preparation here."""
     from refdem.simulate import Simulation
 
-    sim = Simulation(replace(scene, shear=None), compiled=compiled)
+    sim = Simulation(replace(scene, shear=None), engine=engine)
     if sim.stage == "prepare":
         limit = scene.prepare.max_steps + scene.prepare.growth_steps + 1
         done = 0
@@ -160,13 +160,14 @@ def _twin_scene_text(scene, start_name: str, strain, steps, source: str, every=N
     return header + _dump_toml(raw)
 
 
-def export_lammps(scene_path, out_dir, strain=None, steps=None, compiled=None, progress=None,
+def export_lammps(scene_path, out_dir, strain=None, steps=None, engine="reference", progress=None,
                   every=None) -> LammpsExport:
     """Write the LAMMPS run of a scene and its refdem twin into ``out_dir`` (see the module doc).
 
     strain : length of the shear stage (default: the scene's [shear].strain); steps : length
     of a plain (unsheared) run or of a shear stage without strain; every : steps between dump
-    frames (default [output].every).
+    frames (default [output].every); engine : the engine that prepares the scene (as in
+    :class:`refdem.simulate.Simulation`).
     """
     from refdem.io_h5md import TrajectoryWriter
     from refdem.scene import load_scene, scene_from_text
@@ -192,7 +193,7 @@ def export_lammps(scene_path, out_dir, strain=None, steps=None, compiled=None, p
                       "force rather than clipping the total normal force (docs/interop.md)", stacklevel=2)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    sim = prepared_simulation(scene, compiled=compiled, progress=progress)
+    sim = prepared_simulation(scene, engine=engine, progress=progress)
     speed = scene.shear.shear_rate * sim.walls.gap if (scene.walls is not None and scene.shear is not None) else 0.0
     lees_edwards = scene.shear.shear_rate if (scene.walls is None and scene.shear is not None) else 0.0
     _twin_start(sim, TWIN_TIME, speed, lees_edwards)
