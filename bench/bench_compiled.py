@@ -35,16 +35,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
+from bench.provenance import machine  # noqa: E402
+from bench.report import markdown_table  # noqa: E402
+from bench.scenes import dense_packing, dense_scene  # noqa: E402
 from refdem import compiled  # noqa: E402
-
-try:  # the packings and scenes of bench/bench_core.py (kept in refdem.bench by newer versions)
-    from refdem.bench import dense_packing, dense_scene, machine, markdown_table  # noqa: E402
-except ImportError:
-    from bench_core import dense_packing, dense_scene, machine, markdown_table  # noqa: E402
 
 #: (label, area fraction, initial speed), the states of bench_core.py
 STATES = (("jammed", 0.85, 0.01), ("gas", 0.80, 1.0))
@@ -55,12 +52,8 @@ SCHEMES = ("resolved", "plain")
 
 
 def with_scheme(scene, scheme):
-    """The scene with ``[time] scheme`` set (where refdem has the key)."""
-    if hasattr(scene.time, "scheme"):
-        return replace(scene, time=replace(scene.time, scheme=scheme))
-    if scheme != "plain":
-        raise SystemExit(f"this refdem has no [time] scheme = {scheme!r}")
-    return scene
+    """The scene with ``[time] scheme`` set."""
+    return replace(scene, time=replace(scene.time, scheme=scheme))
 
 
 def _same(a, b):
@@ -209,7 +202,7 @@ def measure(scene, steps, warmup, repeats, profile_steps):
     same = identical(ref, fast)
     n = scene.n
     out = {
-        "n": n, "scheme": scene.time.scheme if hasattr(scene.time, "scheme") else "plain",
+        "n": n, "scheme": scene.time.scheme,
         "steps_timed": chunk * repeats, "chunk_steps": chunk, "warmup_steps": warmup,
         "reference_chunk_cpu_seconds": ref_times, "compiled_chunk_cpu_seconds": fast_times,
         "reference_particle_steps_per_s": n * chunk / min(ref_times),

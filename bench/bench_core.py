@@ -60,9 +60,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
 from refdem import forces, neighbours, simulate  # noqa: E402
-from refdem.bench import (RATIOS, RESTITUTIONS, collide, dense_packing, dense_scene, energy_terms,  # noqa: E402
-                          gas_scene, machine, markdown_table, measure_throughput, profile_run, quiet_scene,
-                          restitution_at_step)
+from bench.collisions import RATIOS, RESTITUTIONS, collide, restitution_at_step  # noqa: E402
+from bench.provenance import machine  # noqa: E402
+from bench.report import markdown_table  # noqa: E402
+from bench.scenes import dense_packing, dense_scene, energy_terms, gas_scene, quiet_scene  # noqa: E402
+from bench.timing import measure_throughput, profile_run  # noqa: E402
 from refdem.observe import exact_sum  # noqa: E402
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem import bench
+from bench.scenes import energy_terms, quiet_scene
+from bench.stability import persistent_contact_growth, step_limit
 from refdem.cli import main
 from refdem.contact import restitution_damping_factor
 
@@ -29,8 +30,8 @@ def test_accuracy_quick(tmp_path, cache, capsys):
     status, r = run_bench("accuracy", tmp_path, cache)
     assert status == 0
     assert {"plain/predicted", "plain/half-step"} <= set(r["schemes"])
-    assert ("resolved" in r["schemes"]) == bench.has_scheme_key()
-    assert r["quick"] and r["machine"]["cpus"] and r["command"].startswith("refdem bench accuracy")
+    assert r["schemes"] == ["resolved", "plain/predicted", "plain/half-step"]
+    assert r["quick"] and r["engine"] == "reference" and r["machine"]["cpus"] and r["command"].startswith("refdem bench accuracy")
     for label in r["schemes"]:
         sweep = r["collisions"][label]["sweep"]
         assert [s["tc_over_dt"] for s in sweep] == [5, 10, 20]
@@ -102,7 +103,7 @@ def test_plot_without_matplotlib_is_one_line(tmp_path, capsys, monkeypatch):
 def damped_gas(dt_over_tc, restitution=0.05):
     raw = {"domain": {"size": [7.0, 7.0]}, "particles": {"count": 20, "size_ratio": 1.4, "speed": 1.0, "seed": 3},
            "contact": {"kn": 1e4, "restitution": restitution}, "time": {"dt_over_tc": dt_over_tc, "steps": 2000}}
-    return bench.quiet_scene(raw)
+    return quiet_scene(raw)
 
 
 def test_guard_follows_the_damped_limit():
@@ -117,25 +118,25 @@ def test_guard_follows_the_damped_limit():
     scene = damped_gas(0.98 * fraction)
     assert scene.time.stability_limit / scene.time.tc_min == pytest.approx(fraction, rel=1e-9)
     sim = refdem.Simulation(scene)
-    e0 = bench.energy_terms(sim)[0]
+    e0 = energy_terms(sim)[0]
     for _ in range(10):
         sim.run(200)
-        energy = bench.energy_terms(sim)[0]
+        energy = energy_terms(sim)[0]
         assert np.isfinite(energy) and energy <= e0 * (1 + 1e-9)
     # a contact that never lets go, stepped with refdem's integrator: bounded below, growing above
-    assert bench.persistent_contact_growth(0.98 * w_max, c, "predicted") < 1
-    assert bench.persistent_contact_growth(1.02 * w_max, c, "predicted") > 10
+    assert persistent_contact_growth(0.98 * w_max, c, "predicted") < 1
+    assert persistent_contact_growth(1.02 * w_max, c, "predicted") > 10
 
 
 def test_guard_half_step_limit_is_higher():
     """The half-step dashpot (k = 1 in the formula) tolerates a larger step than the predicted one (k = 2)."""
-    predicted, mode_p, _ = bench.step_limit(0.3, "predicted")
-    half, mode_h, _ = bench.step_limit(0.3, "half-step")
+    predicted, mode_p, _ = step_limit(0.3, "predicted")
+    half, mode_h, _ = step_limit(0.3, "half-step")
     c = restitution_damping_factor(0.3)
     tc_w0 = math.pi / math.sqrt(1 - c * c)
     assert predicted * tc_w0 == pytest.approx(2 * (math.sqrt(1 + 4 * c * c) - 2 * c), rel=1e-9)
     assert half * tc_w0 == pytest.approx(2 * (math.sqrt(1 + c * c) - c), rel=1e-9)
     assert half > predicted and "normal mode" in mode_p
     # with friction and kt = kn the tangential mode (omega_t = sqrt(3) omega_0) sets the limit
-    _, mode, _ = bench.step_limit(0.3, "predicted", friction=0.5, kt_over_kn=1.0)
+    _, mode, _ = step_limit(0.3, "predicted", friction=0.5, kt_over_kn=1.0)
     assert mode.startswith("tangential mode")

@@ -1,0 +1,79 @@
+"""The ``refdem bench accuracy | stability | throughput`` command line (registered by :mod:`refdem.cli_bench`).
+
+Each subcommand prints Markdown tables on stdout (progress on stderr) and, with ``--json
+FILE``, writes every number with the machine, the git state, the engine and the command;
+``--quick`` shrinks every case to seconds (the tests use it); ``--plot FIG.png``
+(accuracy, stability) draws the figure (needs matplotlib); ``--engine`` selects the force
+functions of every simulation (the numbers other than times do not depend on it). Exit
+status 1 when a pass/fail criterion fails (stability cases, throughput cost exponent).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+from .accuracy import cmd_accuracy
+from .provenance import machine
+from .report import json_default, pyplot
+from .stability import cmd_stability
+from .throughput import cmd_throughput
+from .timing import cpu
+
+#: the subcommands: (name, function of the parsed arguments returning the results dict, help)
+BENCHMARKS = (
+    ("accuracy", cmd_accuracy, "binary collisions and a short shear-cell run against references (~5 min)"),
+    ("stability", cmd_stability, "time-step limit and stress cases, each pass/fail (~10 min)"),
+    ("throughput", cmd_throughput, "particle-steps/s and memory against N, skip speed-ups (~10 min)"),
+)
+
+
+def register(sub):
+    """Add ``bench`` with its subcommands to refdem's subparsers ``sub``."""
+    from refdem.cli import add_engine_argument
+
+    p = sub.add_parser("bench", help="accuracy, stability and throughput benchmarks (docs/bench.md)")
+    kinds = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))
+    kinds.required = True
+    for name, func, text in BENCHMARKS:
+        q = kinds.add_parser(name, help=text)
+        q.add_argument("--json", metavar="FILE", type=Path, help="also write every number to this JSON file")
+        if name != "throughput":
+            q.add_argument("--plot", metavar="FIG.png", help="draw the figure (needs matplotlib)")
+        if name == "accuracy":
+            q.add_argument("--horizon", type=float, metavar="TC",
+                           help="shear-cell horizon in contact times (default 20; --quick 3)")
+        q.add_argument("--quick", action="store_true", help="tiny cases: the whole subcommand in seconds (tests)")
+        q.add_argument("--cache", default=tempfile.gettempdir(),
+                       help="folder for prepared packings (default: the system temporary folder)")
+        add_engine_argument(q)
+        q.set_defaults(func=lambda args, func=func, name=name: run_bench(args, func, name))
+
+
+def command_line(args, name) -> str:
+    """The ``refdem bench`` command that gives these results (the options that change them)."""
+    flags = [flag for flag, on in (("--quick", args.quick),
+                                   (f"--plot {getattr(args, 'plot', None)}", getattr(args, "plot", None)),
+                                   (f"--horizon {getattr(args, 'horizon', None)}", getattr(args, "horizon", None)),
+                                   (f"--engine {args.engine}", args.engine != "reference"))
+             if on]
+    return " ".join(["refdem bench", name, *flags])
+
+
+def run_bench(args, func, name) -> int:
+    """Run one benchmark; write ``--json``; exit status 1 if a pass/fail criterion failed, else 0."""
+    from refdem.simulate import engine_name
+
+    args.engine = engine_name(args.engine)  # before the work: an InputError without numba
+    if getattr(args, "plot", None):
+        pyplot()  # fail before the work, not after it
+    t0, w0 = cpu(), time.perf_counter()
+    results = func(args)
+    results = dict(results, bench=name, quick=bool(args.quick), engine=args.engine, command=command_line(args, name),
+                   machine=machine(), cpu_seconds=cpu() - t0, wall_seconds=time.perf_counter() - w0)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1, default=json_default))
+    failed = results.get("passed") is False
+    return 1 if failed else 0
