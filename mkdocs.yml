@@ -64,6 +64,7 @@ nav:
   - Parallel runs: parallel.md
   - Accuracy: accuracy.md
   - Performance: performance.md
+  - Benchmarks: bench.md
   - Compiled engine: compiled.md
   - API reference:
       - reference/scene.md

@@ -140,3 +140,23 @@ def test_guard_half_step_limit_is_higher():
     # with friction and kt = kn the tangential mode (omega_t = sqrt(3) omega_0) sets the limit
     _, mode, _ = step_limit(0.3, "predicted", friction=0.5, kt_over_kn=1.0)
     assert mode.startswith("tangential mode")
+
+
+def test_bench_without_the_package_is_one_line(monkeypatch, capsys):
+    """refdem/ alone (no bench package): ``refdem bench`` says what is missing, exit status 2."""
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bench" else find_spec(name, *a))
+    assert main(["bench", "throughput", "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("refdem: error: refdem bench needs the benchmark package 'bench'") and err.count("\n") == 1
+
+
+def test_bench_engine_is_checked_before_the_work(monkeypatch, capsys):
+    from refdem import compiled
+
+    monkeypatch.setattr(compiled, "available", lambda: False)
+    assert main(["bench", "throughput", "--quick", "--engine", "compiled"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("refdem: error: the compiled engine needs numba") and err.count("\n") == 1
