@@ -9,13 +9,22 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+from pathlib import Path
 
 from .errors import InputError
 
 
+def benchmark_package_found() -> bool:
+    """Whether ``import bench`` finds a package with a ``cli`` module (not, say, a script
+    ``bench.py`` in the folder of ``python -m refdem``; nothing is imported to find out)."""
+    spec = importlib.util.find_spec("bench")
+    locations = spec.submodule_search_locations if spec is not None else None
+    return bool(locations) and any((Path(folder) / "cli.py").is_file() for folder in locations)
+
+
 def register(subparsers):
     """Add ``bench`` to the ``refdem`` parser (the benchmark package's own parser)."""
-    if importlib.util.find_spec("bench") is not None:
+    if benchmark_package_found():
         from bench import cli
 
         cli.register(subparsers)
