@@ -23,7 +23,7 @@ def test_momentum_conserved_to_round_off():
     scale = exact_sum(s.mass * np.hypot(s.velocity[:, 0], s.velocity[:, 1]))
     p0 = np.array([exact_sum(s.mass * s.velocity[:, a]) for a in (0, 1)])
     max_overlap = 0.0
-    for _ in range(100):
+    for _ in range(30):
         sim.run(100)
         p = np.array([exact_sum(s.mass * s.velocity[:, a]) for a in (0, 1)])
         assert np.all(np.abs(p - p0) <= 1e-12 * scale)

@@ -119,9 +119,10 @@ def check_identity(comm, boundary):
 
 
 # ---------------------------------------------------------------------- K = 1 (plain pytest)
-@pytest.mark.parametrize("boundary", [pytest.param("walls", marks=pytest.mark.slow), "lees-edwards"])
+@pytest.mark.slow
+@pytest.mark.parametrize("boundary", ["walls", "lees-edwards"])
 def test_one_rank_is_bit_identical(boundary):
-    """One rank (MPI.COMM_SELF) == serial; the walls case is a slow test (.ci/run), both run under mpirun."""
+    """One rank (MPI.COMM_SELF) == serial (a slow test: .ci/run; with 2 and 3 ranks under mpirun)."""
     check_identity(MPI.COMM_SELF, boundary)
 
 

@@ -428,6 +428,7 @@ def _overlapping_frames(rng, n_frames, clusters, copies, alpha=2.1, persist=1):
     return frames
 
 
+@pytest.mark.slow
 def test_block_bootstrap_error_accounts_for_overlapping_clusters():
     rng = _rng(110)
     frames = _overlapping_frames(rng, 400, clusters=25, copies=10)

@@ -140,6 +140,7 @@ def test_restart_needs_steps_and_valid_file(tmp_path, capsys):
     assert main(["run", "--restart", str(bogus)]) == 2
 
 
+@pytest.mark.slow
 def test_killed_run_leaves_readable_frames(tmp_path):
     scene = tmp_path / "long.toml"
     scene.write_text(SCENE.replace("steps = 600", "steps = 2000000").replace("every = 50", "every = 20"))
