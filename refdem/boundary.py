@@ -17,6 +17,54 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels import jitable, jitable_as
+
+
+def _image_count_scalar(d, size):
+    """The compiled ``image_count``: where :math:`|d| < L/2` the exact quotient is below 1/2 in
+    magnitude, its rounded value at most 1/2 and its rint (half to even) a zero with the sign
+    of d, returned without the division (most separations are far below L/2); otherwise (and
+    for NaN) the division. The same bits as ``np.rint(d / size)`` in every case."""
+    if abs(d) < 0.5 * size:
+        return np.copysign(0.0, d)
+    return np.rint(d / size)
+
+
+@jitable_as(_image_count_scalar)
+def image_count(d, size):
+    r"""Number of periods to remove from a separation, :math:`k = \mathrm{rint}(d/L)` (half to even)."""
+    return np.rint(d / size)
+
+
+@jitable
+def minimum_image(d_x, d_y, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
+    r"""Minimum-image separation (d_x, d_y) and the y image index (0.0 unless Lees-Edwards).
+
+    Lees-Edwards: :math:`k = \mathrm{rint}(d_y/L_y)`, :math:`d_y - k L_y`,
+    :math:`d_x - k\,\Delta x(t)` (``offset`` = :meth:`Box.image_offset`), then
+    :math:`d_x - L_x\,\mathrm{rint}(d_x/L_x)`; otherwise :math:`d - L\,\mathrm{rint}(d/L)` on each
+    periodic axis. Scalars or arrays (new arrays; :meth:`Box.minimum_image` writes them back).
+    """
+    image_y = 0.0
+    if lees_edwards:
+        image_y = image_count(d_y, size_y)
+        d_y = d_y - image_y * size_y
+        d_x = d_x - image_y * offset
+        d_x = d_x - size_x * image_count(d_x, size_x)
+        return d_x, d_y, image_y
+    if periodic_x:
+        d_x = d_x - size_x * image_count(d_x, size_x)
+    if periodic_y:
+        d_y = d_y - size_y * image_count(d_y, size_y)
+    return d_x, d_y, image_y
+
+
+@jitable
+def sheared_velocity_x(dv_x, image_y, jump_rate):
+    r"""x velocity of j's image relative to i: the image ``k`` cells above moves with
+    :math:`-k\dot\gamma L_y` (``jump_rate`` = :math:`\dot\gamma L_y`)."""
+    return dv_x - image_y * jump_rate
+
 
 @dataclass(frozen=True)
 class Box:
@@ -59,17 +107,10 @@ class Box:
         give the same bits on every rank.
         """
         Lx, Ly = self.size
-        if self.lees_edwards:
-            image_y = np.rint(d_y / Ly)
-            d_y -= image_y * Ly
-            d_x -= image_y * self.image_offset(time)
-            d_x -= Lx * np.rint(d_x / Lx)
-            return image_y
-        if self.periodic[0]:
-            d_x -= Lx * np.rint(d_x / Lx)
-        if self.periodic[1]:
-            d_y -= Ly * np.rint(d_y / Ly)
-        return None
+        offset = self.image_offset(time) if self.lees_edwards else 0.0
+        d_x[...], d_y[...], image_y = minimum_image(d_x, d_y, Lx, Ly, bool(self.periodic[0]), bool(self.periodic[1]),
+                                                    self.lees_edwards, offset)
+        return image_y if self.lees_edwards else None
 
     def displacement(self, x_i, x_j, time=0.0):
         r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None."""

@@ -1,7 +1,9 @@
-r"""The contact law: linear spring-dashpot with Cundall-Strack friction, for 2D disks.
+r"""The contact law of 2D disks: conventions, and the numpy functions over arrays of contacts.
 
-This is the one file to open to see the physics. Everything here is a pure function of
-arrays over contacts; nothing knows about neighbour lists, boundaries or time stepping.
+The equations are written once, in :mod:`refdem.kernels` (kinematics, Coulomb cap, events)
+and in the laws of :mod:`refdem.laws` (elastic force, dashpots, energy; ``[contact] law``,
+docs/contact_laws.md); the functions here apply them to arrays. Nothing here knows about
+neighbour lists, boundaries or time stepping. Below, the linear law (the default):
 
 Conventions (per contact between particles ``i`` and ``j``, ``id_i < id_j``):
 
@@ -22,6 +24,8 @@ Normal force on ``j`` (along :math:`+\mathbf{n}`; the force on ``i`` is opposite
 
 .. math::  F_n = k_n \delta - \eta_n v_n, \qquad \eta_n = \gamma_n m_\mathrm{eff}
 
+(in general :math:`F_n = F^e_n(\delta) - \eta_n(\delta) v_n` and :math:`k_t(\delta)`,
+:math:`\eta_t(\delta)`, supplied by the law)
 optionally clipped to :math:`F_n \ge 0` (``clip_tension``; off by default so that the
 exact restitution formulas below hold).
 
@@ -44,32 +48,16 @@ area, kn = force per length in 2D).
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 
+from . import kernels
+from .laws.linear import LinearLaw
+from .laws.linear import binary_contact_time, binary_restitution, normal_damping_coefficient  # noqa: F401
+from .laws.linear import elastic_force_n as _linear_elastic_force_n
+from .laws.linear import restitution_damping_factor  # noqa: F401
 
-def restitution_damping_factor(restitution: float) -> float:
-    r"""Ratio :math:`c = \beta / \omega_0` that gives normal restitution ``e``.
-
-    For :math:`\ddot\delta + 2\beta\dot\delta + \omega_0^2\delta = 0` released at
-    :math:`\delta = 0` the contact ends at :math:`\delta = 0` after
-    :math:`t_c = \pi/\omega`, :math:`\omega = \sqrt{\omega_0^2-\beta^2}`, with
-    :math:`e = \exp(-\beta t_c)`. Inverting,
-
-    .. math:: \beta = \omega_0\,\frac{-\ln e}{\sqrt{\pi^2 + \ln^2 e}}.
-
-    >>> abs(restitution_damping_factor(1.0))
-    0.0
-    >>> c = restitution_damping_factor(0.5)
-    >>> round(math.exp(-c * math.pi / math.sqrt(1 - c * c)), 12)
-    0.5
-    """
-    if not 0.0 < restitution <= 1.0:
-        raise ValueError(f"restitution must be in (0, 1], got {restitution}")
-    log_e = math.log(restitution)
-    return -log_e / math.sqrt(math.pi**2 + log_e**2)
+#: the linear law (``[contact] law = "linear"``), under its historical name
+ContactLaw = LinearLaw
 
 
 def effective_mass(mass_i, mass_j):
@@ -77,46 +65,9 @@ def effective_mass(mass_i, mass_j):
     return mass_i * mass_j / (mass_i + mass_j)
 
 
-def normal_damping_coefficient(kn, m_eff, *, restitution=None, gamma_n=None):
-    r"""Dashpot coefficient :math:`\eta_n = \gamma_n m_\mathrm{eff}` (force per velocity).
-
-    Given ``restitution`` e, the coefficient is chosen pair by pair so that every pair
-    has the same e: :math:`\gamma_n = 2\beta = 2 c\,\omega_0`, :math:`\omega_0=\sqrt{k_n/m_\mathrm{eff}}`,
-    i.e. :math:`\eta_n = 2c\sqrt{k_n m_\mathrm{eff}}`. Given ``gamma_n`` (a rate, 1/time),
-    :math:`\eta_n = \gamma_n m_\mathrm{eff}`.
-    """
-    if (restitution is None) == (gamma_n is None):
-        raise ValueError("give exactly one of restitution and gamma_n")
-    if restitution is not None:
-        return 2.0 * restitution_damping_factor(restitution) * np.sqrt(kn * m_eff)
-    return gamma_n * m_eff
-
-
-def binary_contact_time(kn, m_eff, eta_n):
-    r"""Duration of a head-on binary contact, :math:`t_c = \pi/\sqrt{k_n/m_\mathrm{eff} - (\eta_n/2m_\mathrm{eff})^2}`.
-
-    Returns ``inf`` where the pair is overdamped (it never separates at :math:`\delta=0`).
-
-    >>> round(float(binary_contact_time(1.0, 1.0, 0.0)), 12) == round(math.pi, 12)
-    True
-    """
-    omega0_sq = np.asarray(kn / m_eff, dtype=float)
-    beta = np.asarray(eta_n / (2.0 * m_eff), dtype=float)
-    omega_sq = omega0_sq - beta**2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(omega_sq > 0.0, np.pi / np.sqrt(np.where(omega_sq > 0, omega_sq, 1.0)), np.inf)
-
-
-def binary_restitution(kn, m_eff, eta_n):
-    r"""Exact normal restitution of a head-on binary contact, :math:`e = \exp(-\beta t_c)`."""
-    beta = eta_n / (2.0 * m_eff)
-    return np.exp(-beta * binary_contact_time(kn, m_eff, eta_n))
-
-
 def lever_arms(radius_i, radius_j, overlap):
     r"""Distances :math:`a_i = R_i - \delta/2`, :math:`a_j = R_j - \delta/2` from the centres to the contact point."""
-    half = 0.5 * overlap
-    return radius_i - half, radius_j - half
+    return kernels.lever_arm(radius_i, overlap), kernels.lever_arm(radius_j, overlap)
 
 
 def relative_velocities(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j):
@@ -125,39 +76,25 @@ def relative_velocities(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j):
     ``n_x, n_y`` : unit normal components (from i to j); ``dv_x, dv_y`` : components of
     :math:`\mathbf{v}_j - \mathbf{v}_i`; ``arm_*`` the lever arms (:func:`lever_arms`).
     ``omega_*`` may be ``None`` for a scene without rotation (frictionless): then
-    :math:`v_t` is not needed and ``None`` is returned for it. With
-    :math:`\mathbf{t} = (-n_y, n_x)`, :math:`\mathbf{dv}\cdot\mathbf{t} = n_x\,dv_y - n_y\,dv_x`.
+    :math:`v_t` is not needed and ``None`` is returned for it.
     """
-    v_n = dv_x * n_x + dv_y * n_y
+    v_n = kernels.normal_velocity(n_x, n_y, dv_x, dv_y)
     if omega_i is None:
         return v_n, None
-    v_t = dv_y * n_x - dv_x * n_y - (omega_i * arm_i + omega_j * arm_j)
-    return v_n, v_t
+    return v_n, kernels.slip_velocity(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j)
 
 
-def normal_force(overlap, v_n, kn, eta_n, clip_tension=False):
-    r""":math:`F_n = k_n\delta - \eta_n v_n` on j along +n (N/m·m = force in 2D units)."""
-    force_n = kn * overlap - eta_n * v_n
+def law_normal_force(elastic, eta, v_n, clip_tension=False):
+    r""":math:`F_n = F^e_n - \eta_n v_n` on j along +n, optionally clipped at 0 (any law)."""
+    force_n = kernels.normal_force(elastic, eta, v_n)
     if clip_tension:
-        force_n = np.maximum(force_n, 0.0)
+        force_n = kernels.without_tension(force_n)
     return force_n
 
 
-def own_contact_velocity(v_predicted, overlap, previous_force_n, kn, eta_n, half_dt_over_mass):
-    r"""Normal relative velocity at :math:`t_{n+1}` seen by the dashpot of the resolved scheme.
-
-    The predicted velocity :math:`\tilde v = v_{n+1/2} + \tfrac{\Delta t}{2} (F_n\text{ of all
-    contacts})/m` still carries this contact's own old force :math:`F^{\mathrm{old}}_n`. Replacing
-    it by the new one, :math:`F_{n+1} = k_n\delta - \eta_n v`, and solving for v (linear):
-
-    .. math:: v = \frac{\tilde v + h\,(k_n\delta - F^{\mathrm{old}}_n)}{1 + h\,\eta_n},
-              \qquad h = \frac{\Delta t}{2\,m_\mathrm{eff}}
-
-    For an isolated pair this is the exact (implicit) velocity-Verlet velocity; with other
-    contacts their force change stays explicit (predicted), as in the plain scheme.
-    ``previous_force_n`` is 0 for a contact that was not touching at :math:`t_n`.
-    """
-    return (v_predicted + half_dt_over_mass * (kn * overlap - previous_force_n)) / (1.0 + half_dt_over_mass * eta_n)
+def normal_force(overlap, v_n, kn, eta_n, clip_tension=False):
+    r"""Linear law: :math:`F_n = k_n\delta - \eta_n v_n` on j along +n."""
+    return law_normal_force(_linear_elastic_force_n(overlap, (kn,)), eta_n, v_n, clip_tension)
 
 
 def tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
@@ -175,45 +112,20 @@ def tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
     spring_t : (M,) spring after the Coulomb reset (equal to the input where not sliding).
     sliding : (M,) bool.
     """
-    trial = -kt * spring_t - eta_t * v_t
-    limit = friction * np.abs(force_n)
-    sliding = np.abs(trial) > limit
+    trial = kernels.trial_force_t(kt, spring_t, eta_t, v_t)
+    limit = kernels.coulomb_limit(friction, force_n)
+    sliding = kernels.is_sliding(trial, limit)
     slide = np.nonzero(sliding)[0]
     if not slide.size:
         return trial, spring_t, sliding
     # only the sliding contacts change (usually a minority): update them in place
     force_t, spring_t = trial, spring_t.copy()
-    capped = np.copysign(limit[slide], trial[slide])
+    capped = kernels.coulomb_capped_force(limit[slide], trial[slide])
     force_t[slide] = capped
-    eta = eta_t[slide] if np.ndim(eta_t) else eta_t
-    spring_t[slide] = -(capped + eta * v_t[slide]) / kt
+    spring_t[slide] = kernels.spring_after_slip(capped, _rows(eta_t, slide), v_t[slide], _rows(kt, slide))
     return force_t, spring_t, sliding
 
 
-@dataclass(frozen=True)
-class ContactLaw:
-    """Parameters of the contact law of a scene (the same for every pair).
-
-    kn : normal stiffness (force per length of overlap; in 2D force is per unit depth).
-    kt : tangential stiffness.  friction : Coulomb coefficient :math:`\\mu` (0: frictionless).
-    restitution / gamma_n : normal damping (exactly one is set).
-    tangential_damping : :math:`\\eta_t / \\eta_n`.  clip_tension : clip :math:`F_n \\ge 0`.
-    """
-
-    kn: float
-    kt: float
-    friction: float
-    restitution: float | None
-    gamma_n: float | None
-    tangential_damping: float
-    clip_tension: bool
-
-    @property
-    def frictional(self) -> bool:
-        """True when tangential springs and rotation are needed (friction > 0)."""
-        return self.friction > 0.0
-
-    def damping(self, m_eff):
-        """Normal and tangential dashpot coefficients (eta_n, eta_t) for pairs of mass m_eff."""
-        eta_n = normal_damping_coefficient(self.kn, m_eff, restitution=self.restitution, gamma_n=self.gamma_n)
-        return eta_n, self.tangential_damping * eta_n
+def _rows(value, rows):
+    """``value[rows]`` of a per-contact array; a scalar as it is."""
+    return value[rows] if np.ndim(value) else value

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contact import lever_arms, normal_force, own_contact_velocity, relative_velocities, tangential_force
+from . import kernels
+from .boundary import sheared_velocity_x
+from .contact import law_normal_force, lever_arms, relative_velocities, tangential_force
 
 
 @dataclass
@@ -80,8 +82,7 @@ TRANSIENT_FIELDS = ("released", "events")
 
 def force_components(table):
     """x and y components of ``F_n n + F_t t`` (t = (-n_y, n_x)) for a table of contacts or events."""
-    return (table.force_n * table.normal_x - table.force_t * table.normal_y,
-            table.force_n * table.normal_y + table.force_t * table.normal_x)
+    return kernels.contact_force(table.force_n, table.force_t, table.normal_x, table.normal_y)
 
 
 @dataclass
@@ -236,27 +237,27 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     ``omega`` is None for frictionless scenes (no tangential work at all).
     ``resolved`` : the sub-step scheme (docs/physics.md section 4): the normal dashpot sees
     the predicted velocity corrected implicitly for the contact's own force change
-    (:func:`refdem.contact.own_contact_velocity`), a contact's first spring increment covers
+    (:func:`refdem.kernels.own_contact_velocity`), a contact's first spring increment covers
     only the part of the step after it started, and ``table.events`` holds the
     corrections of the contacts that started or ended inside the step
-    (:func:`contact_events`).
+    (:func:`contact_events`). ``law`` : a law of :mod:`refdem.laws` (its kernels give the
+    elastic force, the dashpot coefficients and the tangential stiffness at each overlap).
 
     Vectors are handled as x and y component arrays (contiguous: much faster than columns
     of (M, 2) arrays); gathers use ``np.take``.
     """
     pi, pj = cache.pair_i, cache.pair_j
+    laws, parameters = law.kernels, law.parameters
     x, y = position[:, 0], position[:, 1]
     all_d_x = take(x, pj) - take(x, pi)
     all_d_y = take(y, pj) - take(y, pi)
     all_image = box.minimum_image(all_d_x, all_d_y, time)
-    dist_sq = all_d_x * all_d_x + all_d_y * all_d_y
+    dist_sq = kernels.squared_length(all_d_x, all_d_y)
     reach = cache.reach
     touching = np.nonzero(dist_sq < cache.reach_sq)[0]
     ci, cj = take(pi, touching), take(pj, touching)
     d_x, d_y = take(all_d_x, touching), take(all_d_y, touching)
-    distance = np.sqrt(take(dist_sq, touching))
-    overlap = take(reach, touching) - distance
-    n_x, n_y = d_x / distance, d_y / distance
+    overlap, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(take(dist_sq, touching)), take(reach, touching))
     frictional = omega is not None
     arm_i, arm_j = lever_arms(take(radius, ci), take(radius, cj), overlap) if frictional else (None, None)
     image = None if all_image is None else take(all_image, touching)
@@ -268,14 +269,16 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         vd_n, vd_t = rel(dashpot_velocity, dashpot_omega)
         # the half-step velocities increment the springs (and locate the sub-step events)
         v_n, v_t = rel(velocity, omega) if (frictional or resolved) else (None, None)
-    eta_n = take(cache.eta_n, touching)
+    elastic = laws.elastic_force_n(overlap, parameters)
+    eta_n = laws.dashpot_n(overlap, take(cache.eta_n, touching))
     started = None
     if resolved:
         was = take(cache.touching, touching)
         started = np.nonzero(~was)[0]
         previous_n = np.where(was, take(cache.force_n, touching), 0.0)
-        vd_n = own_contact_velocity(vd_n, overlap, previous_n, law.kn, eta_n, 0.5 * dt * take(cache.inv_mass, touching))
-    force_n = normal_force(overlap, vd_n, law.kn, eta_n, law.clip_tension)
+        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n,
+                                            0.5 * dt * take(cache.inv_mass, touching))
+    force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
     loss = np.zeros(len(touching))
     ended = None
     if resolved and cache.contacts is not None:
@@ -289,21 +292,24 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                                         take(reach, take(touching, started)), dt)
     if frictional:
         spring_old = take(cache.spring, touching)
-        increment = v_t * dt
+        increment = kernels.spring_increment(v_t, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
-            increment[started] *= 1.0 - start_fraction
+            increment[started] = kernels.after_onset(increment[started], start_fraction)
         spring_trial = spring_old + increment
-        eta_t = take(cache.eta_t, touching)
-        force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, law.kt, eta_t, law.friction)
-        # slip work of a Coulomb reset with the step-averaged spring force,
-        # (1/2) kt (xi_old + xi_new) (xi_trial - xi_new): zero while sticking
-        loss += 0.5 * law.kt * (spring_old + spring_t) * (spring_trial - spring_t)
+        eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
+        kt = laws.stiffness_t(overlap, parameters)
+        force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
+        # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
+        loss += kernels.slip_work(kt, spring_old, spring_t, spring_trial)
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0
         gone = np.nonzero(springs)[0]
-        released = (take(pi, gone), take(pj, gone), 0.5 * law.kt * take(springs, gone) ** 2)
+        # the spring energy at the contact's last overlap (the history)
+        last_overlap = np.zeros(len(gone)) if cache.overlap is None else take(cache.overlap, gone)
+        released = (take(pi, gone), take(pj, gone),
+                    kernels.spring_energy(laws.stiffness_t(last_overlap, parameters), take(springs, gone)))
         springs[gone] = 0.0
         springs[touching] = spring_t
     else:
@@ -313,7 +319,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     table = ContactTable(ci, cj, overlap, n_x, n_y, d_x, d_y, force_n, force_t, spring_t, sliding, loss, released,
                          image, arm_i, arm_j)
     if resolved:
-        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n,
+        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
                                       ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law)
     cache.remember(touching, overlap, force_n, force_t)
@@ -333,7 +339,7 @@ class RelativeMotion:
         ci, cj = self.ci, self.cj
         dv_x = take(v[:, 0], cj) - take(v[:, 0], ci)
         if self.image is not None:
-            dv_x -= self.image * (self.box.shear_rate * self.box.size[1])
+            dv_x = sheared_velocity_x(dv_x, self.image, self.box.shear_rate * self.box.size[1])
         dv_y = take(v[:, 1], cj) - take(v[:, 1], ci)
         return dv_x, dv_y
 
@@ -361,18 +367,13 @@ def onset_fraction(d_x, d_y, rel, velocity, overlap, reach, dt):
     across the step: :math:`\theta = g_n / (g_n + \delta_{n+1})`.
     """
     dv_x, dv_y = rel.differences(velocity)
-    p_x, p_y = d_x - dt * dv_x, d_y - dt * dv_y
-    gap = np.sqrt(p_x * p_x + p_y * p_y) - reach
-    return event_fraction(gap, overlap)
+    return event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), overlap)
 
 
 def event_fraction(outside, inside):
-    """theta = outside / (outside + inside), clipped to [0, 1] (both non-negative when consistent)."""
-    outside = np.maximum(outside, 0.0)
-    inside = np.maximum(inside, 0.0)
-    total = outside + inside
+    """theta = outside / (outside + inside), clipped to [0, 1] (:func:`refdem.kernels.event_fraction`)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 0.0, outside / np.where(total > 0.0, total, 1.0), 0.0)
+        return kernels.event_fraction(outside, inside)
 
 
 def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
@@ -393,26 +394,30 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
 
     .. math:: \Delta F = \theta (F_n + F_\theta) - F_n.
 
-    :math:`F_\theta` is the dashpot force at zero overlap, with the half-step relative
-    velocity (which is the velocity at the event to first order), normal
-    :math:`-\eta_n v_n` (clipped like the normal force) and tangential
-    :math:`-\eta_t v_t` capped at :math:`\mu |F_{\theta,n}|`. The corrections act in the
+    :math:`F_\theta` is the force at zero overlap (the law's dashpot there), with the
+    half-step relative velocity (which is the velocity at the event to first order), normal
+    :math:`F^e_n(0) - \eta_n(0) v_n` (clipped like the normal force) and tangential
+    :math:`-\eta_t(0) v_t` capped at :math:`\mu |F_{\theta,n}|`. The corrections act in the
     closing half kick only; :math:`F_{n+1}` stays the force of the next opening kick.
+    ``eta_n``, ``eta_t`` : the pair constants of the contacts of the table.
     """
-    kn, frictional = law.kn, omega is not None
+    laws, parameters, frictional = law.kernels, law.parameters, omega is not None
     parts = []
     # --- contacts that started: theta from the drift-reconstructed gap at t_n
     if len(started):
         sub, theta = rel.pick(started), start_fraction
-        dashpot_n = normal_force(0.0, v_n[started], kn, eta_n[started], law.clip_tension)
+        dashpot_n = force_at_zero_overlap(law, v_n[started], eta_n[started])
         f_n = table.force_n[started]
-        delta_n = (1.0 - theta) * dashpot_n - theta * f_n
-        damping_n = (1.0 - theta) * dashpot_n - theta * (f_n - kn * table.overlap[started])
+        delta_n = kernels.started_correction(theta, dashpot_n, f_n)
+        damping_n = kernels.started_correction(
+            theta, dashpot_n, kernels.damping_part_n(f_n, laws.elastic_force_n(table.overlap[started], parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(v_t[started], eta_t[started], dashpot_n, law.friction)
+            dashpot_t = capped_dashpot(v_t[started], laws.dashpot_t(0.0, eta_t[started]), dashpot_n, law.friction)
             f_t = table.force_t[started]
-            delta_t = (1.0 - theta) * dashpot_t - theta * f_t
-            damping_t = (1.0 - theta) * dashpot_t - theta * (f_t + law.kt * table.spring_t[started])
+            delta_t = kernels.started_correction(theta, dashpot_t, f_t)
+            kt = laws.stiffness_t(table.overlap[started], parameters)
+            damping_t = kernels.started_correction(theta, dashpot_t,
+                                                   kernels.damping_part_t(f_t, kt, table.spring_t[started]))
         else:
             delta_t = damping_t = np.zeros(len(started))
         parts.append((table.i[started], table.j[started], sub.n_x, sub.n_y, delta_n, delta_t, sub.arm_i, sub.arm_j,
@@ -421,27 +426,26 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
     if ended is not None and len(ended):
         e_i, e_j = take(cache.pair_i, ended), take(cache.pair_j, ended)
         d_x, d_y = take(all_d_x, ended), take(all_d_y, ended)
-        distance = np.sqrt(take(dist_sq, ended))
-        n_x, n_y = d_x / distance, d_y / distance
+        distance, e_reach = np.sqrt(take(dist_sq, ended)), take(cache.reach, ended)
+        overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, e_reach)
         # lever arms at the (negative) overlap now, so that a_i + a_j = r: angular momentum stays exact
-        arm_i, arm_j = (lever_arms(take(radius, e_i), take(radius, e_j), take(cache.reach, ended) - distance)
-                        if frictional else (None, None))
+        arm_i, arm_j = lever_arms(take(radius, e_i), take(radius, e_j), overlap_now) if frictional else (None, None)
         image = None if all_image is None else take(all_image, ended)
         sub = RelativeMotion(box, e_i, e_j, n_x, n_y, image, arm_i, arm_j)
         e_vn, e_vt = sub(velocity, omega)
-        theta = event_fraction(take(cache.overlap, ended), distance - take(cache.reach, ended))
-        e_eta_n = take(cache.eta_n, ended)
-        dashpot_n = normal_force(0.0, e_vn, kn, e_eta_n, law.clip_tension)
+        before = take(cache.overlap, ended)
+        theta = event_fraction(before, distance - e_reach)
+        dashpot_n = force_at_zero_overlap(law, e_vn, take(cache.eta_n, ended))
         previous_n = take(cache.force_n, ended)
-        delta_n = theta * (previous_n + dashpot_n) - previous_n
-        previous_damping_n = previous_n - kn * take(cache.overlap, ended)
-        damping_n = theta * (previous_damping_n + dashpot_n) - previous_damping_n
+        delta_n = kernels.ended_correction(theta, dashpot_n, previous_n)
+        damping_n = kernels.ended_correction(
+            theta, dashpot_n, kernels.damping_part_n(previous_n, laws.elastic_force_n(before, parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(e_vt, take(cache.eta_t, ended), dashpot_n, law.friction)
+            dashpot_t = capped_dashpot(e_vt, laws.dashpot_t(0.0, take(cache.eta_t, ended)), dashpot_n, law.friction)
             previous_t = take(cache.force_t, ended)
-            delta_t = theta * (previous_t + dashpot_t) - previous_t
-            previous_damping_t = previous_t + law.kt * ended_spring
-            damping_t = theta * (previous_damping_t + dashpot_t) - previous_damping_t
+            delta_t = kernels.ended_correction(theta, dashpot_t, previous_t)
+            kt = laws.stiffness_t(before, parameters)
+            damping_t = kernels.ended_correction(theta, dashpot_t, kernels.damping_part_t(previous_t, kt, ended_spring))
         else:
             delta_t = damping_t = np.zeros(len(ended))
         parts.append((e_i, e_j, n_x, n_y, delta_n, delta_t, arm_i, arm_j, e_vn, e_vt, theta, image, damping_n,
@@ -454,11 +458,17 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
     return ContactEvents(*columns)
 
 
+def force_at_zero_overlap(law, v_n, eta_n):
+    r"""Normal force :math:`F_\theta = F^e_n(0) - \eta_n(0) v_n` of a contact at its start or end
+    (clipped like the normal force); ``eta_n`` the pair constants."""
+    laws = law.kernels
+    return law_normal_force(laws.elastic_force_n(0.0, law.parameters), laws.dashpot_n(0.0, eta_n), v_n,
+                            law.clip_tension)
+
+
 def capped_dashpot(v_t, eta_t, dashpot_n, friction):
     """Tangential dashpot force -eta_t v_t capped at friction |F_n| (a contact at zero overlap)."""
-    trial = -eta_t * v_t
-    limit = friction * np.abs(dashpot_n)
-    return np.clip(trial, -limit, limit)
+    return kernels.capped_dashpot(kernels.dashpot_force_t(eta_t, v_t), kernels.coulomb_limit(friction, dashpot_n))
 
 
 def dashpot_work(table: ContactTable, box, velocity, omega, law, dt):
@@ -467,15 +477,16 @@ def dashpot_work(table: ContactTable, box, velocity, omega, law, dt):
     In velocity Verlet the force :math:`\mathbf{F}_{n+1}` does exactly the work
     :math:`\mathbf{F}_{n+1}\cdot\mathbf{v}_{n+1}\,\Delta t` (its two half kicks), so the
     dashpot loss of a contact is :math:`-(F^d_n v_n + F^d_t v_t)\Delta t` with the damping
-    parts :math:`F^d_n = F_n - k_n\delta`, :math:`F^d_t = F_t + k_t\xi` and the relative
-    velocities at :math:`t_{n+1}`.
+    parts :math:`F^d_n = F_n - F^e_n(\delta)`, :math:`F^d_t = F_t + k_t(\delta)\xi` and the
+    relative velocities at :math:`t_{n+1}`.
     """
     rel = RelativeMotion(box, table.i, table.j, table.normal_x, table.normal_y, table.image, table.arm_i, table.arm_j)
     v_n, v_t = rel(velocity, omega)
+    damping_n = kernels.damping_part_n(table.force_n, law.elastic_force_n(table.overlap))
     if omega is None:
-        return -(table.force_n - law.kn * table.overlap) * v_n * dt
-    work = (table.force_n - law.kn * table.overlap) * v_n + (table.force_t + law.kt * table.spring_t) * v_t
-    return -work * dt
+        return kernels.dashpot_loss_n(damping_n, v_n, dt)
+    damping_t = kernels.damping_part_t(table.force_t, law.stiffness_t(table.overlap), table.spring_t)
+    return kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
 
 
 def event_work(events: ContactEvents, box, velocity, omega, dt):
@@ -525,7 +536,8 @@ def particle_sums(table: ContactTable, radius, n, frictional=True):
     force[:, 1] = sum_by(j, f_y, n) - sum_by(i, f_y, n)
     torque = None
     if frictional:
-        torque = -(sum_by(i, table.force_t * table.arm_i, n) + sum_by(j, table.force_t * table.arm_j, n))
+        torque = -(sum_by(i, kernels.moment(table.force_t, table.arm_i), n) +
+                   sum_by(j, kernels.moment(table.force_t, table.arm_j), n))
     return force, torque
 
 
