@@ -144,11 +144,11 @@ def profile_breakdown(sim, steps):
 def _pass_one(frictional, lees_edwards):
     """A kernel of pass 1 alone, compiled for the flags of the run (as the evaluation compiles it)."""
 
-    def run(pair_i, pair_j, position, reach_sq, spring, half_kt, size_x, size_y, periodic_x, periodic_y, offset,
-            rows, sep_x, sep_y, image, gone, energy, now):
-        return compiled._touching_pairs(pair_i, pair_j, position, reach_sq, spring, half_kt, frictional, size_x,
+    def run(pair_i, pair_j, position, reach_sq, spring, size_x, size_y, periodic_x, periodic_y, offset,
+            rows, sep_x, sep_y, image, gone, now):
+        return compiled._touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional, size_x,
                                         size_y, periodic_x, periodic_y, lees_edwards, offset, rows, sep_x, sep_y,
-                                        image, gone, energy, now)
+                                        image, gone, now)
 
     return numba.njit(fastmath=False, error_model="numpy", boundscheck=False)(run)
 
@@ -172,8 +172,8 @@ def pass_split(sim, calls=20, repeats=5):
     first = _pass_one(frictional, box_args[4])
 
     def pass_one():
-        return first(cache.pair_i, cache.pair_j, s.position, cache.reach_sq, spring, 0.5 * law.kt, *box_args[:4],
-                     box_args[5], rows[0], real[0], real[1], real[2], rows[1], real[3], now)
+        return first(cache.pair_i, cache.pair_j, s.position, cache.reach_sq, spring, *box_args[:4],
+                     box_args[5], rows[0], real[0], real[1], real[2], rows[1], now)
 
     def evaluation():
         return compiled.evaluate_contacts(sim.box, s.position, s.velocity, omega, s.radius, cache, law, sim.dt,

@@ -20,18 +20,15 @@ a compiled function raises an ImportError that says what to install.
 
 **Why the bits are the same** (docs/compiled.md has the long version):
 
+* there is one copy of every equation: the functions of :mod:`refdem.kernels`, of
+  :mod:`refdem.boundary` (``minimum_image``, ``sheared_velocity_x``) and the law's kernels
+  (:mod:`refdem.laws`) are called here with scalars and by :mod:`refdem.forces` with arrays;
+  this module holds only the loops over pairs and contacts and the jit wrapping;
 * every kernel is ``numba.njit(cache=True, fastmath=False, error_model="numpy")``, serial
   (no ``parallel=True``): IEEE double arithmetic, no reassociation, no FMA contraction
   (numba emits plain ``fmul``/``fadd`` without the ``contract`` flag, so LLVM never fuses
-  them), divisions by zero give inf/nan as in numpy instead of raising;
-* every value is the same expression, evaluated in the same order, as in the reference
-  (``kn*overlap - eta_n*v_n``; ``dv_y*n_x - dv_x*n_y - (omega_i*arm_i + omega_j*arm_j)``;
-  ``((0.5*kt)*(old + new))*(trial - new)``; ``-(capped + eta_t*v_t)/kt``; the minimum
-  image of :meth:`refdem.boundary.Box.minimum_image` with the same ``rint``; the
-  resolved scheme's ``(v + h*(kn*overlap - previous))/(1.0 + h*eta)``, ``kn*0.0 - eta*v``,
-  ``(1.0 - theta)*F - theta*F``, numpy's ``maximum``/``clip``/``where`` semantics);
-  numpy's elementwise operations are correctly rounded and so are LLVM's, so equal
-  expressions give equal bits;
+  them), divisions by zero give inf/nan as in numpy instead of raising; numpy's elementwise
+  operations are correctly rounded and so are LLVM's, so equal expressions give equal bits;
 * ``np.bincount`` adds its weights one by one in index order, starting from 0.0 in every
   bin: the sums here do the same, one accumulator per ``bincount`` of the reference, and
   combine the accumulators afterwards exactly as the reference combines its bincounts
@@ -45,14 +42,13 @@ a compiled function raises an ImportError that says what to install.
 
 The kernels: one pass over the candidate pairs (:func:`_touching_pairs`: minimum image,
 distance test, springs of contacts that ended), one pass over the touching pairs
-(:func:`_contact_law`: the equations of :mod:`refdem.contact`, one small function per
-equation, the own-contact dashpot and the onset of new contacts, the history), the
-events (:func:`_contact_events`), all run by one call of a kernel made by
-:func:`_make_evaluator` (one variant per frictional / Lees-Edwards combination); and one
-pass each for the per-particle sums, the dashpot work and the dissipation. Each pass is a
-plain loop: a per-pair input is one more array argument read at the candidate row ``k``,
-a per-contact output one more array written at the contact row ``c`` (see
-:func:`_contact_law`).
+(``contact_law`` of :func:`_make_evaluator`: the contact law, the own-contact dashpot and
+the onset of new contacts, the history), the events (``contact_events``), all run by one
+call of a kernel made by :func:`_make_evaluator` (one variant per frictional / Lees-Edwards /
+contact-law combination); and one pass each for the per-particle sums, the dashpot work
+(one variant per law) and the dissipation. Each pass is a plain loop: a per-pair input is
+one more array argument read at the candidate row ``k``, a per-contact output one more
+array written at the contact row ``c``.
 
 Not compiled: the neighbour list, the kicks and drift, the wrap, the sums and work of the
 event table (``refdem.simulate`` uses the reference functions there; the compiled
@@ -62,11 +58,13 @@ else outside the force pass.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from . import kernels
+from .boundary import minimum_image, sheared_velocity_x
 from .forces import ContactEvents, ContactTable
+from .kernels import jitable
+from .laws import law_class
 
 try:  # numba is optional: the module must import (and ``available()`` answer) without it
     import numba
@@ -98,176 +96,61 @@ def _kernel(function):
     return numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
 
 
-# =============================================================================== equations
-# Scalar functions, one per equation of refdem/boundary.py, refdem/contact.py and refdem/forces.py, each the
-# same expression in the same order as the numpy reference. numba inlines them.
-
-@_kernel
-def _image_count(d, size):
-    r"""``np.rint(d / size)``: the number of periods to remove from a separation.
-
-    Where :math:`|d| < L/2` the exact quotient is below 1/2 in magnitude, so its rounded
-    value is at most 1/2 and its rint is a zero with the sign of d (rint rounds half to
-    even): that zero is returned without the division (the slowest instruction of pass 1;
-    most separations are far smaller than L/2). Otherwise (and for NaN) the division.
-    The same bits as ``np.rint(d / size)`` in every case.
-    """
-    if abs(d) < 0.5 * size:
-        return math.copysign(0.0, d)
-    return np.rint(d / size)
-
-
-@_kernel
-def _minimum_image(d_x, d_y, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
-    r"""``Box.minimum_image`` for one separation: (d_x, d_y, image_y).
-
-    Lees-Edwards: :math:`k = \mathrm{rint}(d_y/L_y)`, :math:`d_y \mathrel{-}= k L_y`,
-    :math:`d_x \mathrel{-}= k\,\Delta x(t)` (``offset`` = ``Box.image_offset(time)``),
-    :math:`d_x \mathrel{-}= L_x\,\mathrm{rint}(d_x/L_x)`; otherwise each periodic axis
-    :math:`d \mathrel{-}= L\,\mathrm{rint}(d/L)`. ``rint`` rounds half to even, as numpy's;
-    ``rint(d / L)`` is :func:`_image_count`. The image index is 0.0 when not Lees-Edwards
-    (then unused).
-    """
-    image_y = 0.0
-    if lees_edwards:
-        image_y = _image_count(d_y, size_y)
-        d_y = d_y - image_y * size_y
-        d_x = d_x - image_y * offset
-        d_x = d_x - size_x * _image_count(d_x, size_x)
-        return d_x, d_y, image_y
-    if periodic_x:
-        d_x = d_x - size_x * _image_count(d_x, size_x)
-    if periodic_y:
-        d_y = d_y - size_y * _image_count(d_y, size_y)
-    return d_x, d_y, image_y
-
-
-@_kernel
-def _velocity_difference(v, p, q, lees_edwards, jump):
-    r""":math:`\mathbf{v}_q - \mathbf{v}_p`; under Lees-Edwards the image of q moves with
-    :math:`-k\dot\gamma L_y` along x (``jump`` = image * (shear_rate * L_y))."""
-    dv_x = v[q, 0] - v[p, 0]
-    if lees_edwards:
-        dv_x = dv_x - jump
-    dv_y = v[q, 1] - v[p, 1]
-    return dv_x, dv_y
-
-
-@_kernel
-def _normal_velocity(n_x, n_y, dv_x, dv_y):
-    r""":math:`v_n = (\mathbf{v}_j - \mathbf{v}_i)\cdot\mathbf{n}` (``contact.relative_velocities``)."""
-    return dv_x * n_x + dv_y * n_y
-
-
-@_kernel
-def _slip_velocity(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j):
-    r""":math:`v_t = (\mathbf{v}_j - \mathbf{v}_i)\cdot\mathbf{t} - (\omega_i a_i + \omega_j a_j)`,
-    :math:`\mathbf{t} = (-n_y, n_x)` (``contact.relative_velocities``)."""
-    return dv_y * n_x - dv_x * n_y - (omega_i * arm_i + omega_j * arm_j)
-
-
-@_kernel
-def _normal_force(overlap, v_n, kn, eta_n, clip_tension):
-    r""":math:`F_n = k_n\delta - \eta_n v_n`, optionally ``np.maximum(F_n, 0.0)`` (``contact.normal_force``).
-
-    ``np.maximum(f, 0.0)`` is 0.0 for f <= 0 (also for -0.0) and keeps a NaN."""
-    force_n = kn * overlap - eta_n * v_n
-    if clip_tension and force_n <= 0.0:
-        force_n = 0.0
-    return force_n
-
-
-@_kernel
-def _tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
-    r"""Cundall-Strack with the Coulomb cap (``contact.tangential_force``): (force_t, spring_t, sliding).
-
-    Trial :math:`F_t^* = -k_t\xi - \eta_t v_t`; if :math:`|F_t^*| > \mu|F_n|`:
-    :math:`F_t = \mathrm{copysign}(\mu|F_n|, F_t^*)`, :math:`\xi = -(F_t + \eta_t v_t)/k_t`.
-    """
-    trial = -kt * spring_t - eta_t * v_t
-    limit = friction * abs(force_n)
-    if abs(trial) > limit:
-        capped = math.copysign(limit, trial)
-        return capped, -(capped + eta_t * v_t) / kt, True
-    return trial, spring_t, False
-
-
-@_kernel
-def _slip_work(half_kt, spring_old, spring_new, spring_trial):
-    r"""Slip work of a Coulomb reset,
-    :math:`\tfrac12 k_t(\xi_\mathrm{old} + \xi_\mathrm{new})(\xi^* - \xi_\mathrm{new})`, added to a
-    loss that starts at 0.0 (the reference's ``loss = zeros; loss += ...``)."""
-    return 0.0 + half_kt * (spring_old + spring_new) * (spring_trial - spring_new)
-
-
-@_kernel
-def _at_least_zero(x):
-    """``np.maximum(x, 0.0)``: +0.0 for x <= 0 (also for -0.0), x otherwise (a NaN is kept)."""
-    return 0.0 if x <= 0.0 else x
-
-
-@_kernel
-def _own_contact_velocity(v_predicted, overlap, previous_force_n, kn, eta_n, half_dt_over_mass):
-    r"""``contact.own_contact_velocity``: :math:`(\tilde v + h(k_n\delta - F^\mathrm{old}_n))/(1 + h\eta_n)`."""
-    return (v_predicted + half_dt_over_mass * (kn * overlap - previous_force_n)) / (1.0 + half_dt_over_mass * eta_n)
-
-
-@_kernel
-def _event_fraction(outside, inside):
-    r"""``forces.event_fraction``: :math:`\theta = o/(o + i)` with o, i clipped at 0 (``np.maximum``),
-    0 where the sum is not positive (``np.where``; also for NaN)."""
-    outside = _at_least_zero(outside)
-    inside = _at_least_zero(inside)
-    total = outside + inside
-    if total > 0.0:
-        return outside / total
-    return 0.0
-
-
-@_kernel
-def _onset_fraction(d_x, d_y, dv_x, dv_y, dt, reach, overlap):
-    r"""``forces.onset_fraction`` of one contact: the branch vector at the start of the step
-    :math:`\mathbf d - \Delta t\,\Delta\mathbf v`, its gap :math:`|\cdot| - (R_i + R_j)`, then
-    :func:`_event_fraction` (gap, overlap)."""
-    p_x = d_x - dt * dv_x
-    p_y = d_y - dt * dv_y
-    gap = np.sqrt(p_x * p_x + p_y * p_y) - reach
-    return _event_fraction(gap, overlap)
-
-
-@_kernel
-def _capped_dashpot(v_t, eta_t, dashpot_n, friction):
-    r"""``forces.capped_dashpot``: ``np.clip(-eta_t*v_t, -limit, limit)``, limit = friction*|F_n|.
-
-    numpy's clip of floats is ``min(max(x, lo), hi)`` with ``max(a, b) = a if isnan(a) else
-    (a if a > b else b)`` and ``min`` alike (``a < b``): the same comparisons here, so signed
-    zeros and NaNs come out as numpy's."""
-    trial = -eta_t * v_t
-    limit = friction * abs(dashpot_n)
-    low = -limit
-    if not np.isnan(trial):
-        trial = trial if trial > low else low
-    if not np.isnan(trial):
-        trial = trial if trial < limit else limit
-    return trial
-
-
 # =============================================================================== passes
+# The equations are the functions of refdem/kernels.py, refdem/boundary.py and the law's
+# kernels (refdem/laws/): the loops below only read, call and write; numba inlines the calls.
 # Indices into arrays are cast to unsigned integers (``_row``): numba then skips the
 # negative-index wraparound it otherwise emits for every access with a signed index (a
 # shift, an and and an add per access). The kernels index only with valid rows: candidate
 # rows of the pair cache and particle rows of its pair lists (as the reference does).
 
-@_kernel
+@jitable
 def _row(index):
     """An array index as uint64 (no wraparound code for negative indices)."""
     return np.uint64(index)
 
 
+@jitable
+def _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate):
+    r""":math:`\mathbf{v}_q - \mathbf{v}_p`, under Lees-Edwards with the image's velocity jump
+    (:func:`refdem.boundary.sheared_velocity_x`)."""
+    dv_x = v[q, 0] - v[p, 0]
+    if lees_edwards:
+        dv_x = sheared_velocity_x(dv_x, image_y, jump_rate)
+    dv_y = v[q, 1] - v[p, 1]
+    return dv_x, dv_y
+
+
+@jitable
+def _relative_velocities(v, w, p, q, n_x, n_y, arm_i, arm_j, frictional, lees_edwards, image_y, jump_rate):
+    r"""(dv_x, dv_y, v_n, v_t) of the pair (p, q) in the velocity field (v, w); v_t = 0.0 without friction."""
+    dv_x, dv_y = _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate)
+    v_n = kernels.normal_velocity(n_x, n_y, dv_x, dv_y)
+    v_t = 0.0
+    if frictional:
+        v_t = kernels.slip_velocity(n_x, n_y, dv_x, dv_y, w[p], w[q], arm_i, arm_j)
+    return dv_x, dv_y, v_n, v_t
+
+
+@jitable
+def _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
+    """Minimum-image :math:`\\mathbf x_q - \\mathbf x_p` and the y image index (``boundary.minimum_image``)."""
+    return minimum_image(position[q, 0] - position[p, 0], position[q, 1] - position[p, 1], size_x, size_y,
+                         periodic_x, periodic_y, lees_edwards, offset)
+
+
+@jitable
+def _lever_arms(radius, p, q, overlap, frictional):
+    """(a_i, a_j) of the pair (p, q) at ``overlap`` (0.0, 0.0 without friction)."""
+    if frictional:
+        return kernels.lever_arm(radius[p], overlap), kernels.lever_arm(radius[q], overlap)
+    return 0.0, 0.0
+
+
 @_kernel
-def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, half_kt, frictional,
+def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
                     size_x, size_y, periodic_x, periodic_y, lees_edwards, offset,
-                    rows, sep_x, sep_y, image, gone, energy, now):
+                    rows, sep_x, sep_y, image, gone, now):
     r"""Pass 1, over the candidate pairs k: which pairs touch, and the springs of those that ended.
 
     :math:`\mathbf{d} = \mathbf{x}_j - \mathbf{x}_i` (minimum image), touching where
@@ -275,9 +158,8 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, half_kt, frictio
     pairs (in candidate order) it writes the row k, :math:`\mathbf{d}` and the image index
     to the first entries of the work arrays ``rows``, ``sep_x``, ``sep_y``, ``image`` (length
     M + 1 at least). In a frictional evaluation a pair that does not touch but still holds
-    a spring has ended: its row and energy :math:`\tfrac12 k_t\xi^2` go to ``gone``,
-    ``energy`` (the spring is zeroed by the evaluation kernel at the end, after the events have
-    read it).
+    a spring has ended: its row goes to ``gone`` (its energy is taken and the spring zeroed
+    by the evaluation kernel at the end, after the events have read it).
 
     Returns (number of touching pairs, number of ended springs).
     """
@@ -287,11 +169,8 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, half_kt, frictio
     for k in range(m):
         p = _row(pair_i[k])
         q = _row(pair_j[k])
-        d_x = position[q, 0] - position[p, 0]
-        d_y = position[q, 1] - position[p, 1]
-        d_x, d_y, image_y = _minimum_image(d_x, d_y, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset)
-        r_sq = d_x * d_x + d_y * d_y
-        inside = r_sq < reach_sq[k]
+        d_x, d_y, image_y = _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset)
+        inside = kernels.squared_length(d_x, d_y) < reach_sq[k]
         now[k] = inside
         # every candidate is written at the next free row, which advances only if the pair
         # touches (no data-dependent branch: a mispredicted one costs more than this)
@@ -306,303 +185,283 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, half_kt, frictio
             # ended: not touching but still holding a spring (np.nonzero(springs) after
             # zeroing the touching ones; a NaN counts as nonzero). The same branchless scheme
             # (a branch on this rare case measured 15 % slower for the whole evaluation)
-            xi = spring[k]
-            slot = _row(g)
-            gone[slot] = k
-            energy[slot] = half_kt * (xi * xi)
-            g += (xi != 0.0) > inside
+            gone[_row(g)] = k
+            g += (spring[k] != 0.0) > inside
     return c, g
 
 
-@_kernel
-def _contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of,
-                 spring, velocity, omega, dashpot_velocity, dashpot_omega, frictional, lees_edwards,
-                 jump_rate, kn, kt, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching,
-                 old_overlap, old_force_n, old_force_t, start_c, start_theta, start_v_n, start_v_t):
-    r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law.
-
-    Per contact, in the order of :func:`refdem.forces.evaluate_contacts`:
-    :math:`r = \sqrt{d_x^2 + d_y^2}` (the :math:`r^2` of pass 1, recomputed: the same
-    bits), :math:`\delta = (R_i + R_j) - r`, :math:`\mathbf{n} = \mathbf{d}/r`, lever arms
-    :math:`a = R - \tfrac12\delta` (frictional), the relative velocities of the half-step
-    velocities (slip increments the spring) and of the dashpot velocities (if given; else
-    the same), :math:`F_n` (:func:`_normal_force`), and with friction
-    :math:`\xi^* = \xi_\mathrm{old} + v_t\Delta t`, :math:`F_t` and the Coulomb reset
-    (:func:`_tangential_force`), the slip work (:func:`_slip_work`); the new spring is
-    written to ``spring[k]`` in place.
-
-    ``resolved`` (the sub-step scheme): the normal dashpot sees the own-contact implicit
-    velocity (:func:`_own_contact_velocity`, with the previous :math:`F_n` of the history
-    if the pair was touching, else 0); a contact that was not touching (``was_touching[k]``
-    False) started inside the step: its onset fraction :math:`\theta`
-    (:func:`_onset_fraction`) scales its first spring increment by :math:`1 - \theta`, and
-    (c, theta, v_n, v_t) are written to the work arrays ``start_*`` for :func:`_contact_events`.
-
-    ``remember``: the contact history of ``PairCache.remember`` is written at k
-    (``was_touching[k] = True``, overlap, F_n, F_t), after it was read.
-
-    Returns the columns of the contact table (the touching rows, separations and images
-    copied out of the work arrays) and the number of contacts that started.
-
-    Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
-    output another (C,) array allocated below, written at ``c`` and added to the returned
-    tuple; a per-ended-contact quantity belongs to pass 1 or to :func:`_contact_events`.
-    """
-    touching = np.empty(count, np.int64)
-    ci = np.empty(count, pair_i.dtype)
-    cj = np.empty(count, pair_j.dtype)
-    sep_x = np.empty(count)
-    sep_y = np.empty(count)
-    image = np.empty(count if lees_edwards else 0)
-    overlap = np.empty(count)
-    normal_x = np.empty(count)
-    normal_y = np.empty(count)
-    force_n = np.empty(count)
-    # with friction every entry is written below; without, the loss stays 0 (the other
-    # tangential columns are empty: the wrapper gives the reference's zeros)
-    loss = np.empty(count) if frictional else np.zeros(count)
-    n_friction = count if frictional else 0
-    force_t = np.empty(n_friction)
-    spring_t = np.empty(n_friction)
-    sliding = np.empty(n_friction, np.bool_)
-    arm_i = np.empty(n_friction)
-    arm_j = np.empty(n_friction)
-    s = 0
-    half_dt = 0.5 * dt
-    for c in range(count):
-        k = _row(rows[c])
-        touching[c] = k
-        p_row = pair_i[k]
-        q_row = pair_j[k]
-        ci[c] = p_row
-        cj[c] = q_row
-        p = _row(p_row)
-        q = _row(q_row)
-        # geometry: r, delta = (R_i + R_j) - r, n = d / r
-        d_x = sep_x_work[c]
-        d_y = sep_y_work[c]
-        sep_x[c] = d_x
-        sep_y[c] = d_y
-        distance = np.sqrt(d_x * d_x + d_y * d_y)
-        delta = reach[k] - distance
-        n_x = d_x / distance
-        n_y = d_y / distance
-        overlap[c] = delta
-        normal_x[c] = n_x
-        normal_y[c] = n_y
-        a_i = 0.0
-        a_j = 0.0
-        if frictional:
-            half = 0.5 * delta
-            a_i = radius[p] - half
-            a_j = radius[q] - half
-            arm_i[c] = a_i
-            arm_j[c] = a_j
-        jump = 0.0
-        if lees_edwards:
-            image_y = image_work[c]
-            image[c] = image_y
-            jump = image_y * jump_rate
-        # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
-        dv_x, dv_y = _velocity_difference(velocity, p, q, lees_edwards, jump)
-        v_n = _normal_velocity(n_x, n_y, dv_x, dv_y)
-        v_t = 0.0
-        if frictional:
-            v_t = _slip_velocity(n_x, n_y, dv_x, dv_y, omega[p], omega[q], a_i, a_j)
-        dd_x, dd_y = _velocity_difference(dashpot_velocity, p, q, lees_edwards, jump)
-        vd_n = _normal_velocity(n_x, n_y, dd_x, dd_y)
-        vd_t = 0.0
-        if frictional:
-            vd_t = _slip_velocity(n_x, n_y, dd_x, dd_y, dashpot_omega[p], dashpot_omega[q], a_i, a_j)
-        eta_n = eta_n_of[k]
-        started = False
-        theta = 0.0
-        if resolved:
-            was = was_touching[k]
-            previous_n = old_force_n[k] if was else 0.0
-            vd_n = _own_contact_velocity(vd_n, delta, previous_n, kn, eta_n, half_dt * inv_mass[k])
-            if not was:
-                started = True
-                theta = _onset_fraction(d_x, d_y, dv_x, dv_y, dt, reach[k], delta)
-                slot = _row(s)
-                start_c[slot] = c
-                start_theta[slot] = theta
-                start_v_n[slot] = v_n
-                start_v_t[slot] = v_t
-                s += 1
-        # normal force
-        f_n = _normal_force(delta, vd_n, kn, eta_n, clip_tension)
-        force_n[c] = f_n
-        f_t = 0.0
-        if frictional:
-            # spring increment with the half-step slip (of a new contact: the part of the step
-            # after it started), Coulomb test with the dashpot slip
-            spring_old = spring[k]
-            increment = v_t * dt
-            if started:
-                increment = increment * (1.0 - theta)
-            spring_trial = spring_old + increment
-            f_t, xi, slides = _tangential_force(spring_trial, vd_t, f_n, kt, eta_t_of[k], friction)
-            force_t[c] = f_t
-            spring_t[c] = xi
-            sliding[c] = slides
-            loss[c] = _slip_work(0.5 * kt, spring_old, xi, spring_trial)
-            spring[k] = xi
-        if remember:
-            was_touching[k] = True
-            old_overlap[k] = delta
-            old_force_n[k] = f_n
-            old_force_t[k] = f_t
-    return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
-            image, arm_i, arm_j, s)
-
-
-@_kernel
-def _contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
-                    overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position,
-                    radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega,
-                    frictional, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate, kn, kt,
-                    friction, clip_tension):
-    r"""The rows of ``refdem.forces.contact_events``: the contacts that started (in table
-    order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
-    ``ended[:n_end]``, in the order of the pair cache's ``contacts``).
-
-    Started, with :math:`F_\theta` = ``normal_force(0.0, v_n)`` = :math:`k_n\cdot 0 - \eta_n v_n`
-    (clipped like :math:`F_n`) and the capped tangential dashpot (:func:`_capped_dashpot`):
-    :math:`\Delta F_n = (1-\theta)F_\theta - \theta F_n`, damping part
-    :math:`(1-\theta)F_\theta - \theta(F_n - k_n\delta)`; tangential alike with
-    :math:`F_t + k_t\xi`. Ended: the separation now (minimum image again: the same bits as
-    pass 1), :math:`r`, :math:`\mathbf n = \mathbf d/r`, lever arms
-    :math:`R - \tfrac12((R_i + R_j) - r)`, the half-step :math:`v_n, v_t`,
-    :math:`\theta` = :func:`_event_fraction` (old overlap, :math:`r - (R_i + R_j)`),
-    :math:`\Delta F = \theta(F_\mathrm{old} + F_\theta) - F_\mathrm{old}` and the damping parts
-    with :math:`F_{n,\mathrm{old}} - k_n\delta_\mathrm{old}`, :math:`F_{t,\mathrm{old}} + k_t\xi_\mathrm{old}`
-    (the history and the springs as the evaluation found them).
-
-    Returns (index, real): the rows i, j (2, K) and the other columns of ContactEvents
-    (12, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
-    friction, image without Lees-Edwards; force_t and damping_t 0 without friction).
-    """
-    rows = n_start + n_end
-    # one block per dtype (rows i, j; 12 real columns): two arrays to return instead of 14
-    ev_index = np.empty((2, rows), pair_i.dtype)
-    ev_real = np.zeros((12, rows))
-    ev_i, ev_j = ev_index[0], ev_index[1]
-    ev_n_x, ev_n_y, ev_force_n, ev_force_t = ev_real[0], ev_real[1], ev_real[2], ev_real[3]
-    ev_arm_i, ev_arm_j, ev_v_n, ev_v_t = ev_real[4], ev_real[5], ev_real[6], ev_real[7]
-    ev_theta, ev_image, ev_damping_n, ev_damping_t = ev_real[8], ev_real[9], ev_real[10], ev_real[11]
-    for s in range(n_start):
-        c = _row(start_c[s])
-        k = _row(touching[c])
-        theta = start_theta[s]
-        v_n = start_v_n[s]
-        ev_i[s] = ci[c]
-        ev_j[s] = cj[c]
-        ev_n_x[s] = normal_x[c]
-        ev_n_y[s] = normal_y[c]
-        dashpot_n = _normal_force(0.0, v_n, kn, eta_n_of[k], clip_tension)
-        f_n = force_n[c]
-        rest = 1.0 - theta
-        ev_force_n[s] = rest * dashpot_n - theta * f_n
-        ev_damping_n[s] = rest * dashpot_n - theta * (f_n - kn * overlap[c])
-        ev_v_n[s] = v_n
-        ev_theta[s] = theta
-        if lees_edwards:
-            ev_image[s] = image[c]
-        if frictional:
-            v_t = start_v_t[s]
-            dashpot_t = _capped_dashpot(v_t, eta_t_of[k], dashpot_n, friction)
-            f_t = force_t[c]
-            ev_force_t[s] = rest * dashpot_t - theta * f_t
-            ev_damping_t[s] = rest * dashpot_t - theta * (f_t + kt * spring_t[c])
-            ev_arm_i[s] = arm_i[c]
-            ev_arm_j[s] = arm_j[c]
-            ev_v_t[s] = v_t
-    for e in range(n_end):
-        r = n_start + e
-        k = _row(ended[e])
-        p_row = pair_i[k]
-        q_row = pair_j[k]
-        ev_i[r] = p_row
-        ev_j[r] = q_row
-        p = _row(p_row)
-        q = _row(q_row)
-        d_x = position[q, 0] - position[p, 0]
-        d_y = position[q, 1] - position[p, 1]
-        d_x, d_y, image_y = _minimum_image(d_x, d_y, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset)
-        distance = np.sqrt(d_x * d_x + d_y * d_y)
-        n_x = d_x / distance
-        n_y = d_y / distance
-        ev_n_x[r] = n_x
-        ev_n_y[r] = n_y
-        a_i = 0.0
-        a_j = 0.0
-        if frictional:
-            # lever arms at the (negative) overlap now: a_i + a_j = r
-            half = 0.5 * (reach[k] - distance)
-            a_i = radius[p] - half
-            a_j = radius[q] - half
-            ev_arm_i[r] = a_i
-            ev_arm_j[r] = a_j
-        jump = image_y * jump_rate if lees_edwards else 0.0
-        if lees_edwards:
-            ev_image[r] = image_y
-        dv_x, dv_y = _velocity_difference(velocity, p, q, lees_edwards, jump)
-        v_n = _normal_velocity(n_x, n_y, dv_x, dv_y)
-        ev_v_n[r] = v_n
-        before = old_overlap[k]
-        theta = _event_fraction(before, distance - reach[k])
-        ev_theta[r] = theta
-        dashpot_n = _normal_force(0.0, v_n, kn, eta_n_of[k], clip_tension)
-        previous_n = old_force_n[k]
-        ev_force_n[r] = theta * (previous_n + dashpot_n) - previous_n
-        damping_n = previous_n - kn * before
-        ev_damping_n[r] = theta * (damping_n + dashpot_n) - damping_n
-        if frictional:
-            v_t = _slip_velocity(n_x, n_y, dv_x, dv_y, omega[p], omega[q], a_i, a_j)
-            ev_v_t[r] = v_t
-            dashpot_t = _capped_dashpot(v_t, eta_t_of[k], dashpot_n, friction)
-            previous_t = old_force_t[k]
-            ev_force_t[r] = theta * (previous_t + dashpot_t) - previous_t
-            damping_t = previous_t + kt * spring[k]
-            ev_damping_t[r] = theta * (damping_t + dashpot_t) - damping_t
-    return ev_index, ev_real
-
-
-def _make_evaluator(frictional, lees_edwards):
+def _make_evaluator(frictional, lees_edwards, law_name):
     """The kernel of one force evaluation for one variant (frictional or not, Lees-Edwards or
-    not): the two flags are closure constants, which numba types as literals; the passes
-    called with them are compiled for those literal values, without the branches of the
-    other variants (about 10 % faster than one kernel with run-time flags; the scheme flag
-    ``resolved`` gains nothing measurable and stays a run-time argument: four variants to
-    compile, not eight)."""
+    not, one contact law): the flags are closure constants, which numba types as literals, and
+    the law's kernels closure functions; the passes are compiled for those values, without the
+    branches of the other variants (about 10 % faster than one kernel with run-time flags; the
+    scheme flag ``resolved`` gains nothing measurable and stays a run-time argument)."""
+    law = law_class(law_name).kernels
+    elastic_force_n, dashpot_n, stiffness_t, dashpot_t = (law.elastic_force_n, law.dashpot_n, law.stiffness_t,
+                                                          law.dashpot_t)
+
+    @jitable
+    def normal_force_of(elastic, eta, v_n, clip_tension):
+        force_n = kernels.normal_force(elastic, eta, v_n)
+        if clip_tension:
+            force_n = kernels.without_tension(force_n)
+        return force_n
+
+    @jitable
+    def at_zero_overlap(v_n, v_t, eta_n, eta_t, parameters, friction, clip_tension):
+        """Normal and capped tangential force of a contact at zero overlap (``forces.contact_events``)."""
+        dashpot = normal_force_of(elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n), v_n, clip_tension)
+        if not frictional:
+            return dashpot, 0.0
+        capped = kernels.capped_dashpot(kernels.dashpot_force_t(dashpot_t(0.0, eta_t), v_t),
+                                        kernels.coulomb_limit(friction, dashpot))
+        return dashpot, capped
+
+    @jitable
+    def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
+                    eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
+                    friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
+                    old_force_t, start_c, start_theta, start_v_n, start_v_t):
+        r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
+        order of :func:`refdem.forces.evaluate_contacts`: geometry, lever arms, the relative
+        velocities of the half-step and of the dashpot velocities, the own-contact dashpot
+        velocity and the onset of a contact that started (resolved), :math:`F_n`, and with
+        friction the spring increment, the Coulomb test and reset, the slip work; the new
+        spring is written to ``spring[k]`` in place and (``remember``) the history of
+        ``PairCache.remember`` at k after it was read. (c, theta, v_n, v_t) of the contacts
+        that started go to the work arrays ``start_*``.
+
+        Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
+        output another (C,) array allocated below, written at ``c`` and added to the returned
+        tuple; a per-ended-contact quantity belongs to pass 1 or to ``contact_events``.
+        """
+        touching = np.empty(count, np.int64)
+        ci = np.empty(count, pair_i.dtype)
+        cj = np.empty(count, pair_j.dtype)
+        sep_x = np.empty(count)
+        sep_y = np.empty(count)
+        image = np.empty(count if lees_edwards else 0)
+        overlap = np.empty(count)
+        normal_x = np.empty(count)
+        normal_y = np.empty(count)
+        force_n = np.empty(count)
+        # with friction every entry is written below; without, the loss stays 0 (the other
+        # tangential columns are empty: the wrapper gives the reference's zeros)
+        loss = np.empty(count) if frictional else np.zeros(count)
+        n_friction = count if frictional else 0
+        force_t = np.empty(n_friction)
+        spring_t = np.empty(n_friction)
+        sliding = np.empty(n_friction, np.bool_)
+        arm_i = np.empty(n_friction)
+        arm_j = np.empty(n_friction)
+        s = 0
+        half_dt = 0.5 * dt
+        for c in range(count):
+            k = _row(rows[c])
+            touching[c] = k
+            p_row = pair_i[k]
+            q_row = pair_j[k]
+            ci[c] = p_row
+            cj[c] = q_row
+            p = _row(p_row)
+            q = _row(q_row)
+            d_x = sep_x_work[c]
+            d_y = sep_y_work[c]
+            sep_x[c] = d_x
+            sep_y[c] = d_y
+            # r^2 of pass 1, recomputed (the same bits)
+            delta, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(kernels.squared_length(d_x, d_y)), reach[k])
+            overlap[c] = delta
+            normal_x[c] = n_x
+            normal_y[c] = n_y
+            a_i, a_j = _lever_arms(radius, p, q, delta, frictional)
+            if frictional:
+                arm_i[c] = a_i
+                arm_j[c] = a_j
+            image_y = 0.0
+            if lees_edwards:
+                image_y = image_work[c]
+                image[c] = image_y
+            # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
+            dv_x, dv_y, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional,
+                                                        lees_edwards, image_y, jump_rate)
+            _, _, vd_n, vd_t = _relative_velocities(dashpot_velocity, dashpot_omega, p, q, n_x, n_y, a_i, a_j,
+                                                    frictional, lees_edwards, image_y, jump_rate)
+            elastic = elastic_force_n(delta, parameters)
+            eta_n = dashpot_n(delta, eta_n_of[k])
+            started = False
+            theta = 0.0
+            if resolved:
+                was = was_touching[k]
+                previous_n = old_force_n[k] if was else 0.0
+                vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
+                if not was:
+                    started = True
+                    theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
+                    slot = _row(s)
+                    start_c[slot] = c
+                    start_theta[slot] = theta
+                    start_v_n[slot] = v_n
+                    start_v_t[slot] = v_t
+                    s += 1
+            f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
+            force_n[c] = f_n
+            f_t = 0.0
+            if frictional:
+                # spring increment with the half-step slip (of a new contact: the part of the step
+                # after it started), Coulomb test with the dashpot slip
+                spring_old = spring[k]
+                increment = kernels.spring_increment(v_t, dt)
+                if started:
+                    increment = kernels.after_onset(increment, theta)
+                spring_trial = spring_old + increment
+                kt = stiffness_t(delta, parameters)
+                eta_t = dashpot_t(delta, eta_t_of[k])
+                f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
+                limit = kernels.coulomb_limit(friction, f_n)
+                xi = spring_trial
+                slides = kernels.is_sliding(f_t, limit)
+                if slides:
+                    f_t = kernels.coulomb_capped_force(limit, f_t)
+                    xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
+                force_t[c] = f_t
+                spring_t[c] = xi
+                sliding[c] = slides
+                # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0)
+                loss[c] = 0.0 + kernels.slip_work(kt, spring_old, xi, spring_trial)
+                spring[k] = xi
+            if remember:
+                was_touching[k] = True
+                old_overlap[k] = delta
+                old_force_n[k] = f_n
+                old_force_t[k] = f_t
+        return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding,
+                loss, image, arm_i, arm_j, s)
+
+    @jitable
+    def contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
+                       overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
+                       position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
+                       velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
+                       friction, clip_tension):
+        r"""The rows of ``refdem.forces.contact_events``: the contacts that started (in table
+        order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
+        ``ended[:n_end]``, in the order of the pair cache's ``contacts``; their separation
+        recomputed with the same minimum image as pass 1, the history and the springs as the
+        evaluation found them).
+
+        Returns (index, real): the rows i, j (2, K) and the other columns of ContactEvents
+        (12, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
+        friction, image without Lees-Edwards; force_t and damping_t 0 without friction).
+        """
+        rows = n_start + n_end
+        # one block per dtype (rows i, j; 12 real columns): two arrays to return instead of 14
+        ev_index = np.empty((2, rows), pair_i.dtype)
+        ev_real = np.zeros((12, rows))
+        ev_i, ev_j = ev_index[0], ev_index[1]
+        ev_n_x, ev_n_y, ev_force_n, ev_force_t = ev_real[0], ev_real[1], ev_real[2], ev_real[3]
+        ev_arm_i, ev_arm_j, ev_v_n, ev_v_t = ev_real[4], ev_real[5], ev_real[6], ev_real[7]
+        ev_theta, ev_image, ev_damping_n, ev_damping_t = ev_real[8], ev_real[9], ev_real[10], ev_real[11]
+        for s in range(n_start):
+            c = _row(start_c[s])
+            k = _row(touching[c])
+            theta = start_theta[s]
+            v_n = start_v_n[s]
+            v_t = start_v_t[s]
+            ev_i[s] = ci[c]
+            ev_j[s] = cj[c]
+            ev_n_x[s] = normal_x[c]
+            ev_n_y[s] = normal_y[c]
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                                                          clip_tension)
+            f_n = force_n[c]
+            delta = overlap[c]
+            ev_force_n[s] = kernels.started_correction(theta, dashpot, f_n)
+            ev_damping_n[s] = kernels.started_correction(
+                theta, dashpot, kernels.damping_part_n(f_n, elastic_force_n(delta, parameters)))
+            ev_v_n[s] = v_n
+            ev_theta[s] = theta
+            if lees_edwards:
+                ev_image[s] = image[c]
+            if frictional:
+                f_t = force_t[c]
+                ev_force_t[s] = kernels.started_correction(theta, dashpot_tangential, f_t)
+                ev_damping_t[s] = kernels.started_correction(
+                    theta, dashpot_tangential, kernels.damping_part_t(f_t, stiffness_t(delta, parameters), spring_t[c]))
+                ev_arm_i[s] = arm_i[c]
+                ev_arm_j[s] = arm_j[c]
+                ev_v_t[s] = v_t
+        for e in range(n_end):
+            r = n_start + e
+            k = _row(ended[e])
+            p_row = pair_i[k]
+            q_row = pair_j[k]
+            ev_i[r] = p_row
+            ev_j[r] = q_row
+            d_x, d_y, image_y = _separation(position, _row(p_row), _row(q_row), size_x, size_y, periodic_x,
+                                            periodic_y, lees_edwards, offset)
+            p = _row(p_row)
+            q = _row(q_row)
+            distance = np.sqrt(kernels.squared_length(d_x, d_y))
+            overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, reach[k])
+            ev_n_x[r] = n_x
+            ev_n_y[r] = n_y
+            # lever arms at the (negative) overlap now: a_i + a_j = r
+            a_i, a_j = _lever_arms(radius, p, q, overlap_now, frictional)
+            if frictional:
+                ev_arm_i[r] = a_i
+                ev_arm_j[r] = a_j
+            if lees_edwards:
+                ev_image[r] = image_y
+            _, _, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional, lees_edwards,
+                                                  image_y, jump_rate)
+            if frictional:
+                ev_v_t[r] = v_t
+            ev_v_n[r] = v_n
+            before = old_overlap[k]
+            theta = kernels.event_fraction(before, distance - reach[k])
+            ev_theta[r] = theta
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                                                          clip_tension)
+            previous_n = old_force_n[k]
+            ev_force_n[r] = kernels.ended_correction(theta, dashpot, previous_n)
+            ev_damping_n[r] = kernels.ended_correction(
+                theta, dashpot, kernels.damping_part_n(previous_n, elastic_force_n(before, parameters)))
+            if frictional:
+                previous_t = old_force_t[k]
+                ev_force_t[r] = kernels.ended_correction(theta, dashpot_tangential, previous_t)
+                ev_damping_t[r] = kernels.ended_correction(
+                    theta, dashpot_tangential,
+                    kernels.damping_part_t(previous_t, stiffness_t(before, parameters), spring[k]))
+        return ev_index, ev_real
 
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
-                 dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, kn, kt,
-                 friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-                 old_force_t, contacts, has_contacts, work_rows, work_real, now):
+                 dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
+                 parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
         False at the old ``contacts`` that no longer touch, True at the new ones), the events of
-        the resolved scheme, and the springs of the contacts that ended set to 0.
+        the resolved scheme, and the springs of the contacts that ended: their energy at the
+        last overlap of the history taken, then set to 0.
 
         ``work_rows`` (3, >= M + 1) int64, ``work_real`` (7, >= M + 1) float64 and ``now``
         (>= M,) bool are work arrays, reused between calls (their content does not matter).
 
         Returns the columns of the contact table, the (rows i, rows j, energy) of the released
-        springs, and the event blocks of :func:`_contact_events` (empty unless ``resolved``)."""
+        springs, and the event blocks of ``contact_events`` (empty unless ``resolved``)."""
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
-        sep_x_work, sep_y_work, image_work, energy = work_real[0], work_real[1], work_real[2], work_real[3]
+        sep_x_work, sep_y_work, image_work = work_real[0], work_real[1], work_real[2]
         start_theta, start_v_n, start_v_t = work_real[4], work_real[5], work_real[6]
-        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach_sq, spring, 0.5 * kt, frictional, size_x,
-                                        size_y, periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work,
-                                        sep_y_work, image_work, gone, energy, now)
+        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional, size_x, size_y,
+                                        periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work, sep_y_work,
+                                        image_work, gone, now)
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-         arm_i, arm_j, n_start) = _contact_law(
+         arm_i, arm_j, n_start) = contact_law(
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
-            velocity, omega, dashpot_velocity, dashpot_omega, frictional, lees_edwards, jump_rate, kn, kt,
-            friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-            old_force_t, buffer_rows, start_theta, start_v_n, start_v_t)
+            velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
+            resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
+            start_theta, start_v_n, start_v_t)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -622,11 +481,11 @@ def _make_evaluator(frictional, lees_edwards):
         if not resolved:
             n_start = 0
             n_end = 0
-        events = _contact_events(
+        events = contact_events(
             n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
             force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
-            eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, frictional, size_x,
-            size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate, kn, kt, friction, clip_tension)
+            eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension)
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
         released_i = np.empty(n_gone, pair_i.dtype)
         released_j = np.empty(n_gone, pair_j.dtype)
@@ -635,7 +494,7 @@ def _make_evaluator(frictional, lees_edwards):
             k = _row(gone[g])
             released_i[g] = pair_i[k]
             released_j[g] = pair_j[k]
-            released_energy[g] = energy[g]
+            released_energy[g] = kernels.spring_energy(stiffness_t(old_overlap[k], parameters), spring[k])
             spring[k] = 0.0
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
                 image, arm_i, arm_j, released_i, released_j, released_energy, events)
@@ -644,7 +503,8 @@ def _make_evaluator(frictional, lees_edwards):
     # constants) and its cache file by the qualified name, and two variants under one name
     # loaded from the cache would share one environment
     evaluate.__name__ = evaluate.__qualname__ = "_".join((
-        "_evaluate", "frictional" if frictional else "frictionless", "lees_edwards" if lees_edwards else "box"))
+        "_evaluate", "frictional" if frictional else "frictionless", "lees_edwards" if lees_edwards else "box",
+        law_name))
     return _kernel(evaluate)
 
 
@@ -662,7 +522,7 @@ class _Variants:
         return kernel
 
 
-#: the force evaluation of a variant: ``_evaluator(frictional, lees_edwards)``
+#: the force evaluation of a variant: ``_evaluator(frictional, lees_edwards, law_name)``
 _evaluator = _Variants(_make_evaluator)
 
 
@@ -670,11 +530,11 @@ _evaluator = _Variants(_make_evaluator)
 def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, frictional, work):
     r"""Per-particle force and torque, one accumulator per ``np.bincount`` of the reference.
 
-    :math:`F_x = F_n n_x - F_t n_y`, :math:`F_y = F_n n_y + F_t n_x` per contact; the force on
-    a particle is (sum over the contacts where it is j) - (sum where it is i), each sum
-    in table order from 0.0; the torque :math:`-(\sum_i F_t a_i + \sum_j F_t a_j)`. The sums
-    over j (and the torque sum over i) are kept in the returned arrays, the others in the
-    rows of the work array ``work`` (3, >= n), zeroed here.
+    :func:`refdem.kernels.contact_force` per contact; the force on a particle is (sum over
+    the contacts where it is j) - (sum where it is i), each sum in table order from 0.0; the
+    torque :math:`-(\sum_i F_t a_i + \sum_j F_t a_j)`. The sums over j (and the torque sum
+    over i) are kept in the returned arrays, the others in the rows of the work array
+    ``work`` (3, >= n), zeroed here.
     """
     force = np.zeros((n, 2))
     torque = np.zeros(n if frictional else 0)
@@ -690,15 +550,14 @@ def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, 
             raise ValueError("a contact names a particle outside 0 .. n-1")
         p = _row(p_row)
         q = _row(q_row)
-        f_x = force_n[c] * normal_x[c] - force_t[c] * normal_y[c]
-        f_y = force_n[c] * normal_y[c] + force_t[c] * normal_x[c]
+        f_x, f_y = kernels.contact_force(force_n[c], force_t[c], normal_x[c], normal_y[c])
         force[q, 0] += f_x
         sum_i_x[p] += f_x
         force[q, 1] += f_y
         sum_i_y[p] += f_y
         if frictional:
-            torque[p] += force_t[c] * arm_i[c]
-            torque_j[q] += force_t[c] * arm_j[c]
+            torque[p] += kernels.moment(force_t[c], arm_i[c])
+            torque_j[q] += kernels.moment(force_t[c], arm_j[c])
     for p in range(n):
         force[p, 0] = force[p, 0] - sum_i_x[p]
         force[p, 1] = force[p, 1] - sum_i_y[p]
@@ -708,26 +567,36 @@ def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, 
     return force, torque
 
 
-@_kernel
-def _dashpot_work(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image, velocity, omega,
-                  frictional, lees_edwards, jump_rate, kn, kt, dt):
-    r"""Dashpot work of the step per contact (``forces.dashpot_work``), full-step velocities:
-    :math:`-((F_n - k_n\delta) v_n + (F_t + k_t\xi) v_t)\Delta t` (the tangential term with friction only)."""
-    count = len(i)
-    work = np.empty(count)
-    for c in range(count):
-        p = _row(i[c])
-        q = _row(j[c])
-        jump = image[c] * jump_rate if lees_edwards else 0.0
-        dv_x, dv_y = _velocity_difference(velocity, p, q, lees_edwards, jump)
-        v_n = _normal_velocity(normal_x[c], normal_y[c], dv_x, dv_y)
-        if frictional:
-            v_t = _slip_velocity(normal_x[c], normal_y[c], dv_x, dv_y, omega[p], omega[q], arm_i[c], arm_j[c])
-            power = (force_n[c] - kn * overlap[c]) * v_n + (force_t[c] + kt * spring_t[c]) * v_t
-            work[c] = -power * dt
-        else:
-            work[c] = -(force_n[c] - kn * overlap[c]) * v_n * dt
-    return work
+def _make_dashpot_work(law_name):
+    """The dashpot work kernel of one law (``forces.dashpot_work``, full-step velocities)."""
+    law = law_class(law_name).kernels
+    elastic_force_n, stiffness_t = law.elastic_force_n, law.stiffness_t
+
+    def dashpot_work(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image, velocity,
+                     omega, frictional, lees_edwards, jump_rate, parameters, dt):
+        count = len(i)
+        work = np.empty(count)
+        for c in range(count):
+            p = _row(i[c])
+            q = _row(j[c])
+            image_y = image[c] if lees_edwards else 0.0
+            a_i, a_j = (arm_i[c], arm_j[c]) if frictional else (0.0, 0.0)
+            _, _, v_n, v_t = _relative_velocities(velocity, omega, p, q, normal_x[c], normal_y[c], a_i, a_j,
+                                                  frictional, lees_edwards, image_y, jump_rate)
+            damping_n = kernels.damping_part_n(force_n[c], elastic_force_n(overlap[c], parameters))
+            if frictional:
+                damping_t = kernels.damping_part_t(force_t[c], stiffness_t(overlap[c], parameters), spring_t[c])
+                work[c] = kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
+            else:
+                work[c] = kernels.dashpot_loss_n(damping_n, v_n, dt)
+        return work
+
+    dashpot_work.__name__ = dashpot_work.__qualname__ = f"_dashpot_work_{law_name}"
+    return _kernel(dashpot_work)
+
+
+#: the dashpot work of a law: ``_dashpot_work(law_name)``
+_dashpot_work = _Variants(_make_dashpot_work)
 
 
 @_kernel
@@ -814,12 +683,12 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
     (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-     arm_i, arm_j, released_i, released_j, energy, events) = _evaluator(frictional, lees_edwards)(
+     arm_i, arm_j, released_i, released_j, energy, events) = _evaluator(frictional, lees_edwards, law.name)(
         pair_i, cache.pair_j, position, cache.reach_sq, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
         radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
-        size_x, size_y, periodic_x, periodic_y, offset, jump_rate, float(law.kn), float(law.kt), float(law.friction),
+        size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
         bool(law.clip_tension), float(dt), bool(resolved), history, cache.inv_mass if resolved else _EMPTY,
-        cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else _EMPTY,
+        cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 7, size, np.float64),
@@ -884,11 +753,11 @@ def dashpot_work(table, box, velocity, omega, law, dt):
     _require()
     frictional = omega is not None
     lees_edwards = table.image is not None
-    return _dashpot_work(table.i, table.j, table.normal_x, table.normal_y, table.overlap, table.force_n,
-                         table.force_t, table.spring_t, table.arm_i if frictional else _EMPTY,
-                         table.arm_j if frictional else _EMPTY, table.image if lees_edwards else _EMPTY, velocity,
-                         omega if frictional else _EMPTY, frictional, lees_edwards,
-                         float(box.shear_rate * box.size[1]), float(law.kn), float(law.kt), float(dt))
+    return _dashpot_work(law.name)(table.i, table.j, table.normal_x, table.normal_y, table.overlap, table.force_n,
+                                   table.force_t, table.spring_t, table.arm_i if frictional else _EMPTY,
+                                   table.arm_j if frictional else _EMPTY, table.image if lees_edwards else _EMPTY,
+                                   velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
+                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt))
 
 
 def particle_dissipation(table, n):

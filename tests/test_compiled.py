@@ -26,7 +26,10 @@ numba = pytest.importorskip("numba")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
 import refdem  # noqa: E402
+import refdem.boundary  # noqa: E402
+import refdem.kernels  # noqa: E402
 from refdem import compiled, forces  # noqa: E402
+from refdem.laws import LAWS  # noqa: E402
 from refdem.boundary import Box  # noqa: E402
 from refdem.contact import ContactLaw  # noqa: E402
 
@@ -143,40 +146,45 @@ def test_no_fused_multiply_add_in_the_kernels():
     one whole force evaluation (machine code: no vfmadd anywhere in it)."""
     options = dict(fastmath=False, error_model="numpy", boundscheck=False)
     float64, boolean = numba.float64, numba.boolean
-    kernels = [(compiled._normal_force, (float64, float64, float64, float64, boolean)),
-               (compiled._slip_velocity, (float64,) * 8),
-               (compiled._tangential_force, (float64,) * 6),
-               (compiled._slip_work, (float64,) * 4),
-               (compiled._minimum_image, (float64,) * 4 + (boolean,) * 3 + (float64,)),
-               (compiled._own_contact_velocity, (float64,) * 6),
-               (compiled._onset_fraction, (float64,) * 7),
-               (compiled._event_fraction, (float64,) * 2),
-               (compiled._capped_dashpot, (float64,) * 4),
-               (compiled._image_count, (float64,) * 2)]
+    pair = numba.types.UniTuple(float64, 2)
+    kernels = [(refdem.kernels.normal_force, (float64,) * 3),
+               (refdem.kernels.without_tension, (float64,)),
+               (refdem.kernels.slip_velocity, (float64,) * 8),
+               (refdem.kernels.trial_force_t, (float64,) * 4),
+               (refdem.kernels.spring_after_slip, (float64,) * 4),
+               (refdem.kernels.slip_work, (float64,) * 4),
+               (refdem.boundary.minimum_image, (float64,) * 4 + (boolean,) * 3 + (float64,)),
+               (refdem.kernels.own_contact_velocity, (float64,) * 5),
+               (refdem.kernels.onset_gap, (float64,) * 6),
+               (refdem.kernels.event_fraction, (float64,) * 2),
+               (refdem.kernels.capped_dashpot, (float64,) * 2),
+               (refdem.boundary._image_count_scalar, (float64,) * 2)]
+    kernels += [(getattr(law.kernels, name), (float64, pair)) for law in LAWS.values()
+                for name in ("elastic_force_n", "stiffness_t", "elastic_energy_n")]
+    kernels += [(law.kernels.dashpot_n, (float64,) * 2) for law in LAWS.values() if law.name != "linear"]
     for kernel, signature in kernels:
-        fresh = numba.njit(signature, **options)(kernel.py_func)
+        fresh = numba.njit(signature, **options)(kernel)
         for ir in fresh.inspect_llvm().values():
             body = "\n".join(line for line in ir.splitlines() if re.search(r"\bf(mul|add|sub|div)\b", line))
-            assert body, kernel.py_func.__name__
-            assert not re.search(r"\b(contract|fast|reassoc)\b", body), kernel.py_func.__name__
+            assert not re.search(r"\b(contract|fast|reassoc)\b", body), kernel.__name__
             assert "fmuladd" not in ir and ".fma." not in ir
         for asm in fresh.inspect_asm().values():
-            assert not re.search(r"vf(n?)m(add|sub)", asm), kernel.py_func.__name__
+            assert not re.search(r"vf(n?)m(add|sub)", asm), kernel.__name__
     # a whole evaluation (frictional, Lees-Edwards, resolved: every branch of the passes)
     box, position, velocity, omega, radius, cache, law, _ = random_system(
         dict(n=8, seed=2, boundary="lees-edwards", frictional=True, clip_tension=True, dashpot=True, grid=False,
              damping="restitution", spring_scale=1e-2, area_fraction=1.0))
-    fresh = numba.njit(**options)(compiled._make_evaluator(True, True).py_func)
-    original = compiled._evaluator.kernels.get((True, True))
-    compiled._evaluator.kernels[(True, True)] = fresh
+    fresh = numba.njit(**options)(compiled._make_evaluator(True, True, "linear").py_func)
+    original = compiled._evaluator.kernels.get((True, True, "linear"))
+    compiled._evaluator.kernels[(True, True, "linear")] = fresh
     try:
         compiled.evaluate_contacts(box, position, velocity, omega, radius, cache, law, 1e-3, 1.0, velocity, omega,
                                    resolved=True)
     finally:
         if original is None:
-            del compiled._evaluator.kernels[(True, True)]
+            del compiled._evaluator.kernels[(True, True, "linear")]
         else:
-            compiled._evaluator.kernels[(True, True)] = original
+            compiled._evaluator.kernels[(True, True, "linear")] = original
     asm = "\n".join(fresh.inspect_asm().values())
     assert "sqrtsd" in asm and "divsd" in asm
     assert not re.search(r"vf(n?)m(add|sub)", asm)
@@ -221,10 +229,12 @@ def random_system(spec):
     glued = rng.random(n) < (0.3 if boundary == "walls" else 0.05)
     friction = float(rng.uniform(0.1, 1.0)) if spec["frictional"] else 0.0
     kn = float(rng.choice([1e2, 1e4]))
-    law = ContactLaw(kn=kn, kt=kn * 2 / 7 if friction else 0.0, friction=friction,
-                     restitution=float(rng.uniform(0.2, 1.0)) if spec["damping"] == "restitution" else None,
-                     gamma_n=float(rng.uniform(0.0, 50.0)) if spec["damping"] == "gamma_n" else None,
-                     tangential_damping=float(rng.choice([0.0, 0.5, 1.0])), clip_tension=spec["clip_tension"])
+    law = LAWS[spec.get("law", "linear")](kn=kn, kt=kn * 2 / 7 if friction else 0.0, friction=friction,
+                                          restitution=float(rng.uniform(0.2, 1.0)) if spec["damping"] == "restitution"
+                                          else None,
+                                          gamma_n=float(rng.uniform(0.0, 50.0)) if spec["damping"] == "gamma_n" else None,
+                                          tangential_damping=float(rng.choice([0.0, 0.5, 1.0])),
+                                          clip_tension=spec["clip_tension"])
     pair_i, pair_j = (a.astype(np.int64) for a in np.triu_indices(n, 1))
     # as the neighbour list does: no pairs of two wall particles (infinite m_eff)
     keep = ~(glued[pair_i] & glued[pair_j])
@@ -360,7 +370,7 @@ def test_image_count_and_capped_dashpot_edge_values():
         near = np.concatenate([base, np.nextafter(base, 0.0), np.nextafter(base, np.inf)])
         d = np.concatenate([special, near, -near])
         expected = np.rint(d / size)
-        got = np.array([compiled._image_count(float(x), float(size)) for x in d])
+        got = np.array([scalar_image_count(float(x), float(size)) for x in d])
         np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
     trials = np.array([0.0, -0.0, 1.0, -1.0, np.nan, np.inf, -np.inf, 0.3, -0.3])
     for dashpot_n in (0.0, -0.0, 2.0, -2.0, np.nan, np.inf):
@@ -369,14 +379,34 @@ def test_image_count_and_capped_dashpot_edge_values():
                 with np.errstate(invalid="ignore"):  # inf * 0
                     expected = forces.capped_dashpot(trials, np.full(trials.shape, eta),
                                                      np.full(trials.shape, dashpot_n), friction)
-                got = np.array([compiled._capped_dashpot(float(v), eta, dashpot_n, friction) for v in trials])
+                got = np.array([scalar_capped_dashpot(float(v), eta, dashpot_n, friction) for v in trials])
                 np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
+                limit = np.full(trials.shape, friction * abs(dashpot_n))
+                with np.errstate(invalid="ignore"):  # the kernel is np.clip, bit for bit
+                    clipped = np.clip(-np.full(trials.shape, eta) * trials, -limit, limit)
+                np.testing.assert_array_equal(expected.view(np.int64), clipped.view(np.int64))
     outside = np.array([0.0, -0.0, 0.3, -0.3, np.nan, np.inf, 1e-300])
     for inside in (0.0, -0.0, 0.2, np.nan, np.inf):
         with np.errstate(invalid="ignore"):
             expected = forces.event_fraction(outside, np.full(outside.shape, inside))
-        got = np.array([compiled._event_fraction(float(o), inside) for o in outside])
+        got = np.array([scalar_event_fraction(float(o), inside) for o in outside])
         np.testing.assert_array_equal(expected.view(np.int64), got.view(np.int64))
+
+
+@numba.njit(fastmath=False, error_model="numpy")
+def scalar_image_count(d, size):
+    return refdem.boundary.image_count(d, size)
+
+
+@numba.njit(fastmath=False, error_model="numpy")
+def scalar_capped_dashpot(v_t, eta_t, dashpot_n, friction):
+    return refdem.kernels.capped_dashpot(refdem.kernels.dashpot_force_t(eta_t, v_t),
+                                         refdem.kernels.coulomb_limit(friction, dashpot_n))
+
+
+@numba.njit(fastmath=False, error_model="numpy")
+def scalar_event_fraction(outside, inside):
+    return refdem.kernels.event_fraction(outside, inside)
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)

@@ -96,10 +96,13 @@ class Law:
     def stiffness_t(self, overlap):
         return self.kernels.stiffness_t(overlap, self.parameters)
 
+    def elastic_energy_n(self, overlap):
+        return self.kernels.elastic_energy_n(overlap, self.parameters)
+
     def elastic_energy(self, overlap, spring_t):
         """Elastic energy per contact, normal and tangential parts (arrays):
         :math:`\\int_0^\\delta F^e_n` and :math:`\\tfrac12 k_t(\\delta)\\xi^2`."""
-        return (self.kernels.elastic_energy_n(overlap, self.parameters),
+        return (self.elastic_energy_n(overlap),
                 _kernels.spring_energy(self.stiffness_t(overlap), spring_t))
 
     # ---------------------------------------------------------------- to be supplied by a law

@@ -59,9 +59,9 @@ def elastic_force_n(overlap, parameters):
 
 
 @jitable
-def dashpot_n(overlap, eta_n):
-    r""":math:`\eta_n\delta^{1/4}`."""
-    return eta_n * np.sqrt(np.sqrt(overlap))
+def dashpot(overlap, eta):
+    r"""Tsuji scaling of both dashpots, :math:`\eta_n\delta^{1/4}` and :math:`\eta_t\delta^{1/4}`."""
+    return eta * np.sqrt(np.sqrt(overlap))
 
 
 @jitable
@@ -71,19 +71,13 @@ def stiffness_t(overlap, parameters):
 
 
 @jitable
-def dashpot_t(overlap, eta_t):
-    r""":math:`\eta_t\delta^{1/4}`."""
-    return eta_t * np.sqrt(np.sqrt(overlap))
-
-
-@jitable
 def elastic_energy_n(overlap, parameters):
     r""":math:`\tfrac25 k_n\delta^{5/2}`."""
     return 0.4 * parameters[0] * (overlap * overlap) * np.sqrt(overlap)
 
 
-KERNELS = SimpleNamespace(elastic_force_n=elastic_force_n, dashpot_n=dashpot_n, stiffness_t=stiffness_t,
-                          dashpot_t=dashpot_t, elastic_energy_n=elastic_energy_n)
+KERNELS = SimpleNamespace(elastic_force_n=elastic_force_n, dashpot_n=dashpot, stiffness_t=stiffness_t,
+                          dashpot_t=dashpot, elastic_energy_n=elastic_energy_n)
 
 #: :math:`\int_0^1 (1 - x^{5/2})^{-1/2} dx = \tfrac25 B(\tfrac25, \tfrac12)`
 HERTZ_INTEGRAL = 0.4 * math.gamma(0.4) * math.gamma(0.5) / math.gamma(0.9)

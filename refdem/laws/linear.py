@@ -32,9 +32,9 @@ def elastic_force_n(overlap, parameters):
 
 
 @jitable
-def dashpot_n(overlap, eta_n):
-    r""":math:`\eta_n` (the pair constant, whatever the overlap)."""
-    return eta_n
+def dashpot(overlap, eta):
+    r""":math:`\eta_n` and :math:`\eta_t`: the pair constants, whatever the overlap."""
+    return eta
 
 
 @jitable
@@ -44,19 +44,13 @@ def stiffness_t(overlap, parameters):
 
 
 @jitable
-def dashpot_t(overlap, eta_t):
-    r""":math:`\eta_t` (the pair constant)."""
-    return eta_t
-
-
-@jitable
 def elastic_energy_n(overlap, parameters):
     r""":math:`\tfrac12 k_n\delta^2`."""
     return 0.5 * parameters[0] * (overlap * overlap)
 
 
-KERNELS = SimpleNamespace(elastic_force_n=elastic_force_n, dashpot_n=dashpot_n, stiffness_t=stiffness_t,
-                          dashpot_t=dashpot_t, elastic_energy_n=elastic_energy_n)
+KERNELS = SimpleNamespace(elastic_force_n=elastic_force_n, dashpot_n=dashpot, stiffness_t=stiffness_t,
+                          dashpot_t=dashpot, elastic_energy_n=elastic_energy_n)
 
 
 def restitution_damping_factor(restitution: float) -> float:
