@@ -6,7 +6,8 @@ order of the terms (the same value from any number of ranks).
 * ``kinetic_energy`` :math:`\tfrac12\sum_p m_p v_p^2` and ``rotational_energy``
   :math:`\tfrac12\sum_p I_p\omega_p^2` over free particles (wall particles excluded).
 * ``elastic_energy`` :math:`\sum_c \delta_c^2`: the paper's definition (a length squared).
-* ``elastic_energy_physical`` :math:`\tfrac12 k_n\sum_c\delta_c^2 + \tfrac12 k_t\sum_c\xi_c^2`.
+* ``elastic_energy_physical`` :math:`\sum_c \int_0^{\delta_c} F^e_n + \tfrac12 k_t(\delta_c)\xi_c^2`
+  (the law's; linear: :math:`\tfrac12 k_n\sum_c\delta_c^2 + \tfrac12 k_t\sum_c\xi_c^2`).
 * ``dissipated_energy``: energy lost in dashpots and sliding since step 0.
 * ``coordination``: mean number of contacts of a free particle (wall contacts count).
 * ``stress`` (2, 2), compression positive:
@@ -45,9 +46,10 @@ def elastic_energy(overlap) -> float:
     return exact_sum(overlap * overlap)
 
 
-def elastic_energy_physical(overlap, spring_t, kn, kt) -> float:
-    r""":math:`\tfrac12 k_n\sum\delta^2 + \tfrac12 k_t\sum\xi^2` (energy per unit depth)."""
-    return exact_sum(np.concatenate([0.5 * kn * overlap * overlap, 0.5 * kt * spring_t * spring_t]))
+def elastic_energy_physical(overlap, spring_t, law) -> float:
+    r"""Elastic energy of the contacts, :math:`\sum_c \int_0^{\delta_c} F^e_n + \tfrac12 k_t(\delta_c)\xi_c^2`
+    (energy per unit depth; the linear law: :math:`\tfrac12 k_n\sum\delta^2 + \tfrac12 k_t\sum\xi^2`)."""
+    return exact_sum(np.concatenate(law.elastic_energy(overlap, spring_t)))
 
 
 def coordination(i, j, free) -> float:
@@ -102,7 +104,7 @@ def frame_observables(state, table, law, area, mean_velocity=None, track_dissipa
         "kinetic_energy": kinetic_energy(state.mass, state.velocity, free),
         "rotational_energy": rotational_energy(state.inertia, state.omega, free),
         "elastic_energy": elastic_energy(table.overlap),
-        "elastic_energy_physical": elastic_energy_physical(table.overlap, table.spring_t, law.kn, law.kt),
+        "elastic_energy_physical": elastic_energy_physical(table.overlap, table.spring_t, law),
         "dissipated_energy": exact_sum(state.dissipated),
         "coordination": coordination(table.i, table.j, free),
         "contacts": float(len(table)),

@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from .boundary import Box
-from .contact import ContactLaw, binary_contact_time, effective_mass
+from .contact import ContactLaw, effective_mass
+from .laws import DEFAULT_LAW, LAWS
 from .errors import InputError
 from .state import State, disk_state
 
@@ -125,7 +126,8 @@ SCHEMA = {
         "position", "velocity", "angular_velocity", "diameter", "density", "overlap_tolerance",
         "count", "size_ratio", "fraction_large", "polydispersity", "area_fraction", "speed", "seed", "from",
     },
-    "contact": {"kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension"},
+    "contact": {"law", "kn", "restitution", "gamma_n", "kt_over_kn", "friction", "tangential_damping", "clip_tension",
+                *(key for law in LAWS.values() for key in law.KEYS)},
     "time": {"dt", "dt_over_tc", "steps", "duration", "dashpot_velocity", "scheme"},
     "output": {"every", "file", "contacts", "observe_every", "dissipation"},
     "neighbours": {"skin"},
@@ -733,10 +735,21 @@ def _check_overlaps(state: State, box: Box, tolerance: float):
 def _contact_law(raw) -> ContactLaw:
     if "contact" not in raw:
         raise InputError("missing section [contact]")
+    name = _string(_get(raw, "contact", "law", DEFAULT_LAW), "[contact].law", sorted(LAWS))
+    law = LAWS[name]
+    for other in LAWS.values():
+        for key in set(other.KEYS) - set(law.KEYS):
+            if key in raw["contact"]:
+                raise InputError(f"[contact].{key} belongs to law = {other.name!r}, not to law = {name!r}")
+    extra = {key: _number(_get(raw, "contact", key, default), f"[contact].{key}", **constraints)
+             for key, (default, constraints) in law.KEYS.items()}
     kn = _number(_get(raw, "contact", "kn"), "[contact].kn", positive=True)
     has_e, has_g = "restitution" in raw["contact"], "gamma_n" in raw["contact"]
     if has_e == has_g:
         raise InputError("[contact] needs exactly one of restitution = e (0 < e <= 1) or gamma_n = rate (>= 0)")
+    damping_key = "restitution" if has_e else "gamma_n"
+    if damping_key not in law.DAMPING:
+        raise InputError(f"[contact].{damping_key} is not available with law = {name!r} (use {' or '.join(law.DAMPING)})")
     restitution = gamma_n = None
     if has_e:
         restitution = _number(raw["contact"]["restitution"], "[contact].restitution", positive=True, maximum=1.0)
@@ -756,8 +769,8 @@ def _contact_law(raw) -> ContactLaw:
             if not value < 1e150:
                 raise InputError(f"[contact].{key}: the contact forces it makes overflow (a product of {value:.3g}); "
                                  "use values a run can represent (kn, friction * kn < 1e150)")
-    return ContactLaw(kn=kn, kt=kt_over_kn * kn, friction=friction, restitution=restitution, gamma_n=gamma_n,
-                      tangential_damping=tangential_damping, clip_tension=clip)
+    return law(kn=kn, kt=kt_over_kn * kn, friction=friction, restitution=restitution, gamma_n=gamma_n,
+               tangential_damping=tangential_damping, clip_tension=clip, **extra)
 
 
 def stiffest_pair(law: ContactLaw, state: State, dashpot_velocity: str = "predicted"):
@@ -774,11 +787,12 @@ def stiffest_pair(law: ContactLaw, state: State, dashpot_velocity: str = "predic
     amplification polynomial leaves the unit circle at -1: predicted,
     :math:`\\lambda^3 - (2 - w^2 - 3b)\\lambda^2 + (1 - 4b)\\lambda + b` with
     :math:`w = \\omega_0\\Delta t`, :math:`b = \\beta\\Delta t`; half-step,
-    :math:`\\lambda^2 - (2 - w^2 - 2b)\\lambda + 1 - 2b` (docs/accuracy.md). The modes are the
-    normal one, :math:`\\sqrt{k_n/m_\\mathrm{eff}}` with :math:`\\eta_n`, and with friction the
-    tangential mode with rotation, :math:`\\sqrt{3 k_t/m_\\mathrm{eff}}` with :math:`\\eta_t` for
-    solid disks (inverse effective mass along t: 1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j =
-    3/m_eff). The lightest pair is the worst one (largest omega_0 dt; with ``restitution``
+    :math:`\\lambda^2 - (2 - w^2 - 2b)\\lambda + 1 - 2b` (docs/accuracy.md). The modes and t_c
+    are the law's (:meth:`refdem.laws.Law.contact_modes`; a nonlinear law linearises at its
+    velocity scale): for the linear law the normal one, :math:`\\sqrt{k_n/m_\\mathrm{eff}}` with
+    :math:`\\eta_n`, and with friction the tangential mode with rotation,
+    :math:`\\sqrt{3 k_t/m_\\mathrm{eff}}` with :math:`\\eta_t` for solid disks (inverse effective
+    mass along t: 1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j = 3/m_eff). The lightest pair is the worst one (largest omega_0 dt; with ``restitution``
     every pair has the same c, with ``gamma_n`` the same beta). Pairs of two wall particles
     do not count.
     """
@@ -788,12 +802,10 @@ def stiffest_pair(law: ContactLaw, state: State, dashpot_velocity: str = "predic
     lightest = np.sort(free_mass)[:2]
     # a lone free particle can only touch wall particles, which move rigidly (infinite mass)
     m_eff = float(lightest[0]) if len(lightest) == 1 else float(effective_mass(lightest[0], lightest[1]))
-    eta_n, eta_t = law.damping(m_eff)
-    tc = float(binary_contact_time(law.kn, m_eff, eta_n))
+    # the smaller disk of the lightest pair (the velocity scale of a nonlinear law)
+    diameter = 2.0 * float(state.radius[state.wall == 0][np.argsort(free_mass, kind="stable")[0]])
+    tc, modes = law.contact_modes(m_eff, diameter)
     k = 1.0 if dashpot_velocity == "half-step" else 2.0
-    modes = [("normal", law.kn / m_eff, float(eta_n) / m_eff)]
-    if law.frictional:
-        modes.append(("tangential", 3.0 * law.kt / m_eff, 3.0 * float(eta_t) / m_eff))
     best = None
     for name, omega_sq, gamma in modes:
         omega = math.sqrt(omega_sq)

@@ -224,7 +224,7 @@ class Simulation:
             return
         free = ~self.glued & self.owned
         kinetic = self.total(0.5 * s.mass[free] * (s.velocity[free, 0] ** 2 + s.velocity[free, 1] ** 2))
-        elastic = self.total(0.5 * self.law.kn * self.contacts.overlap[self.booked()] ** 2)
+        elastic = self.total(self.law.elastic_energy_n(self.contacts.overlap[self.booked()]))
         still = kinetic < prep.kinetic_ratio * elastic or kinetic < prep.kinetic_floor * self.n_free
         if self.walls is not None:
             target = self.walls.spec.pressure * self.walls.length_x
