@@ -89,6 +89,14 @@ def _require():
                           "refdem.forces compute the same results bit for bit") from _NUMBA_ERROR
 
 
+def _inline(function):
+    """A small helper of the loops, inlined into them by numba (so that the flags it gets from a
+    variant's closure constants prune its branches); the function as is without numba."""
+    if numba is None:
+        return function
+    return numba.njit(inline="always", fastmath=False, error_model="numpy", boundscheck=False)(function)
+
+
 def _kernel(function):
     """``numba.njit`` with the settings that keep IEEE semantics (and the function as is without numba)."""
     if numba is None:
@@ -110,7 +118,7 @@ def _row(index):
     return np.uint64(index)
 
 
-@jitable
+@_inline
 def _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate):
     r""":math:`\mathbf{v}_q - \mathbf{v}_p`, under Lees-Edwards with the image's velocity jump
     (:func:`refdem.boundary.sheared_velocity_x`)."""
@@ -121,7 +129,7 @@ def _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate):
     return dv_x, dv_y
 
 
-@jitable
+@_inline
 def _relative_velocities(v, w, p, q, n_x, n_y, arm_i, arm_j, frictional, lees_edwards, image_y, jump_rate):
     r"""(dv_x, dv_y, v_n, v_t) of the pair (p, q) in the velocity field (v, w); v_t = 0.0 without friction."""
     dv_x, dv_y = _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate)
@@ -132,14 +140,14 @@ def _relative_velocities(v, w, p, q, n_x, n_y, arm_i, arm_j, frictional, lees_ed
     return dv_x, dv_y, v_n, v_t
 
 
-@jitable
+@_inline
 def _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
     """Minimum-image :math:`\\mathbf x_q - \\mathbf x_p` and the y image index (``boundary.minimum_image``)."""
     return minimum_image(position[q, 0] - position[p, 0], position[q, 1] - position[p, 1], size_x, size_y,
                          periodic_x, periodic_y, lees_edwards, offset)
 
 
-@jitable
+@_inline
 def _lever_arms(radius, p, q, overlap, frictional):
     """(a_i, a_j) of the pair (p, q) at ``overlap`` (0.0, 0.0 without friction)."""
     if frictional:
@@ -579,12 +587,17 @@ def _make_dashpot_work(law_name):
         for c in range(count):
             p = _row(i[c])
             q = _row(j[c])
-            image_y = image[c] if lees_edwards else 0.0
-            a_i, a_j = (arm_i[c], arm_j[c]) if frictional else (0.0, 0.0)
-            _, _, v_n, v_t = _relative_velocities(velocity, omega, p, q, normal_x[c], normal_y[c], a_i, a_j,
-                                                  frictional, lees_edwards, image_y, jump_rate)
+            # the velocity differences written out here: through the helpers of pass 2 (with the
+            # run-time flags of this kernel) the loop measured 3 times slower
+            dv_x = velocity[q, 0] - velocity[p, 0]
+            if lees_edwards:
+                dv_x = sheared_velocity_x(dv_x, image[c], jump_rate)
+            dv_y = velocity[q, 1] - velocity[p, 1]
+            v_n = kernels.normal_velocity(normal_x[c], normal_y[c], dv_x, dv_y)
             damping_n = kernels.damping_part_n(force_n[c], elastic_force_n(overlap[c], parameters))
             if frictional:
+                v_t = kernels.slip_velocity(normal_x[c], normal_y[c], dv_x, dv_y, omega[p], omega[q], arm_i[c],
+                                            arm_j[c])
                 damping_t = kernels.damping_part_t(force_t[c], stiffness_t(overlap[c], parameters), spring_t[c])
                 work[c] = kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
             else:

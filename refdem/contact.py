@@ -24,10 +24,9 @@ Normal force on ``j`` (along :math:`+\mathbf{n}`; the force on ``i`` is opposite
 
 .. math::  F_n = k_n \delta - \eta_n v_n, \qquad \eta_n = \gamma_n m_\mathrm{eff}
 
-(in general :math:`F_n = F^e_n(\delta) - \eta_n(\delta) v_n` and :math:`k_t(\delta)`,
-:math:`\eta_t(\delta)`, supplied by the law)
 optionally clipped to :math:`F_n \ge 0` (``clip_tension``; off by default so that the
-exact restitution formulas below hold).
+exact restitution formulas hold). In general :math:`F_n = F^e_n(\delta) - \eta_n(\delta) v_n`,
+with :math:`k_t(\delta)` and :math:`\eta_t(\delta)` below, all supplied by the law.
 
 Tangential force on ``j`` (along :math:`+\mathbf{t}`), Cundall-Strack with the
 variant used here stated exactly:

@@ -283,6 +283,8 @@ def tsuji_input_for(restitution: float) -> float:
 
 
 def _pair_coeff(law) -> str:
+    if law.name != "linear":
+        raise InputError(f"[contact].law = {law.name!r}: the LAMMPS export writes the linear law (hooke) only")
     if law.restitution is not None:
         # eta_n = alpha(x) sqrt(m_eff kn) with alpha(x) = 2 c(e): refdem's per-pair restitution damping
         normal = f"hooke {_fmt(law.kn)} {_fmt(tsuji_input_for(law.restitution))} damping tsuji"
