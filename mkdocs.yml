@@ -70,6 +70,8 @@ nav:
       - reference/scene.md
       - reference/simulate.md
       - reference/contact.md
+      - reference/laws.md
+      - reference/kernels.md
       - reference/forces.md
       - reference/walls.md
       - reference/observe.md
