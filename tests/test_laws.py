@@ -123,6 +123,26 @@ def test_hertz_elastic_contact_time_closed_form():
             restitution, abs=1e-10)
 
 
+@pytest.mark.parametrize("law", NAMES)
+def test_oblique_sliding_collision_respects_coulomb(law):
+    """A frictional oblique collision with spin: |F_t| <= mu |F_n| at every step, it slides, and it ends."""
+    tc, _ = expected_collision(law, 0.7)
+    dt = tc / 100
+    scene = pair_scene(law, 0.7, dt=dt, gap=0.3 * dt, friction=0.3, offset_y=0.4)
+    sim = refdem.Simulation(scene)
+    sim.state.omega[:] = (3.0, -2.0)
+    sim.state.velocity[:, 1] = (0.75, -0.75)  # a tangential relative speed of 1.5
+    slid = touched = False
+    for _ in range(400):
+        sim.step()
+        table = sim.contacts
+        if len(table):
+            touched = True
+            assert np.all(np.abs(table.force_t) <= 0.3 * np.abs(table.force_n) * (1 + 1e-12))
+            slid |= bool(table.sliding.any())
+    assert touched and slid and not len(sim.contacts)
+
+
 # ---------------------------------------------------------------- conservation
 def law_packing(law, friction=0.5, scheme="resolved", **kw):
     extra = {"contact": {"law": law}, "time": {"scheme": scheme}}
