@@ -48,6 +48,7 @@ nav:
   - Background: background.md
   - Tutorial: tutorial.md
   - Physics: physics.md
+  - Contact laws: contact_laws.md
   - Scenes: scenes.md
   - Trajectories: trajectory.md
   - Reliability: reliability.md
@@ -70,6 +71,8 @@ nav:
       - reference/scene.md
       - reference/simulate.md
       - reference/contact.md
+      - reference/laws.md
+      - reference/kernels.md
       - reference/forces.md
       - reference/walls.md
       - reference/observe.md
