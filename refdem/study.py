@@ -276,11 +276,14 @@ def scene_text(cell: Cell, packing: str | None = None, prepare_only: bool = Fals
 
 def run_plan(cell: Cell) -> dict:
     """Steps, frame spacing and particle count of a cell's shear run (from its scene)."""
-    raw = tomllib.loads(scene_text(cell, packing="x.h5"))
     from .cli_scene import DEFAULTS
+    from .laws.linear import binary_contact_time
 
-    kn = raw["contact"]["kn"]
-    dt = raw["time"]["dt_over_tc"] * math.pi * math.sqrt((math.pi / 8) / kn)
+    raw = tomllib.loads(scene_text(cell, packing="x.h5"))
+    # the step of the study's plan: dt_over_tc times the undamped contact time of two small disks
+    # (m_eff = pi/8 for unit diameter and density), which fixes the run lengths of every study
+    undamped = float(binary_contact_time(raw["contact"]["kn"], math.pi / 8, 0.0))
+    dt = raw["time"]["dt_over_tc"] * undamped
     rate = cell.inertial_number * math.sqrt(cell.pressure) / (0.5 * (1 + DEFAULTS["size_ratio"]))
     every = int(raw["output"]["every"])
     steps = int(math.ceil(cell.strain / (rate * dt) / every)) * every

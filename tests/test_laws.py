@@ -205,7 +205,7 @@ LAW_TRAJECTORIES = {
 @pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("frictional", "plain"),
                                           ("frictionless", "resolved"), ("lees-edwards", "resolved")])
 def test_trajectories_are_byte_identical(law, case, scheme):
-    """400 steps of a scene with ``Simulation(scene)`` and ``Simulation(scene, compiled=True)``:
+    """400 steps of a scene with ``Simulation(scene)`` and ``Simulation(scene, engine="compiled")``:
     state, contact table (events included), pair cache and restart data, byte for byte."""
     helpers = _compiled_helpers()
     scene = LAW_TRAJECTORIES[case](law, scheme)
