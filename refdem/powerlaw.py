@@ -480,6 +480,9 @@ def fit(samples, discrete: bool = True, xmin: float | None = None, xmax: float |
         max_candidates: int | None = None) -> PowerLawFit:
     """Fit a power law to the tail of ``samples`` by maximum likelihood.
 
+    The samples are sorted first, so the result does not depend on their order, bit for bit
+    (a sum of logarithms in another order rounds differently).
+
     Parameters
     ----------
     samples : array_like, shape (n,)
@@ -501,9 +504,6 @@ def fit(samples, discrete: bool = True, xmin: float | None = None, xmax: float |
     max_candidates : int or None
         At most this many xmin candidates, picked log-spaced in value (for large
         continuous data sets, where each distinct value is a candidate).
-
-    The samples are sorted first, so the result does not depend on their order, bit for bit
-    (a sum of logarithms in another order rounds differently).
     """
     x = np.sort(_as_samples(samples, discrete))
     xmin, xmax = _check_range(xmin, xmax, discrete)
