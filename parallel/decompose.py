@@ -51,17 +51,13 @@ def ghost_mask(box, position, time, low, high, cutoff):
     """Particles (rows of ``position``) within ``cutoff`` along x of [low, high], through images.
 
     A pair closer than the cutoff is closer than the cutoff along x after the minimum image;
-    under Lees-Edwards the image of a particle near the top (bottom) is shifted by
-    :math:`\\mp\\Delta x(t)` along x, so those shifted copies are tested too.
+    the box lists the x coordinates under which each particle is seen through its images
+    (:meth:`refdem.boundary.Box.ghost_images`: the particle itself, and under Lees-Edwards
+    the copies near the sheared boundary), and every one of them is tested.
     """
-    Lx, Ly = box.size
-    period = Lx if box.periodic[0] else None
-    x, y = position[:, 0], position[:, 1]
-    near = interval_distance(x, low, high, period) < cutoff
-    if box.lees_edwards:
-        offset = box.image_offset(time)
-        top = y > Ly - cutoff
-        bottom = y < cutoff
-        near |= top & (interval_distance(np.mod(x - offset, Lx), low, high, period) < cutoff)
-        near |= bottom & (interval_distance(np.mod(x + offset, Lx), low, high, period) < cutoff)
+    period = box.size[0] if box.periodic[0] else None
+    near = np.zeros(len(position), dtype=bool)
+    for rows, x in box.ghost_images(position, time, cutoff):
+        close = interval_distance(x, low, high, period) < cutoff
+        near |= close if rows is None else rows & close
     return near

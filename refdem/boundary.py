@@ -1,8 +1,18 @@
-r"""Boundaries of the simulation box, behind two functions: :func:`Box.displacement` and :func:`Box.wrap`.
+r"""Boundaries: the box (periodic or Lees-Edwards images) and the protocol every boundary follows.
 
-Nothing else in refdem branches on the boundary type. A box is rectangular,
-:math:`[0, L_x) \times [0, L_y)`, each direction periodic or open. Open directions are
-bounded by walls of glued particles (see :mod:`refdem.walls`) or not bounded at all.
+A box is rectangular, :math:`[0, L_x) \times [0, L_y)`, each direction periodic or open.
+Open directions are bounded by walls of glued particles (:mod:`refdem.walls`) or not
+bounded at all. The box owns its images: the minimum-image separation
+(:meth:`Box.displacement`), the wrap with its velocity jump (:meth:`Box.wrap`), the
+candidate pairs through the images (:meth:`Box.pairs_within`), the ghost images of the
+parallel halo (:meth:`Box.ghost_images`) and the part of the neighbour-list skin the
+images use up (:meth:`Box.skin_slide`). Nothing outside this module branches on
+Lees-Edwards for geometry.
+
+A simulation holds a tuple of :class:`Boundary` objects (the walls, if any, then the box)
+and calls every one of them at fixed points of the step (:meth:`Boundary.kick`,
+:meth:`Boundary.drift`, :meth:`Boundary.place`, :meth:`Boundary.wrap`); each hook is a
+no-op unless the boundary has something to do there.
 
 Lees-Edwards (sliding periodic images along x across the y boundary) is a periodic box
 with a ``shear_rate``: the image above is shifted by :math:`\Delta x = \dot\gamma L_y t`
@@ -13,13 +23,62 @@ a restart.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+
+class Boundary:
+    """What the step asks of a boundary, at fixed points; every hook does nothing by default.
+
+    ``total`` arguments are the exact, order-independent global sum of the run's
+    decomposition (:meth:`refdem.decomposition.SerialDecomposition.total`).
+    """
+
+    def kick(self, force, half_dt: float, total=math.fsum):
+        """Half kick of the boundary's rigid bodies with the particle forces ``force`` (N, 2)."""
+
+    def drift(self, dt: float):
+        """Move the boundary's rigid bodies by ``dt`` with their half-step velocities."""
+
+    def place(self, position, velocity):
+        """Set the rows the boundary constrains (wall disks) from its bodies, in place."""
+
+    def wrap(self, position, velocity=None, time: float = 0.0) -> bool:
+        """Map positions through the boundary's images (in place); True if a particle moved."""
+        return False
+
+    def damp(self, factor: float):
+        """Multiply the bodies' velocities by ``factor`` (preparation drag)."""
+
+    def settled(self, force, tolerance: float, total=math.fsum) -> bool:
+        """Whether the boundary is in balance with the particle forces (end of preparation)."""
+        return True
+
+    def start_shear(self, rate: float, time: float, state=None) -> "Boundary":
+        r"""The boundary under the imposed shear rate :math:`\dot\gamma` (1/time) from ``time`` on.
+
+        ``state`` given: the shear starts now and the boundary sets what it imposes on the
+        particles; None: a restart resumes a shear started at ``time``. Returns the boundary
+        to use from then on (``self`` or a new object).
+        """
+        return self
+
+    def attach(self, state, owned=None):
+        """Find the boundary's rows in ``state`` (again after particles changed rows)."""
+
+    def restart_data(self) -> dict:
+        """The boundary's state in a restart (datasets by name)."""
+        return {}
+
+    def restore(self, data: dict, moving: bool = True):
+        """Take the boundary's state from restart data (``moving`` False: at rest, a prepared packing)."""
 
 
 @dataclass(frozen=True)
-class Box:
+class Box(Boundary):
     """A rectangular 2D box.
 
     size : (2,) edge lengths (L_x, L_y).  periodic : (2,) bool per direction.
@@ -45,6 +104,30 @@ class Box:
     @property
     def area(self) -> float:
         return float(self.size[0] * self.size[1])
+
+    def skin_slide(self, elapsed: float) -> float:
+        r"""Part of the neighbour-list skin used up by the images in ``elapsed`` time since a build.
+
+        Under Lees-Edwards a pair across the sheared boundary approaches by up to the sum of
+        the two displacements plus the slide of the images,
+        :math:`\tfrac12|\dot\gamma L_y (t - t_\mathrm{build})|` per particle; 0 otherwise.
+        """
+        if not self.lees_edwards:
+            return 0.0
+        return 0.5 * abs(self.shear_rate * self.size[1] * elapsed)
+
+    def start_shear(self, rate: float, time: float, state=None) -> "Box":
+        r"""Lees-Edwards from ``time`` on for a box periodic in both directions (else the walls shear: ``self``).
+
+        ``state`` given: the particles get the mean profile
+        :math:`v_x \mathrel{+}= \dot\gamma (y - L_y/2)` as the images start sliding.
+        """
+        if not all(self.periodic):
+            return self
+        box = Box(self.size, self.periodic, shear_rate=rate, shear_start=time)
+        if state is not None:
+            state.velocity[:, 0] += rate * (state.position[:, 1] - 0.5 * box.size[1])
+        return box
 
     def image_offset(self, time: float) -> float:
         r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
@@ -110,3 +193,48 @@ class Box:
                 column[out] = np.where(wrapped >= L, wrapped - L, wrapped)
                 moved = True
         return moved
+
+    def pairs_within(self, position, cutoff: float, time: float = 0.0):
+        """Pairs (K, 2) of rows closer than ``cutoff`` through the images (each pair once, i < j under Lees-Edwards).
+
+        Periodic directions use the tree's ``boxsize``; under Lees-Edwards the tree is periodic
+        in x only and the particles near the top are added again, shifted one period down
+        and back by the image offset along x.
+        """
+        if not self.lees_edwards:
+            tree = cKDTree(position, boxsize=self.boxsize if any(self.periodic) else None)
+            return tree.query_pairs(cutoff, output_type="ndarray")
+        Lx, Ly = self.size
+        offset = self.image_offset(time)
+        n = len(position)
+        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
+        image = position[near_top].copy()
+        image[:, 1] -= Ly
+        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
+        points = np.vstack([position, image])
+        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
+        owner = np.concatenate([np.arange(n), near_top])
+        tree = cKDTree(points, boxsize=[Lx, 0.0])
+        pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        keep = a != b
+        a, b = a[keep], b[keep]
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        key = np.unique(i.astype(np.int64) * np.int64(n) + j)
+        return np.column_stack([key // n, key % n])
+
+    def ghost_images(self, position, time: float, cutoff: float):
+        r"""The x coordinates under which other slabs can see each particle: a list of (rows or None, x).
+
+        Every particle at its own x; under Lees-Edwards also the particles within ``cutoff``
+        of the top at :math:`x - \Delta x(t)` and of the bottom at :math:`x + \Delta x(t)`
+        (their images across the sheared boundary), ``rows`` a boolean mask.
+        """
+        x, y = position[:, 0], position[:, 1]
+        images = [(None, x)]
+        if self.lees_edwards:
+            Lx, Ly = self.size
+            offset = self.image_offset(time)
+            images.append((y > Ly - cutoff, np.mod(x - offset, Lx)))
+            images.append((y < cutoff, np.mod(x + offset, Lx)))
+        return images

@@ -4,8 +4,8 @@ Candidate pairs are all pairs with :math:`|\mathbf{x}_j - \mathbf{x}_i| < R_i + 
 (skin :math:`s`), stored as two index arrays sorted by (i, j) with i < j. The list is
 rebuilt only when the largest displacement since the last build exceeds :math:`s/2`:
 then no pair can have come into contact unseen (two particles approach by at most
-:math:`s`). Periodic boxes use the tree's ``boxsize``; Lees-Edwards boxes add shifted
-copies of the particles near the y boundary.
+:math:`s`). The box finds the pairs through its images (:meth:`refdem.boundary.Box.pairs_within`)
+and says how much of the skin its images use up (:meth:`refdem.boundary.Box.skin_slide`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def pair_key(i, j, n):
@@ -50,34 +49,41 @@ class VerletList:
         self.reference = None
         self.pair_i = self.pair_j = None
 
-    def needs_rebuild(self, position, time=0.0, radius=None) -> bool:
+    def needs_rebuild(self, position, time=0.0, radius=None, maximum=None) -> bool:
         """True when some particle moved more than skin/2 since the last build (see :meth:`excess`)."""
-        return self.excess(position, time, radius) > 0.0
+        return self.excess(position, time, radius, maximum) > 0.0
 
-    def excess(self, position, time=0.0, radius=None) -> float:
-        """How far the largest displacement since the build is beyond what the skin allows (> 0: rebuild).
+    def excess(self, position, time=0.0, radius=None, maximum=None) -> float:
+        r"""How far the largest displacement since the build is beyond what the skin allows (> 0: rebuild).
 
-        The list stays complete while any two particles approached by less than the skin:
-        each moved less than skin/2. Growing disks (``radius`` larger than at the build)
-        use up the skin too, and so does, under Lees-Edwards, the slide of the images since
-        the build, |gdot L_y (t - t_build)|: a pair across the sheared boundary approaches by
-        up to the sum of the two displacements plus that slide. The test is on particles'
-        own displacements, so its maximum over ranks (an order-free reduction) decides a
-        rebuild for all of them at once.
+        The list stays complete while any two particles approached by less than the skin
+        :math:`s`: each moved less than :math:`s/2`. Growing disks (``radius`` larger than at
+        the build) use up the skin too, and so do the box's images
+        (:meth:`refdem.boundary.Box.skin_slide`):
+
+        .. math::  \max_i |\Delta \mathbf{x}_i| - \bigl(s/2 - \max_i \Delta R_i - \mathrm{slide}\bigr)
+
+        The test is on particles' own displacements, so ``maximum`` (the element-wise maximum
+        over all ranks of a small array, :meth:`refdem.decomposition.SerialDecomposition.maximum`;
+        None: this process holds every particle) decides a rebuild for all of them at once.
         """
         if self.reference is None:
             return np.inf
         d_x = position[:, 0] - self.reference_x
         d_y = position[:, 1] - self.reference_y
         self.box.minimum_image(d_x, d_y, time)
+        d_sq = float(np.max(d_x * d_x + d_y * d_y, initial=0.0))
+        growing = radius is not None and radius is not self.radius
+        grown = float(np.max(radius - self.radius, initial=0.0)) if growing else 0.0
+        if maximum is not None:
+            d_sq, grown = maximum([d_sq, grown]).tolist()
         limit = 0.5 * self.skin
-        if radius is not None and radius is not self.radius:
-            limit -= float(np.max(radius - self.radius, initial=0.0))
-        if self.box.lees_edwards:
-            limit -= 0.5 * abs(self.box.shear_rate * self.box.size[1] * (time - self.reference_time))
+        if growing:
+            limit -= grown
+        limit -= self.box.skin_slide(time - self.reference_time)
         if limit <= 0:
             return np.inf
-        return math.sqrt(float(np.max(d_x * d_x + d_y * d_y, initial=0.0))) - limit
+        return math.sqrt(d_sq) - limit
 
     def build(self, position, time=0.0, radius=None):
         """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""
@@ -85,11 +91,7 @@ class VerletList:
             self.radius = np.array(radius, dtype=float)
         n = len(self.radius)
         cutoff = 2.0 * float(self.radius.max(initial=0.0)) + self.skin
-        if self.box.lees_edwards:
-            pairs = self._lees_edwards_pairs(position, cutoff, time)
-        else:
-            tree = cKDTree(position, boxsize=self.box.boxsize if any(self.box.periodic) else None)
-            pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        pairs = self.box.pairs_within(position, cutoff, time)
         i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
         d, _ = self.box.displacement(position[i], position[j], time)
         reach = self.radius[i] + self.radius[j] + self.skin
@@ -105,24 +107,3 @@ class VerletList:
         self.reference_time = time
         self.builds += 1
         return self.pair_i, self.pair_j
-
-    def _lees_edwards_pairs(self, position, cutoff, time):
-        """Pairs under Lees-Edwards: a tree periodic in x over the particles plus shifted images across y."""
-        Lx, Ly = self.box.size
-        offset = self.box.image_offset(time)
-        n = len(position)
-        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
-        image = position[near_top].copy()
-        image[:, 1] -= Ly
-        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
-        points = np.vstack([position, image])
-        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
-        owner = np.concatenate([np.arange(n), near_top])
-        tree = cKDTree(points, boxsize=[Lx, 0.0])
-        pairs = tree.query_pairs(cutoff, output_type="ndarray")
-        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
-        keep = a != b
-        a, b = a[keep], b[keep]
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        key = np.unique(pair_key(i, j, n))
-        return np.column_stack([key // n, key % n])

@@ -27,17 +27,14 @@ from __future__ import annotations
 
 import numpy as np
 
-import copy
-import math
-import warnings
-
 from . import forces as reference_forces
 from . import integrate
-from .boundary import Box
+from .decomposition import SERIAL
+from .drivers import RESTART_TABLE_FIELDS, RESTART_TABLE_OPTIONAL, STAGES, RunDriver, StageDriver, contact_table
 from .errors import InputError, SimulationError
-from .forces import TRANSIENT_FIELDS, ContactTable, carried_history, event_work, history_of, pair_cache
+from .forces import TRANSIENT_FIELDS, ContactTable, event_work, history_of, pair_cache
 from .neighbours import VerletList
-from .observe import exact_sum, frame_observables, shear_observables
+from .observe import frame_observables, shear_observables
 from .state import State
 from .walls import Walls
 
@@ -72,20 +69,20 @@ def force_functions(engine: str = "reference"):
     return compiled
 
 
-#: stages of a scene: "prepare" (compression), "shear", "run" (a scene without stages), "done"
-STAGES = ("prepare", "shear", "run", "done")
-
-
-#: contact-table columns stored in a restart (``image`` too, under Lees-Edwards)
-RESTART_TABLE_FIELDS = ("i", "j", "overlap", "normal_x", "normal_y", "sep_x", "sep_y", "force_n", "force_t", "spring_t",
-                        "sliding", "loss")
-#: optional columns (Lees-Edwards image; lever arms of frictional scenes)
-RESTART_TABLE_OPTIONAL = ("image", "arm_i", "arm_j")
+__all__ = ["ENGINES", "RESTART_TABLE_FIELDS", "RESTART_TABLE_OPTIONAL", "STAGES", "Simulation", "engine_name",
+           "force_functions"]
 
 
 class Simulation:
     """A running scene. ``state`` is the current :class:`~refdem.state.State` (id order),
     ``contacts`` the :class:`~refdem.forces.ContactTable` of the last force evaluation.
+
+    The object is the step (the physics: :meth:`step` and the calls it makes) and the facade
+    of two drivers: ``stages`` (:class:`~refdem.drivers.StageDriver`: prepare, grow, shear)
+    and ``runner`` (:class:`~refdem.drivers.RunDriver`: steps, frames, the instability
+    stop). ``boundaries`` are the boundary objects the step calls at fixed points (the walls,
+    if any, then the box); ``decomposition`` owns what involves other processes (exact global
+    sums, maxima, the ghost exchange; :data:`refdem.decomposition.SERIAL` in a serial run).
 
     Parameters
     ----------
@@ -94,30 +91,24 @@ class Simulation:
     contacts : the contact table of the last force evaluation of ``state`` (restart).
     engine : "reference" (numpy, the default), "compiled" (numba, bit-identical; an
         :class:`InputError` without numba) or "auto" (compiled where numba imports).
+    restart : restart data (:meth:`restart_data`) whose stage and boundary state to take
+        (:meth:`from_restart` passes it).
     """
 
     def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None,
-                 engine: str = "reference"):
+                 engine: str = "reference", restart: dict | None = None):
         self.scene = scene
         #: the engine in use: "reference" or "compiled" ("auto" resolved)
         self.engine = engine_name(engine)
         #: the force functions: refdem.forces (the reference) or refdem.compiled (bit-identical)
         self.forces = force_functions(self.engine)
-        self.box = scene.box
         self.law = scene.law
         self.dt = scene.time.dt
+        self.decomposition = SERIAL
         self.state = (scene.initial if state is None else state).copy()
-        s = self.state
-        glued = s.wall != 0
-        self.glued = glued
+        self.set_rows()
         #: rows of ``state`` this process integrates (all of them in a serial run)
-        self.owned = np.ones(s.n, dtype=bool)
-        # wall particles move rigidly with their wall: zero inverse mass makes the kick a no-op
-        self.inv_mass = np.where(glued, 0.0, 1.0 / s.mass)
-        self.inv_inertia = np.where(glued, 0.0, 1.0 / s.inertia)
-        #: the kick factors dt / (2 m) (N, 1) and dt / (2 I) (N,), computed once
-        self.half_dt_over_mass = (0.5 * self.dt * self.inv_mass)[:, None]
-        self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
+        self.owned = np.ones(self.state.n, dtype=bool)
         self.frictional = self.law.frictional
         #: sub-step contact events and the own-contact implicit dashpot (``[time] scheme``)
         self.resolved = scene.time.scheme == "resolved"
@@ -126,24 +117,18 @@ class Simulation:
         self.kick_force = self.kick_torque = None
         #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
         self.track_dissipation = scene.output.dissipation
-        self.walls = Walls(scene.walls, s, self.box.size[0]) if scene.walls is not None else None
-        self.stage = "prepare" if scene.prepare is not None else ("shear" if scene.shear is not None else "run")
-        self.stage_start_step = s.step
-        self.shear_start_step = None
-        self.start_radius = scene.initial.radius
-        fresh = state is None
-        restore = getattr(self, "_restore", None)
-        if restore is not None:
-            self._restore_stage(restore)
-            del self._restore
-        if fresh and scene.start is not None:
-            state, contacts = self._from_packing(scene.start)
-            s = self.state
-        if fresh and self.stage == "prepare" and scene.prepare.area_fraction is not None:
-            self._grow(0)
-        if fresh and self.stage == "shear":
-            self._start_shear()
-        self.nlist = VerletList(self.box, s.radius, scene.skin, glued=glued)
+        walls = () if scene.walls is None else (Walls(scene.walls, self.state, scene.box.size[0]),)
+        #: the boundary objects, in the order the step calls them: the walls (if any), then the box
+        self.boundaries = walls + (scene.box,)
+        self.stages = StageDriver(self)
+        self.runner = RunDriver(self)
+        if restart is not None:
+            self.stages.restore(restart)
+        if state is None:
+            if scene.start is not None:
+                contacts = self.stages.from_packing(scene.start)
+            self.stages.begin()
+        self.nlist = VerletList(self.box, self.state.radius, scene.skin, glued=self.glued)
         self.cache = None
         self.contacts = None
         self._rebuild()
@@ -153,122 +138,124 @@ class Simulation:
             self._seed_history(contacts)
             self.contacts = contacts
 
-    # ------------------------------------------------------------------ hooks a distributed run replaces
+    def set_rows(self):
+        """Per-row constants of the current rows: ``glued`` (wall disks), the kick factors
+        dt / (2 m) (N, 1) and dt / (2 I) (N,), zero for wall disks (they move with their wall)."""
+        s = self.state
+        self.glued = s.wall != 0
+        self.inv_mass = np.where(self.glued, 0.0, 1.0 / s.mass)
+        self.inv_inertia = np.where(self.glued, 0.0, 1.0 / s.inertia)
+        self.half_dt_over_mass = (0.5 * self.dt * self.inv_mass)[:, None]
+        self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
 
+    # ------------------------------------------------------------------ the boundaries
+    @property
+    def box(self):
+        """The :class:`~refdem.boundary.Box`: periodic images, Lees-Edwards once sheared."""
+        return self.boundaries[-1]
+
+    @box.setter
+    def box(self, box):
+        self.boundaries = self.boundaries[:-1] + (box,)
+
+    @property
+    def walls(self):
+        """The :class:`~refdem.walls.Walls` of a wall scene (None without walls)."""
+        return next((b for b in self.boundaries if isinstance(b, Walls)), None)
+
+    def shear_boundaries(self, rate, time, state=None):
+        """Every boundary takes the shear rate from ``time`` on (``state``: the shear starts now)."""
+        self.boundaries = tuple(boundary.start_shear(rate, time, state) for boundary in self.boundaries)
+        if getattr(self, "nlist", None) is not None:
+            self.nlist.box = self.box
+
+    # ------------------------------------------------------------------ what the decomposition answers
     def total(self, terms) -> float:
         """Exact, order-independent sum of per-particle or per-contact terms over the whole system."""
-        return exact_sum(terms)
+        return self.decomposition.total(terms)
 
     def booked(self):
         """Contacts of the table this process accounts for (each contact once over all processes)."""
-        return slice(None)
-
-    def rebuild_due(self, growing) -> bool:
-        """Whether the neighbour list must be rebuilt (the same answer on every process)."""
-        s = self.state
-        return self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None)
+        return self.decomposition.booked(self)
 
     @property
     def n_free(self) -> int:
         """Number of free (not glued) particles in the whole system."""
         return int(np.count_nonzero(self.scene.initial.wall == 0))
 
-    # ------------------------------------------------------------------ stages
-    def _from_packing(self, data):
-        """Take positions, velocities, springs and wall state from a prepared packing (its last frame)."""
+    # ------------------------------------------------------------------ the step
+    def step(self):
+        """Advance one velocity-Verlet step (kick, drift, boundaries, forces, kick), then the stage bookkeeping."""
         s = self.state
-        for name in ("position", "velocity", "omega", "force", "torque"):
-            setattr(s, name, np.array(data[name], dtype=float))
-        s.dissipated = np.zeros(s.n)
-        table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
-        for name in RESTART_TABLE_OPTIONAL:
-            if f"contact_{name}" in data:
-                setattr(table, name, np.array(data[f"contact_{name}"]))
-        table.loss[:] = 0.0
-        if self.walls is not None:
-            self.walls.restore(data)
-            self.walls.speed = 0.0
-            self.walls.strain = 0.0
-        s.step, s.time = 0, 0.0
-        return s, table
+        self.kick(s.force, s.torque)          # v_{n+1/2} = v_n + (dt/2) F_n / m, and the wall bodies
+        self.drift()                          # x_{n+1} = x_n + dt v_{n+1/2}; t_{n+1} = (n + 1) dt
+        self.apply_boundaries()               # wall disks follow their wall; positions through the images
+        self.update_neighbours()              # disks grow (preparation); Verlet rebuild when the skin is used up
+        self._compute_forces()                # F_{n+1} of the contact law
+        self.kick(*self.closing_force())      # v_{n+1} = v_{n+1/2} + (dt/2) F_{n+1} / m, and the wall bodies
+        self.place()                          # wall disks take their wall's velocity
+        self._account_dissipation()           # dashpot work of the step, per particle
+        self.stages.after_step()              # drag, end of the preparation
 
-    def _grow(self, steps_done):
-        """Lees-Edwards preparation: disks grow linearly to the final diameters (masses stay final)."""
-        prep = self.scene.prepare
-        fraction = min(1.0, steps_done / prep.growth_steps)
-        self.state.radius = self.start_radius * (1.0 + (prep.growth_factor - 1.0) * fraction)
-
-    def _start_shear(self):
-        """Switch to the shear stage at the current step."""
+    def kick(self, force, torque):
+        r"""Half kick :math:`\mathbf{v} \mathrel{+}= \tfrac{\Delta t}{2}\mathbf{F}/m`,
+        :math:`\omega \mathrel{+}= \tfrac{\Delta t}{2}\tau/I`, then the boundaries' rigid bodies."""
         s = self.state
-        self.stage = "shear"
-        self.stage_start_step = self.shear_start_step = s.step
-        rate = self.scene.shear.shear_rate
-        if self.walls is not None:
-            self.walls.speed = rate * self.walls.gap
-            self.walls.place(s.position, s.velocity)
-        else:
-            # Lees-Edwards: the images start sliding now; the particles get the mean profile
-            self.box = Box(self.box.size, self.box.periodic, shear_rate=rate, shear_start=s.time)
-            if hasattr(self, "nlist"):
-                self.nlist.box = self.box
-            s.velocity[:, 0] += rate * (s.position[:, 1] - 0.5 * self.box.size[1])
+        integrate.kick(s.velocity, force, self.half_dt_over_mass)
+        if self.frictional:
+            integrate.kick_rotation(s.omega, torque, self.half_dt_over_inertia)
+        for boundary in self.boundaries:
+            boundary.kick(force, 0.5 * self.dt, self.decomposition.total)
 
-    def _end_prepare(self, reason=""):
-        if reason:
-            warnings.warn(reason, stacklevel=3)
-        if self.scene.shear is not None:
-            self._start_shear()
-        else:
-            self.stage = "done"
-            self.stage_start_step = self.state.step
+    def drift(self):
+        r"""Drift :math:`\mathbf{x} \mathrel{+}= \Delta t\,\mathbf{v}`, the boundaries' bodies, the clock."""
+        s, dt = self.state, self.dt
+        integrate.drift(s.position, s.velocity, dt)
+        for boundary in self.boundaries:
+            boundary.drift(dt)
+        s.step += 1
+        s.time = s.step * dt
 
-    def _check_prepared(self):
-        prep, s = self.scene.prepare, self.state
-        done_steps = s.step - self.stage_start_step
-        if prep.area_fraction is not None and done_steps < prep.growth_steps:
-            return
-        free = ~self.glued & self.owned
-        kinetic = self.total(0.5 * s.mass[free] * (s.velocity[free, 0] ** 2 + s.velocity[free, 1] ** 2))
-        elastic = self.total(0.5 * self.law.kn * self.contacts.overlap[self.booked()] ** 2)
-        still = kinetic < prep.kinetic_ratio * elastic or kinetic < prep.kinetic_floor * self.n_free
-        if self.walls is not None:
-            target = self.walls.spec.pressure * self.walls.length_x
-            still = still and abs(self.walls.load(s.force) - target) < prep.pressure_tolerance * target
-        if still:
-            self._end_prepare()
-        elif done_steps >= prep.max_steps:
-            self._end_prepare(f"[prepare]: kinetic energy {kinetic:.3g} still above the threshold after "
-                              f"[prepare].max_steps = {prep.max_steps} steps; starting the next stage anyway")
+    def apply_boundaries(self):
+        """Constrained rows placed by their boundary, then positions mapped through the images."""
+        s = self.state
+        self.place()
+        for boundary in self.boundaries:
+            boundary.wrap(s.position, s.velocity, s.time)
 
-    def _apply_drag(self):
-        """Preparation damping: v *= exp(-drag dt) on free particles (and the top wall); the lost
-        kinetic energy is counted as dissipated."""
-        s, free = self.state, ~self.glued
-        factor = math.exp(-self.scene.prepare.drag * self.dt)
-        before = 0.5 * s.mass * (s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2) + 0.5 * s.inertia * s.omega**2
-        s.velocity[free] *= factor
-        s.omega[free] *= factor
-        s.dissipated[free] += (1.0 - factor * factor) * before[free]
-        if self.walls is not None:
-            self.walls.damp(factor)
-            self.walls.place(s.position, s.velocity)
+    def place(self):
+        """Every boundary sets the rows it constrains (wall disks) from its bodies."""
+        s = self.state
+        for boundary in self.boundaries:
+            boundary.place(s.position, s.velocity)
+
+    def update_neighbours(self):
+        """Growth of the disks (preparation), then the Verlet-list rebuild if the skin is used up."""
+        s = self.state
+        growing = self.stages.grow_step()
+        if growing:
+            self.cache.reach = s.radius[self.cache.pair_i] + s.radius[self.cache.pair_j]
+        if self.rebuild_due(growing):
+            self._rebuild()
+
+    def rebuild_due(self, growing) -> bool:
+        """Whether the neighbour list must be rebuilt (the same answer on every process)."""
+        s = self.state
+        return self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None,
+                                        maximum=self.decomposition.maximum)
 
     # ------------------------------------------------------------------ machinery
     def _rebuild(self):
-        s = self.state
         if self.cache is not None:
             self.check_finite()  # a tree of non-finite positions cannot be built
-        pair_i, pair_j = self.nlist.build(s.position, s.time, s.radius)
-        self.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, self.glued, self.law, history=self.carried_history(),
-                                ids=s.id)
+        self.decomposition.rebuild(self)
 
     def carried_history(self):
-        """(id_i, id_j, values) of the contacts of the last force evaluation, by global ids
-        (springs and the history the resolved scheme needs; None before the first evaluation)."""
+        """(id_i, id_j, values) of the contacts of the last force evaluation this process books, by
+        global ids (springs and the history the resolved scheme needs; None before the first evaluation)."""
         if self.cache is None or self.cache.contacts is None:
             return None
-        return carried_history(self.cache, self.state.id)
+        return self.decomposition.carried_history(self)
 
     def _seed_history(self, table):
         """Give the candidate pairs the springs and history of a restarted contact table (global ids)."""
@@ -306,6 +293,7 @@ class Simulation:
         else:
             self.kick_force = self.kick_torque = None
         self.contacts = table
+        self.decomposition.exchange(self.force_arrays())  # ghost rows get their owners' complete sums
 
     def force_arrays(self):
         """The per-particle results of a force evaluation (what a ghost row must receive from its owner)."""
@@ -334,64 +322,63 @@ class Simulation:
             s.dissipated += self.forces.particle_dissipation(event_work(events, self.box, s.velocity, omega, self.dt),
                                                              s.n)
 
-    # ------------------------------------------------------------------ stepping
-    def step(self):
-        """Advance one velocity-Verlet step (kick, drift, forces, kick), then the stage bookkeeping."""
-        s, dt, walls = self.state, self.dt, self.walls
-        integrate.kick(s.velocity, s.force, self.half_dt_over_mass)
-        if self.frictional:
-            integrate.kick_rotation(s.omega, s.torque, self.half_dt_over_inertia)
-        if walls is not None:
-            walls.kick(s.force, 0.5 * dt)
-        integrate.drift(s.position, s.velocity, dt)
-        if walls is not None:
-            walls.drift(dt)
-            walls.place(s.position, s.velocity)
-        s.step += 1
-        s.time = s.step * dt
-        self.box.wrap(s.position, s.velocity, s.time)
-        growing = self.stage == "prepare" and self.scene.prepare.area_fraction is not None and \
-            s.step - self.stage_start_step <= self.scene.prepare.growth_steps
-        if growing:
-            self._grow(s.step - self.stage_start_step)
-            self.cache.reach = s.radius[self.cache.pair_i] + s.radius[self.cache.pair_j]
-        if self.rebuild_due(growing):
-            self._rebuild()
-        self._compute_forces()
-        force, torque = self.closing_force()
-        integrate.kick(s.velocity, force, self.half_dt_over_mass)
-        if self.frictional:
-            integrate.kick_rotation(s.omega, torque, self.half_dt_over_inertia)
-        if walls is not None:
-            walls.kick(force, 0.5 * dt)
-            walls.place(s.position, s.velocity)
-        self._account_dissipation()
-        if self.stage == "prepare":
-            if self.scene.prepare.drag > 0:
-                self._apply_drag()
-            if (s.step - self.stage_start_step) % self.scene.prepare.check_every == 0:
-                self._check_prepared()
+    def check_finite(self):
+        """Stop an unstable run (:class:`SimulationError`, on every process at once): see :meth:`instability`."""
+        message = self.decomposition.first_error(self.instability())
+        if message:
+            raise SimulationError(message)
+
+    def instability(self):
+        """Why the run is unstable, or None: non-finite positions or velocities, or runaway
+        velocities (a particle moving more than half the smallest radius in one step, which
+        no stable DEM step does)."""
+        s = self.state
+        bad = ~(np.isfinite(s.position).all(axis=1) & np.isfinite(s.velocity).all(axis=1))
+        if bad.any():
+            ids = s.id[bad & self.owned][:5].tolist()
+            return (f"the integration became unstable at step {s.step} (t = {s.time:.6g}): non-finite position or "
+                    f"velocity of particles {ids}; reduce [time].dt_over_tc")
+        speed_sq = s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2
+        limit = 0.5 * float(self.scene.initial.radius.min()) / self.dt
+        fast = speed_sq > limit * limit
+        if fast.any():
+            ids = s.id[fast & self.owned][:5].tolist()
+            return (f"the integration became unstable at step {s.step} (t = {s.time:.6g}): runaway velocities, "
+                    f"particles {ids} move more than half the smallest radius per step (speed > {limit:.4g}); "
+                    "reduce [time].dt_over_tc")
+        return None
+
+    # ------------------------------------------------------------------ the stage driver
+    @property
+    def stage(self) -> str:
+        """The current stage (:data:`STAGES`)."""
+        return self.stages.stage
+
+    @property
+    def stage_start_step(self) -> int:
+        return self.stages.stage_start_step
+
+    @property
+    def shear_start_step(self):
+        """Step at which the shear started (None before)."""
+        return self.stages.shear_start_step
+
+    @property
+    def start_radius(self):
+        return self.stages.start_radius
+
+    def _start_shear(self):
+        """Switch to the shear stage at the current step."""
+        self.stages.start_shear()
 
     def shear_steps(self) -> int:
         """Steps of the shear (or plain) stage: from [shear].strain or [time].steps."""
-        return self.scene.time.steps
+        return self.stages.shear_steps()
 
+    # ------------------------------------------------------------------ the run driver
     def run_scene(self, writer=None, progress=None):
         """Run the scene's whole protocol: preparation until it is done, then the shear (or plain) stage."""
-        if self.stage == "prepare":
-            limit = self.scene.prepare.max_steps + self.scene.prepare.growth_steps + 1
-            prep_progress = None if progress is None else progress("prepare", limit)
-            done = 0
-            while self.stage == "prepare":
-                self.run(1, writer=writer, final_frame=False)
-                done += 1
-                if prep_progress is not None:
-                    prep_progress(done, limit)
-            if writer is not None and self.state.step % self.scene.output.every != 0:
-                writer.write_frame(self, self.observables())
-        if self.stage in ("shear", "run"):
-            steps = self.shear_steps()
-            self.run(steps, writer=writer, progress=None if progress is None else progress(self.stage, steps))
+        self.runner.run_scene(writer, progress)
 
     def run(self, steps: int, writer=None, progress=None, check_every: int = 100, final_frame=True):
         """Advance ``steps`` steps; write a frame every ``scene.output.every`` steps (absolute step count).
@@ -402,94 +389,33 @@ class Simulation:
         good state it saw as a frame (if it is newer than the last frame) and raises
         :class:`SimulationError` naming the step and the particles.
         """
-        every, observe_every = self.scene.output.every, self.scene.output.observe_every
-        for k in range(int(steps)):
-            try:
-                self.step()
-            except SimulationError as exc:  # e.g. found non-finite at a neighbour-list rebuild
-                self._stop(exc, writer)
-            step = self.state.step
-            frame = writer is not None and (step % every == 0 or (final_frame and k == steps - 1))
-            row = writer is not None and not frame and step % observe_every == 0
-            regular = k % check_every == 0 or k == steps - 1
-            if regular or frame or row:
-                self._check_or_stop(writer, keep=regular)
-            if frame:
-                writer.write_frame(self, self.observables())
-                self._last_frame_step = step
-            elif row:
-                writer.write_observables(self, self.observables())
-            if progress is not None:
-                progress(k + 1, steps)
-
-    def _check_or_stop(self, writer, keep=True):
-        """:meth:`check_finite`; keep a copy of the good state (``keep``: at the regular checks), and
-        on failure write that copy as the last frame before raising."""
-        try:
-            self.check_finite()
-        except SimulationError as exc:
-            self._stop(exc, writer)
-        if writer is not None and keep:
-            self._last_good = self._snapshot()
-
-    def _stop(self, exc, writer):
-        """End an unstable run: write the last good state seen (if newer than the last frame), then raise."""
-        good = getattr(self, "_last_good", None)
-        message = str(exc)
-        if writer is not None and good is not None and good["state"].step > getattr(self, "_last_frame_step", -1):
-            self.__dict__.update(good)
-            writer.write_frame(self, self.observables())
-            message += f"; the last good state (step {good['state'].step}) was written as the last frame"
-        raise SimulationError(message) from None
-
-    def _snapshot(self) -> dict:
-        """The attributes a frame is written from, copied (the contact table is replaced, never changed, each step)."""
-        snap = {"state": self.state.copy(), "contacts": self.contacts, "owned": self.owned.copy()}
-        if self.walls is not None:
-            snap["walls"] = copy.copy(self.walls)
-        return snap
-
-    def check_finite(self):
-        """Stop an unstable run: non-finite positions or velocities, or runaway velocities
-        (a particle moving more than half the smallest radius in one step, which no stable
-        DEM step does)."""
-        s = self.state
-        bad = ~(np.isfinite(s.position).all(axis=1) & np.isfinite(s.velocity).all(axis=1))
-        if bad.any():
-            ids = s.id[bad & self.owned][:5].tolist()
-            raise SimulationError(
-                f"the integration became unstable at step {s.step} (t = {s.time:.6g}): non-finite position or velocity "
-                f"of particles {ids}; reduce [time].dt_over_tc"
-            )
-        speed_sq = s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2
-        limit = 0.5 * float(self.scene.initial.radius.min()) / self.dt
-        fast = speed_sq > limit * limit
-        if fast.any():
-            ids = s.id[fast & self.owned][:5].tolist()
-            raise SimulationError(
-                f"the integration became unstable at step {s.step} (t = {s.time:.6g}): runaway velocities, particles "
-                f"{ids} move more than half the smallest radius per step (speed > {limit:.4g}); reduce "
-                "[time].dt_over_tc"
-            )
+        self.runner.run(steps, writer, progress, check_every, final_frame)
 
     # ------------------------------------------------------------------ output
     def observables(self) -> dict:
-        """Observables of the current frame (see :mod:`refdem.observe`)."""
-        area = self.box.area if self.walls is None else self.box.size[0] * self.walls.gap
-        obs = frame_observables(self.state, self.contacts, self.law, area, track_dissipation=self.track_dissipation)
-        if self.walls is not None or self.scene.shear is not None or self.box.lees_edwards:
-            obs.update(shear_observables(self, contact=obs["stress_contact"]))
+        """Observables of the current frame (see :mod:`refdem.observe`); None on the processes
+        of a distributed run that do not hold the gathered system. Collective."""
+        view = self._view = self.decomposition.gather(self)
+        if view is None:
+            return None
+        area = view.boundaries[0].area  # the region the disks fill: between the walls, else the box
+        obs = frame_observables(view.state, view.contacts, view.law, area, track_dissipation=view.track_dissipation)
+        if view.walls is not None or view.scene.shear is not None or view.box.lees_edwards:
+            obs.update(shear_observables(view, contact=obs["stress_contact"]))
         return obs
 
     def restart_data(self) -> dict:
-        """Everything needed to continue bit for bit: the state, its last forces and contact table."""
-        s, table = self.state, self.contacts
+        """Everything needed to continue bit for bit: the state, its last forces and contact table
+        (None on the processes of a distributed run that do not hold the gathered system). Collective."""
+        view = self.decomposition.gather(self)
+        if view is None:
+            return None
+        s, table = view.state, view.contacts
         data = {"step": int(s.step), "position": s.position, "velocity": s.velocity, "omega": s.omega,
-                "force": s.force, "torque": s.torque, "dissipated": s.dissipated, "radius": s.radius,
-                "stage": self.stage, "stage_start_step": int(self.stage_start_step),
-                "shear_start_step": -1 if self.shear_start_step is None else int(self.shear_start_step)}
-        if self.walls is not None:
-            data.update(self.walls.restart_data())
+                "force": s.force, "torque": s.torque, "dissipated": s.dissipated, "radius": s.radius}
+        data.update(view.stages.restart_data())
+        for boundary in view.boundaries:
+            data.update(boundary.restart_data())
         # ``released`` was accounted for in the step that produced it; it is not state
         data.update({f"contact_{name}": value for name, value in vars(table).items()
                      if name not in TRANSIENT_FIELDS and value is not None})
@@ -508,32 +434,11 @@ class Simulation:
                 if value.shape != shape:
                     raise InputError(f"restart data {name!r} has shape {value.shape}, expected {shape}")
                 setattr(s, name, value)
-            table = ContactTable(**{name: np.array(data[f"contact_{name}"]) for name in RESTART_TABLE_FIELDS})
-            for name in RESTART_TABLE_OPTIONAL:
-                if f"contact_{name}" in data:
-                    setattr(table, name, np.array(data[f"contact_{name}"]))
+            table = contact_table(data)
         except KeyError as exc:
             raise InputError(f"restart data is incomplete: {exc.args[0]!r} is missing") from None
         s.step = int(data["step"])
         s.time = s.step * scene.time.dt
         if "radius" in data:
             s.radius = np.array(data["radius"], dtype=float)
-        sim = cls.__new__(cls)
-        sim._restore = data
-        sim.__init__(scene, state=s, contacts=table, engine=engine)
-        return sim
-
-    def _restore_stage(self, data):
-        stage = data.get("stage", self.stage)
-        stage = stage.decode() if isinstance(stage, bytes) else str(stage)
-        if stage not in STAGES:
-            raise InputError(f"restart data has an unknown stage {stage!r}")
-        self.stage = stage
-        self.stage_start_step = int(data.get("stage_start_step", 0))
-        start = int(data.get("shear_start_step", -1))
-        self.shear_start_step = None if start < 0 else start
-        if self.walls is not None:
-            self.walls.restore(data)
-        if self.shear_start_step is not None and self.walls is None:
-            rate = self.scene.shear.shear_rate
-            self.box = Box(self.box.size, self.box.periodic, shear_rate=rate, shear_start=self.shear_start_step * self.dt)
+        return cls(scene, state=s, contacts=table, engine=engine, restart=data)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .boundary import Boundary
 from .state import BOTTOM_WALL, TOP_WALL
 
 
@@ -57,12 +58,13 @@ def wall_rows(spec: WallSpec, length_x: float, y_bottom: float, y_top: float):
     return position, label
 
 
-class Walls:
-    """The rigid-body state of the walls and its velocity-Verlet updates.
+class Walls(Boundary):
+    """The rigid-body state of the walls and its velocity-Verlet updates (a :class:`~refdem.boundary.Boundary`).
 
     ``x_top``, ``y_top``: displacement of the top wall since the start of the scene;
     ``v_top``: its y velocity; ``speed``: imposed x speed U; ``strain``: accumulated
-    :math:`\\int U/H\\,dt`.
+    :math:`\\int U/H\\,dt`. Sums over wall disks take the run's exact global sum
+    ``total`` as an argument (:func:`math.fsum` when this process holds every disk).
     """
 
     def __init__(self, spec: WallSpec, state, length_x: float):
@@ -76,8 +78,6 @@ class Walls:
             else 0.0
         self.y_base_top = float(state.position[top, 1][0]) if np.any(top) else 0.0
         self.mass = float(spec.mass) if spec.mass is not None else float(np.sum(state.mass[top]))
-        #: exact, order-independent sum of a list of floats (a distributed run sums over all ranks)
-        self.total = math.fsum
         self.attach(state)
         self.x_top = 0.0
         self.y_top = 0.0
@@ -107,13 +107,19 @@ class Walls:
         """Distance H between the centre lines of the two wall rows."""
         return float(self.y_base_top + self.y_top - self.y_bottom)
 
-    def load(self, force) -> float:
-        """Exact y force of the particles on the top wall."""
-        return self.total(force[self.top_sum, 1].tolist())
+    @property
+    def area(self) -> float:
+        """Area :math:`L_x H` between the wall rows (stresses, area fraction)."""
+        return self.length_x * self.gap
+
+    def load(self, force, total=math.fsum) -> float:
+        """Exact y force :math:`F_y` of the particles on the top wall (``total``: the exact global sum)."""
+        return total(force[self.top_sum, 1].tolist())
 
     # --------------------------------------------------------------- dynamics
-    def kick(self, force, half_dt):
-        self.v_top += half_dt * (self.load(force) - self.spec.pressure * self.length_x) / self.mass
+    def kick(self, force, half_dt, total=math.fsum):
+        r"""Half kick of the top wall: :math:`V \mathrel{+}= \tfrac{\Delta t}{2} (F_y - P L_x) / M`."""
+        self.v_top += half_dt * (self.load(force, total) - self.spec.pressure * self.length_x) / self.mass
 
     def drift(self, dt):
         self.strain += self.speed * dt / self.gap
@@ -132,15 +138,27 @@ class Walls:
     def damp(self, factor):
         self.v_top *= factor
 
+    def settled(self, force, tolerance, total=math.fsum) -> bool:
+        """Whether the load on the top wall is within ``tolerance`` (relative) of :math:`P L_x`."""
+        target = self.spec.pressure * self.length_x
+        return abs(self.load(force, total) - target) < tolerance * target
+
+    def start_shear(self, rate, time, state=None):
+        r"""The top wall moves at :math:`U = \dot\gamma H` from now on (``state`` given; a restart keeps its speed)."""
+        if state is not None:
+            self.speed = rate * self.gap
+            self.place(state.position, state.velocity)
+        return self
+
     # --------------------------------------------------------------- observables and restart
-    def stresses(self, force) -> dict:
+    def stresses(self, force, total=math.fsum) -> dict:
         """Wall shear stresses (positive when resisting the imposed shear) and the normal stress."""
         Lx = self.length_x
         return {
-            "shear_stress_wall_top": -self.total(force[self.top_sum, 0].tolist()) / Lx,
-            "shear_stress_wall_bottom": self.total(force[self.bottom_sum, 0].tolist()) / Lx,
-            "normal_stress_top": self.load(force) / Lx,
-            "normal_stress_bottom": -self.total(force[self.bottom_sum, 1].tolist()) / Lx,
+            "shear_stress_wall_top": -total(force[self.top_sum, 0].tolist()) / Lx,
+            "shear_stress_wall_bottom": total(force[self.bottom_sum, 0].tolist()) / Lx,
+            "normal_stress_top": self.load(force, total) / Lx,
+            "normal_stress_bottom": -total(force[self.bottom_sum, 1].tolist()) / Lx,
         }
 
     def restart_data(self) -> dict:
@@ -148,7 +166,8 @@ class Walls:
                 "wall_speed": self.speed, "wall_strain": self.strain, "wall_base_by_id": self.base_by_id,
                 "wall_y_bottom": self.y_bottom, "wall_y_base_top": self.y_base_top}
 
-    def restore(self, data: dict):
+    def restore(self, data: dict, moving=True):
+        """Take the wall state from restart data (``moving`` False: the walls of a prepared packing, at rest)."""
         from .errors import InputError
 
         missing = [k for k in ("wall_x_top", "wall_y_top", "wall_v_top", "wall_speed", "wall_strain", "wall_base_by_id",
@@ -165,6 +184,9 @@ class Walls:
         self.y_bottom = float(data["wall_y_bottom"])
         self.y_base_top = float(data["wall_y_base_top"])
         self.base_top = self.base_by_id[self.top_ids]
+        if not moving:
+            self.speed = 0.0
+            self.strain = 0.0
 
 
 def _as_slice(index):
