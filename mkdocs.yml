@@ -48,6 +48,7 @@ nav:
   - Background: background.md
   - Tutorial: tutorial.md
   - Physics: physics.md
+  - Architecture: architecture.md
   - Scenes: scenes.md
   - Trajectories: trajectory.md
   - Reliability: reliability.md

@@ -214,10 +214,6 @@ class ParallelSimulation(Simulation):
         """Neighbour-list rebuilds of this run (the first ghost selection included)."""
         return self.decomposition.rebuilds
 
-    @property
-    def cuts(self):
-        return self.decomposition.cuts
-
     def global_view(self):
         """On rank 0: a serial view holding the gathered global state and contact table (None on
         other ranks). Collective."""

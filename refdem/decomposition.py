@@ -23,10 +23,11 @@ distributed one (mpi4py, x slabs).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .forces import carried_history, pair_cache
-from .observe import exact_sum
 
 
 class SerialDecomposition:
@@ -36,8 +37,8 @@ class SerialDecomposition:
     size = 1
 
     def total(self, terms) -> float:
-        """Exact, order-independent sum of ``terms`` (array or list of floats)."""
-        return exact_sum(terms)
+        """Exact, order-independent sum of ``terms`` (array or list of floats): :func:`math.fsum`."""
+        return math.fsum(np.asarray(terms, dtype=float).ravel().tolist())
 
     def maximum(self, values) -> np.ndarray:
         """Element-wise maximum over processes of a small float array: the values themselves."""

@@ -79,12 +79,6 @@ class StageDriver:
         return table
 
     # ------------------------------------------------------------------ preparation
-    def growing(self) -> bool:
-        """Whether the disks are still growing at the current step (preparation to an area fraction)."""
-        prep = self.sim.scene.prepare
-        return self.stage == "prepare" and prep.area_fraction is not None and \
-            self.sim.state.step - self.stage_start_step <= prep.growth_steps
-
     def grow(self, steps_done):
         r"""Disks grow linearly to the final diameters: :math:`R = R_0 (1 + (g - 1) \min(1, n / n_g))` (masses stay final)."""
         prep, s = self.sim.scene.prepare, self.sim.state
@@ -92,10 +86,12 @@ class StageDriver:
         s.radius = self.start_radius[s.id] * (1.0 + (prep.growth_factor - 1.0) * fraction)
 
     def grow_step(self) -> bool:
-        """Grow the disks for the current step if they are growing; returns whether they are."""
-        growing = self.growing()
+        """Grow the disks for the current step if they are growing (preparation to an area
+        fraction, up to ``growth_steps``); returns whether they are."""
+        prep, done = self.sim.scene.prepare, self.sim.state.step - self.stage_start_step
+        growing = self.stage == "prepare" and prep.area_fraction is not None and done <= prep.growth_steps
         if growing:
-            self.grow(self.sim.state.step - self.stage_start_step)
+            self.grow(done)
         return growing
 
     def apply_drag(self):
