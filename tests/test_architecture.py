@@ -1,0 +1,105 @@
+"""The step calls its boundaries at fixed points, the decomposition answers what involves other
+processes, and the box owns its images (docs/architecture.md)."""
+
+import copy
+import inspect
+import math
+
+import numpy as np
+
+import refdem
+from refdem.boundary import Boundary, Box
+from refdem.decomposition import SERIAL
+from refdem.neighbours import VerletList, all_pairs_within
+from refdem.simulate import Simulation
+from refdem.walls import Walls
+
+from tools_scenes import lees_edwards_scene, small_walls_scene
+
+
+class Recorder(Boundary):
+    """A boundary that does nothing but note which hook the step calls, in order."""
+
+    def __init__(self):
+        self.calls = []
+
+    def kick(self, force, half_dt, total=math.fsum):
+        self.calls.append("kick")
+
+    def drift(self, dt):
+        self.calls.append("drift")
+
+    def place(self, position, velocity):
+        self.calls.append("place")
+
+    def wrap(self, position, velocity=None, time=0.0):
+        self.calls.append("wrap")
+        return False
+
+
+def test_the_step_has_no_branch_per_boundary():
+    source = inspect.getsource(Simulation.step)
+    assert "walls" not in source and "lees_edwards" not in source and " if " not in source
+
+
+def test_an_added_boundary_is_called_at_the_fixed_points_and_changes_nothing(tmp_path):
+    scene = refdem.load_scene(small_walls_scene(tmp_path))
+    plain, recorded = Simulation(scene), Simulation(scene)
+    recorder = Recorder()
+    recorded.boundaries = (recorder,) + recorded.boundaries
+    assert isinstance(recorded.walls, Walls) and recorded.box is recorded.boundaries[-1]
+    for _ in range(20):
+        plain.step()
+        recorded.step()
+    assert recorder.calls == ["kick", "drift", "place", "wrap", "kick", "place"] * 20
+    for name in ("position", "velocity", "omega", "force"):
+        assert getattr(plain.state, name).tobytes() == getattr(recorded.state, name).tobytes()
+
+
+def test_serial_decomposition_is_the_one_rank_case():
+    terms = np.array([1e16, 1.0, -1e16, 1e-3])
+    assert SERIAL.total(terms) == math.fsum(terms.tolist()) == 1.001
+    assert SERIAL.maximum([2.0, 3.0]).tolist() == [2.0, 3.0]
+    assert SERIAL.first_error(None) is None and SERIAL.first_error("x") == "x"
+    assert not hasattr(Walls, "total")
+
+
+def test_skin_criterion_takes_the_reduction():
+    box = Box((10.0, 10.0), (True, True), shear_rate=0.1)
+    rng = np.random.default_rng(0)
+    position = rng.uniform(0, 10, (50, 2))
+    nlist = VerletList(box, np.full(50, 0.5), 0.4)
+    nlist.build(position, 0.0)
+    moved = position + rng.uniform(-0.05, 0.05, position.shape)
+    alone = nlist.excess(moved, 0.3)
+    assert nlist.excess(moved, 0.3, maximum=SERIAL.maximum) == alone
+    # a reduction that sees a larger displacement elsewhere moves the decision with it
+    assert nlist.excess(moved, 0.3, maximum=lambda v: np.maximum(v, [0.3 ** 2, 0.0])) > alone
+    assert box.skin_slide(0.3) == 0.5 * abs(0.1 * 10.0 * 0.3)
+    assert Box((10.0, 10.0), (True, True)).skin_slide(0.3) == 0.0
+
+
+def test_box_pairs_through_lees_edwards_images_are_all_pairs():
+    box = Box((6.0, 5.0), (True, True), shear_rate=0.37)
+    rng = np.random.default_rng(1)
+    position = rng.uniform(0, 1, (80, 2)) * [6.0, 5.0]
+    radius = np.full(80, 0.4)
+    nlist = VerletList(box, radius, 0.2)
+    i, j = nlist.build(position, 2.7)
+    ref_i, ref_j = all_pairs_within(box, position, radius, 0.2, 2.7)
+    np.testing.assert_array_equal(i, ref_i)
+    np.testing.assert_array_equal(j, ref_j)
+
+
+def test_start_shear_belongs_to_the_boundaries(tmp_path):
+    box = Box((4.0, 4.0), (True, False))
+    assert box.start_shear(0.1, 1.0) is box  # open in y: the walls shear
+    periodic = Box((4.0, 4.0), (True, True))
+    sheared = periodic.start_shear(0.1, 1.0)
+    assert sheared.lees_edwards and sheared.shear_start == 1.0 and not periodic.lees_edwards
+    sim = Simulation(refdem.load_scene(lees_edwards_scene(tmp_path)))
+    assert sim.box.lees_edwards and sim.nlist.box is sim.box and sim.walls is None
+    walled = Simulation(refdem.load_scene(small_walls_scene(tmp_path)))
+    assert walled.walls.speed == walled.scene.shear.shear_rate * walled.walls.gap
+    snapshot = copy.copy(walled.walls)
+    assert snapshot.restart_data()["wall_speed"] == walled.walls.speed
