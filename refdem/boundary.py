@@ -6,8 +6,9 @@ bounded at all. The box owns its images: the minimum-image separation
 (:meth:`Box.displacement`), the wrap with its velocity jump (:meth:`Box.wrap`), the
 candidate pairs through the images (:meth:`Box.pairs_within`), the ghost images of the
 parallel halo (:meth:`Box.ghost_images`) and the part of the neighbour-list skin the
-images use up (:meth:`Box.skin_slide`). Nothing outside this module branches on
-Lees-Edwards for geometry.
+images use up (:meth:`Box.skin_slide`). The step, the neighbour list and the parallel
+halo do not branch on Lees-Edwards themselves (the compiled engine carries its own numba
+copy of the minimum image, :mod:`refdem.compiled`).
 
 A simulation holds a tuple of :class:`Boundary` objects (the walls, if any, then the box)
 and calls every one of them at fixed points of the step (:meth:`Boundary.kick`,
@@ -222,6 +223,28 @@ class Box(Boundary):
         i, j = np.minimum(a, b), np.maximum(a, b)
         key = np.unique(i.astype(np.int64) * np.int64(n) + j)
         return np.column_stack([key // n, key % n])
+
+    def image_copies(self, position, cutoff: float, offset: float = 0.0):
+        """Positions wrapped into a doubly periodic cell plus their copies in the 8 neighbour
+        cells within ``cutoff`` of it: (points (M, 2), row of each point (M,)), the cell's own
+        rows first. The cells above and below are shifted along x by ``+offset`` and
+        ``-offset`` (a Lees-Edwards offset in length units, any value) and re-wrapped along x.
+        """
+        lx, ly = self.size
+        xm = np.column_stack([np.mod(position[:, 0], lx), np.mod(position[:, 1], ly)])
+        points, ids = [xm], [np.arange(len(position))]
+        for iy in (-1, 0, 1):
+            for ix in (-1, 0, 1):
+                if ix == 0 and iy == 0:
+                    continue
+                g = xm + [ix * lx + iy * offset, iy * ly]
+                if iy != 0:  # Lees-Edwards images may sit anywhere along x: re-wrap them
+                    g[:, 0] = np.mod(g[:, 0], lx) + ix * lx
+                near = ((g[:, 0] > -cutoff) & (g[:, 0] < lx + cutoff)
+                        & (g[:, 1] > -cutoff) & (g[:, 1] < ly + cutoff))
+                points.append(g[near])
+                ids.append(np.flatnonzero(near))
+        return np.concatenate(points), np.concatenate(ids)
 
     def ghost_images(self, position, time: float, cutoff: float):
         r"""The x coordinates under which other slabs can see each particle: a list of (rows or None, x).

@@ -80,7 +80,8 @@ class StageDriver:
 
     # ------------------------------------------------------------------ preparation
     def grow(self, steps_done):
-        r"""Disks grow linearly to the final diameters: :math:`R = R_0 (1 + (g - 1) \min(1, n / n_g))` (masses stay final)."""
+        r"""Disks grow linearly to the final diameters (masses stay final):
+        :math:`R = R_0 \bigl(1 + (g - 1) \min(1, n / n_g)\bigr)` after n of the ``growth_steps`` :math:`n_g`."""
         prep, s = self.sim.scene.prepare, self.sim.state
         fraction = min(1.0, steps_done / prep.growth_steps)
         s.radius = self.start_radius[s.id] * (1.0 + (prep.growth_factor - 1.0) * fraction)

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
+from refdem.boundary import Box
 from refdem.errors import InputError
 
 __all__ = [
@@ -281,20 +282,7 @@ def contacts_from_disks(positions, radii, box=None, shear_offset: float = 0.0):
         lx, ly = (float(v) for v in box)
         if cutoff >= 0.5 * min(lx, ly):
             raise InputError(f"box {box} is too small for disks of diameter {cutoff}")
-        xm = np.column_stack([np.mod(x[:, 0], lx), np.mod(x[:, 1], ly)])
-        points, ids = [xm], [np.arange(n)]
-        for iy in (-1, 0, 1):
-            for ix in (-1, 0, 1):
-                if ix == 0 and iy == 0:
-                    continue
-                g = xm + [ix * lx + iy * shear_offset, iy * ly]
-                if iy != 0:  # Lees-Edwards images may sit anywhere along x: re-wrap them
-                    g[:, 0] = np.mod(g[:, 0], lx) + ix * lx
-                near = ((g[:, 0] > -cutoff) & (g[:, 0] < lx + cutoff)
-                        & (g[:, 1] > -cutoff) & (g[:, 1] < ly + cutoff))
-                points.append(g[near])
-                ids.append(np.flatnonzero(near))
-        points, ids = np.concatenate(points), np.concatenate(ids)
+        points, ids = Box((lx, ly), (True, True)).image_copies(x, cutoff, shear_offset)
     pairs = cKDTree(points).query_pairs(cutoff, output_type="ndarray")
     pairs = pairs[pairs[:, 0] < n]          # at least one end in the cell itself
     a, b = ids[pairs[:, 0]], ids[pairs[:, 1]]

@@ -30,7 +30,8 @@ import numpy as np
 from . import forces as reference_forces
 from . import integrate
 from .decomposition import SERIAL
-from .drivers import RESTART_TABLE_FIELDS, RESTART_TABLE_OPTIONAL, STAGES, RunDriver, StageDriver, contact_table
+from .drivers import RESTART_TABLE_FIELDS, RESTART_TABLE_OPTIONAL, STAGES  # noqa: F401 (part of this module's API)
+from .drivers import RunDriver, StageDriver, contact_table
 from .errors import InputError, SimulationError
 from .forces import TRANSIENT_FIELDS, ContactTable, event_work, history_of, pair_cache
 from .neighbours import VerletList
@@ -67,10 +68,6 @@ def force_functions(engine: str = "reference"):
     from . import compiled
 
     return compiled
-
-
-__all__ = ["ENGINES", "RESTART_TABLE_FIELDS", "RESTART_TABLE_OPTIONAL", "STAGES", "Simulation", "engine_name",
-           "force_functions"]
 
 
 class Simulation:
