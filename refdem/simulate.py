@@ -360,10 +360,6 @@ class Simulation:
         """Step at which the shear started (None before)."""
         return self.stages.shear_start_step
 
-    @property
-    def start_radius(self):
-        return self.stages.start_radius
-
     def _start_shear(self):
         """Switch to the shear stage at the current step."""
         self.stages.start_shear()
