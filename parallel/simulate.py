@@ -56,14 +56,6 @@ class SlabDecomposition:
         self.plan = None
         self.rebuilds = 0
 
-    @property
-    def rank(self) -> int:
-        return self.comm.rank
-
-    @property
-    def size(self) -> int:
-        return self.comm.size
-
     # ------------------------------------------------------------------ reductions
     def total(self, terms) -> float:
         """``math.fsum`` of the terms of every rank."""

@@ -33,9 +33,6 @@ from .forces import carried_history, pair_cache
 class SerialDecomposition:
     """One process holds and owns every particle."""
 
-    rank = 0
-    size = 1
-
     def total(self, terms) -> float:
         """Exact, order-independent sum of ``terms`` (array or list of floats): :func:`math.fsum`."""
         return math.fsum(np.asarray(terms, dtype=float).ravel().tolist())
