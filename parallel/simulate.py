@@ -47,7 +47,8 @@ class SlabDecomposition:
 
     ``cuts``: slab cut points (K + 1,) along x (None: equal-count x quantiles at
     :meth:`distribute`). ``plan``: the :class:`~parallel.halo.HaloPlan` of the last rebuild;
-    ``rebuilds`` counts the rebuilds (the first selection of ghosts included).
+    ``rebuilds`` counts the rebuilds (the first selection of ghosts included); ``view`` is
+    the last gathered view (:meth:`gather`; None off rank 0), the one :class:`RootWriter` writes.
     """
 
     def __init__(self, comm, cuts=None):
@@ -55,6 +56,7 @@ class SlabDecomposition:
         self.cuts = None if cuts is None else np.asarray(cuts)
         self.plan = None
         self.rebuilds = 0
+        self.view = None
 
     # ------------------------------------------------------------------ reductions
     def total(self, terms) -> float:
@@ -153,6 +155,7 @@ class SlabDecomposition:
         table["i"], table["j"] = s.id[t.i[book]], s.id[t.j[book]]
         parts = self.comm.gather((part, table), root=0) if self.comm.size > 1 else [(part, table)]
         if self.comm.rank != 0:
+            self.view = None
             return None
         state = halo.concat([p[0] for p in parts], s.step, s.time)
         merged = {}
@@ -170,6 +173,7 @@ class SlabDecomposition:
         view.boundaries = tuple(copy.copy(boundary) for boundary in sim.boundaries)
         for boundary in view.boundaries:
             boundary.attach(state)
+        self.view = view
         return view
 
 
@@ -228,11 +232,11 @@ class RootWriter:
 
     def write_frame(self, sim, observables):
         if self.writer is not None:
-            self.writer.write_frame(sim._view, observables)
+            self.writer.write_frame(sim.decomposition.view, observables)
 
     def write_observables(self, sim, observables):
         if self.writer is not None:
-            self.writer.write_observables(sim._view, observables)
+            self.writer.write_observables(sim.decomposition.view, observables)
 
     def close(self):
         if self.writer is not None:

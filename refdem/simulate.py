@@ -388,7 +388,7 @@ class Simulation:
     def observables(self) -> dict:
         """Observables of the current frame (see :mod:`refdem.observe`); None on the processes
         of a distributed run that do not hold the gathered system. Collective."""
-        view = self._view = self.decomposition.gather(self)
+        view = self.decomposition.gather(self)
         if view is None:
             return None
         area = view.boundaries[0].area  # the region the disks fill: between the walls, else the box
