@@ -49,6 +49,7 @@ nav:
   - Tutorial: tutorial.md
   - Physics: physics.md
   - Contact laws: contact_laws.md
+  - Architecture: architecture.md
   - Scenes: scenes.md
   - Trajectories: trajectory.md
   - Reliability: reliability.md
