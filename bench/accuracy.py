@@ -6,6 +6,7 @@ CPU time per collision, fitted convergence order; (B) a small rough-wall shear c
 over a horizon of contact times from one prepared packing: RMS position error (small
 diameters) and RMS wall shear-stress error (relative) against a fine-step reference, CPU
 seconds (work-precision); (F) equal accuracy against the peer code (:mod:`bench.peer`).
+With ``--oblique`` instead: (G) oblique frictional impacts (:func:`cmd_oblique`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from refdem.errors import InputError
 
-from .collisions import RESTITUTIONS, collide
+from .collisions import RESTITUTIONS, collide, oblique_collide, sticking_reference
 from .peer import equal_accuracy
 from .report import fit_slope, log, markdown_table, progress_bar, pyplot
 from .scenes import cell_scene, prepared_cell, schemes
@@ -96,7 +97,9 @@ def cell_errors(run, reference):
 
 
 def cmd_accuracy(args):
-    """The accuracy benchmark of ``args`` (quick, horizon, cache, plot, engine); returns the results dict."""
+    """The accuracy benchmark of ``args`` (quick, horizon, cache, plot, engine, oblique); returns the results dict."""
+    if getattr(args, "oblique", False):
+        return cmd_oblique(args)
     spec = dict(ACCURACY["quick" if args.quick else "full"])
     if args.horizon is not None:
         if not args.horizon > 0:
@@ -201,6 +204,244 @@ def plot_accuracy(results, path):
     right.set_ylabel("RMS position error [d]")
     right.set_title(f"shear cell, {results['shear_cell_setup']['horizon_tc']:g} t_c")
     right.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    log(f"refdem bench: figure written to {path}")
+
+
+# ----------------------------------------------------------------------------- G. oblique impacts
+#: the sweeps of ``--oblique`` (full and ``--quick``); no_slip_friction: mu of the cases that
+#: never slide (against the ODE of :func:`bench.collisions.sticking_reference`)
+OBLIQUE = {
+    "full": dict(angles=(15, 30, 45, 60, 75), restitutions=(0.5, 0.9), frictions=(0.1, 0.5), phases=8,
+                 ratios=(20, 50, 200), reference_ratio=4000, check_ratio=8000, no_slip_friction=1e6),
+    "quick": dict(angles=(30, 60), restitutions=(0.5,), frictions=(0.5,), phases=2,
+                  ratios=(10, 20), reference_ratio=100, check_ratio=None, no_slip_friction=1e6),
+}
+#: the measured quantities: (key, label, error kind)
+QUANTITIES = (("e_n", "e_n", "relative"), ("e_t", "e_t", "absolute"), ("omega", "omega'", "relative"))
+#: regimes by the reference run's sliding fraction f (share of contact steps with the Coulomb cap
+#: active): sticking f < 0.1, sliding f > 0.9, mixed between
+REGIME_BOUNDS = (0.1, 0.9)
+REGIMES = ("sticking", "mixed", "sliding")
+
+
+def regime(sliding_fraction) -> str:
+    """sticking, mixed or sliding by :data:`REGIME_BOUNDS`."""
+    low, high = REGIME_BOUNDS
+    return "sticking" if sliding_fraction < low else "sliding" if sliding_fraction > high else "mixed"
+
+
+def rebound_error(measured, reference) -> dict:
+    """Errors of a measured rebound (e_n, e_t, omega) against the reference: e_n and omega'
+    relative, e_t absolute (e_t can be near zero)."""
+    return {"e_n": abs(measured[0] - reference[0]) / abs(reference[0]), "e_t": abs(measured[1] - reference[1]),
+            "omega": abs(measured[2] - reference[2]) / abs(reference[2])}
+
+
+def worst(errors) -> dict:
+    """Worst of each quantity over a list of :func:`rebound_error` dicts (NaN for none)."""
+    return {key: (max(e[key] for e in errors) if errors else float("nan")) for key, _, _ in QUANTITIES}
+
+
+def oblique_cases(spec, friction_values=None):
+    """(angle, e, mu) of the scan, in table order."""
+    frictions = spec["frictions"] if friction_values is None else friction_values
+    return [(a, e, mu) for e in spec["restitutions"] for mu in frictions for a in spec["angles"]]
+
+
+def oblique_scan(cases, spec, label, keys, references, engine):
+    """Every case at every t_c/dt and phase for one scheme: per case the measured rebounds and errors,
+    per t_c/dt the CPU time per collision. ``references``: (e_n, e_t, omega) per case."""
+    runs, cpu_s = [], {ratio: 0.0 for ratio in spec["ratios"]}
+    for case, reference in zip(cases, references):
+        angle, e, mu = case
+        per_ratio = []
+        for ratio in spec["ratios"]:
+            measured = []
+            for k in range(spec["phases"]):
+                c = oblique_collide(e, mu, angle, ratio, k / spec["phases"], keys, engine)
+                cpu_s[ratio] += c.cpu
+                measured.append({"phase": k / spec["phases"], "e_n": c.e_n, "e_t": c.e_t, "omega": c.omega,
+                                 "sliding_fraction": c.sliding_fraction,
+                                 **{f"error_{q}": v for q, v in rebound_error((c.e_n, c.e_t, c.omega),
+                                                                              reference).items()}})
+            per_ratio.append({"tc_over_dt": ratio, "phases": measured})
+        runs.append(per_ratio)
+    return runs, {ratio: s / (len(cases) * spec["phases"]) for ratio, s in cpu_s.items()}
+
+
+def case_errors(run_of_case, index):
+    """The rebound_error dicts of every phase of one case at the ``index``-th t_c/dt."""
+    return [{q: p[f"error_{q}"] for q, _, _ in QUANTITIES} for p in run_of_case[index]["phases"]]
+
+
+def summarise(runs, regimes_of_cases, spec):
+    """Per t_c/dt the worst errors over all cases and per regime; the orders (log-log slope over
+    the last two t_c/dt, 50 -> 200 in the full scan) per regime and quantity."""
+    sweep = []
+    for index, ratio in enumerate(spec["ratios"]):
+        by_regime = {}
+        for name in ("all", *REGIMES):
+            errors = [err for run, r in zip(runs, regimes_of_cases) if name in ("all", r)
+                      for err in case_errors(run, index)]
+            by_regime[name] = {**worst(errors), "cases": sum(1 for r in regimes_of_cases if name in ("all", r))}
+        sweep.append({"tc_over_dt": ratio, "worst": by_regime})
+    tail = sweep[-2:]
+    orders = {name: {q: -fit_slope([s["tc_over_dt"] for s in tail], [s["worst"][name][q] for s in tail])
+                     for q, _, _ in QUANTITIES} for name in ("all", *REGIMES)}
+    return sweep, orders
+
+
+def oblique_reference(case, ratio, engine):
+    """(e_n, e_t, omega, sliding fraction) of a case with the resolved scheme at t_c/dt = ``ratio``, phase 0."""
+    angle, e, mu = case
+    c = oblique_collide(e, mu, angle, ratio, 0.0, {"scheme": "resolved"}, engine)
+    return (c.e_n, c.e_t, c.omega), c.sliding_fraction
+
+
+def cmd_oblique(args):
+    """``refdem bench accuracy --oblique``: section G, the accuracy of oblique frictional impacts.
+
+    Two equal disks (diameter 1, density 1, kn 1e4, kt/kn 2/7, eta_t/eta_n 0.5, no initial
+    spin), relative speed 1 at each impact angle, e and mu, ``phases`` impact phases, each
+    scheme at each t_c/dt, against the resolved scheme at ``reference_ratio`` (phase 0;
+    ``check_ratio``: how much a finer reference changes the worst errors). Regimes by the
+    reference's sliding fraction. Then the cases that never slide (mu = no_slip_friction)
+    against the ODE of :func:`bench.collisions.sticking_reference`."""
+    spec = dict(OBLIQUE["quick" if args.quick else "full"])
+    found = schemes()
+    cases = oblique_cases(spec)
+    results = {"schemes": [label for label, _ in found], "oblique": {}}
+    out = results["oblique"]
+    out["setup"] = {key: spec[key] for key in ("angles", "restitutions", "frictions", "phases", "ratios",
+                                               "reference_ratio", "check_ratio", "no_slip_friction")}
+    out["setup"].update(reference_scheme="resolved", regime_bounds=list(REGIME_BOUNDS), kn=1e4, kt_over_kn=2 / 7,
+                        tangential_damping=0.5, diameter=1.0, density=1.0)
+    total = len(cases) * (1 + (spec["check_ratio"] is not None)) + len(found) * 2
+    bar = progress_bar(total, 2, "accuracy: oblique impacts")
+    done = 0
+    references, fractions, checks = [], [], []
+    for case in cases:
+        reference, fraction = oblique_reference(case, spec["reference_ratio"], args.engine)
+        references.append(reference)
+        fractions.append(fraction)
+        done += 1
+        bar(done, total)
+        if spec["check_ratio"] is not None:
+            checks.append(oblique_reference(case, spec["check_ratio"], args.engine)[0])
+            done += 1
+            bar(done, total)
+    regimes_of_cases = [regime(f) for f in fractions]
+    out["cases"] = [{"angle": a, "restitution": e, "friction": mu, "sliding_fraction": f, "regime": r,
+                     "reference": dict(zip(("e_n", "e_t", "omega"), ref)),
+                     "check": dict(zip(("e_n", "e_t", "omega"), chk)) if checks else None}
+                    for (a, e, mu), f, r, ref, chk in zip(cases, fractions, regimes_of_cases, references,
+                                                         checks or [None] * len(cases))]
+    out["schemes"] = {}
+    rows, changes = [], []
+    for label, keys in found:
+        runs, cpu_s = oblique_scan(cases, spec, label, keys, references, args.engine)
+        done += 1
+        bar(done, total)
+        sweep, orders = summarise(runs, regimes_of_cases, spec)
+        for s in sweep:
+            s["cpu_per_collision_s"] = cpu_s[s["tc_over_dt"]]
+        if checks:
+            # the worst errors against the finer reference: how much the reference still moves them
+            recheck = [[{"phases": [{"phase": p["phase"], **{f"error_{q}": v for q, v in rebound_error(
+                (p["e_n"], p["e_t"], p["omega"]), chk).items()}} for p in r["phases"]]} for r in run]
+                for run, chk in zip(runs, checks)]
+            sweep_check, _ = summarise(recheck, regimes_of_cases, spec)
+            for s, c in zip(sweep, sweep_check):
+                s["worst_against_check"] = c["worst"]
+                changes += [abs(c["worst"][name][q] - s["worst"][name][q]) / s["worst"][name][q]
+                            for name in ("all", *REGIMES) for q, _, _ in QUANTITIES
+                            if s["worst"][name]["cases"] and s["worst"][name][q] > 0]
+        out["schemes"][label] = {"keys": keys, "sweep": sweep, "orders": orders, "runs": [
+            {"angle": a, "restitution": e, "friction": mu, "sweep": run} for (a, e, mu), run in zip(cases, runs)]}
+        for s in sweep:
+            for name in ("all", *REGIMES):
+                w = s["worst"][name]
+                if w["cases"]:
+                    rows.append((label, s["tc_over_dt"], name, w["cases"], f"{w['e_n']:.1e}", f"{w['e_t']:.1e}",
+                                 f"{w['omega']:.1e}", f"{1e3 * s['cpu_per_collision_s']:.2f}" if name == "all" else ""))
+    out["reference_check"] = ({"tc_over_dt": spec["check_ratio"], "largest_relative_change": max(changes)}
+                              if changes else None)
+
+    # the cases that never slide, against the ODE of the continuous model
+    stick_spec = dict(spec, frictions=(spec["no_slip_friction"],))
+    stick_cases = oblique_cases(stick_spec)
+    exact = [sticking_reference(e, a) for a, e, _ in stick_cases]
+    reference_4000 = [oblique_reference(case, spec["reference_ratio"], args.engine)[0] for case in stick_cases]
+    no_slip = {"friction": spec["no_slip_friction"], "cases": [
+        {"angle": a, "restitution": e, "ode": dict(zip(("e_n", "e_t", "omega"), x)),
+         "reference_error": rebound_error(r, x)} for (a, e, _), x, r in zip(stick_cases, exact, reference_4000)],
+        "schemes": {}}
+    no_slip["reference_worst_error"] = worst([c["reference_error"] for c in no_slip["cases"]])
+    exact_rows = []
+    for label, keys in found:
+        runs, _ = oblique_scan(stick_cases, stick_spec, label, keys, exact, args.engine)
+        done += 1
+        bar(done, total)
+        sweep, orders = summarise(runs, ["sticking"] * len(stick_cases), stick_spec)
+        sweep = [{"tc_over_dt": s["tc_over_dt"], "worst": {q: s["worst"]["all"][q] for q, _, _ in QUANTITIES}}
+                 for s in sweep]
+        no_slip["schemes"][label] = {"sweep": sweep, "orders": orders["all"]}
+        exact_rows += [(label, s["tc_over_dt"], *(f"{s['worst'][q]:.1e}" for q, _, _ in QUANTITIES)) for s in sweep]
+    out["no_slip"] = no_slip
+    print_oblique(out, spec, rows, exact_rows)
+    if args.plot:
+        plot_oblique(results, args.plot)
+    return results
+
+
+def print_oblique(out, spec, rows, exact_rows):
+    """The tables of section G on stdout."""
+    print(f"G. oblique frictional impacts (two unit disks, relative speed 1, kn 1e4, kt/kn 2/7, eta_t/eta_n 0.5, "
+          f"no initial spin): angles {tuple(spec['angles'])} deg, e in {tuple(spec['restitutions'])}, mu in "
+          f"{tuple(spec['frictions'])}, {spec['phases']} impact phases; worst errors against the resolved scheme at "
+          f"t_c/dt = {spec['reference_ratio']} (e_n, omega' relative; e_t absolute); regimes by the reference's "
+          f"sliding fraction f: sticking f < {REGIME_BOUNDS[0]}, sliding f > {REGIME_BOUNDS[1]}")
+    print(markdown_table(("scheme", "t_c/dt", "regime", "cases", "e_n", "e_t", "omega'", "CPU ms per collision"),
+                         rows))
+    last = spec["ratios"][-2:]
+    order_rows = [(label, name, *(f"{r['orders'][name][q]:.2f}" for q, _, _ in QUANTITIES))
+                  for label, r in out["schemes"].items() for name in ("all", *REGIMES)
+                  if r["sweep"][-1]["worst"][name]["cases"]]
+    print(f"\nconvergence order (log-log slope t_c/dt {last[0]} -> {last[1]}):")
+    print(markdown_table(("scheme", "regime", "e_n", "e_t", "omega'"), order_rows))
+    counts = {name: sum(1 for c in out["cases"] if c["regime"] == name) for name in REGIMES}
+    print("\ncases per regime: " + ", ".join(f"{name} {n}" for name, n in counts.items()))
+    if out["reference_check"]:
+        print(f"reference check: against t_c/dt = {out['reference_check']['tc_over_dt']} the worst errors change "
+              f"by at most {100 * out['reference_check']['largest_relative_change']:.1f} %")
+    ns = out["no_slip"]
+    print(f"\nno slip (mu = {ns['friction']:g}, the same angles and e): worst errors against the ODE of the "
+          f"continuous model (scipy DOP853, rtol 1e-12); the resolved scheme at t_c/dt = {spec['reference_ratio']}: "
+          + ", ".join(f"{label} {ns['reference_worst_error'][q]:.1e}" for q, label, _ in QUANTITIES))
+    print(markdown_table(("scheme", "t_c/dt", "e_n", "e_t", "omega'"), exact_rows))
+    print("order " + "; ".join(f"{label}: " + ", ".join(f"{name} {r['orders'][q]:.2f}" for q, name, _ in QUANTITIES)
+                               for label, r in ns["schemes"].items()))
+
+
+def plot_oblique(results, path):
+    """Worst error against t_c/dt, one panel per quantity, one colour per scheme, one line style per regime."""
+    plt = pyplot()
+    out = results["oblique"]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    styles = {"sticking": "o-", "mixed": "s--", "sliding": "^:"}
+    for (q, name, kind), ax in zip(QUANTITIES, axes):
+        for index, (label, r) in enumerate(out["schemes"].items()):
+            for reg in REGIMES:
+                sweep = [s for s in r["sweep"] if s["worst"][reg]["cases"]]
+                if sweep:
+                    ax.loglog([s["tc_over_dt"] for s in sweep], [s["worst"][reg][q] for s in sweep], styles[reg],
+                              color=f"C{index}", label=f"{label}, {reg}")
+        ax.set_xlabel("t_c/dt")
+        ax.set_ylabel(f"worst {kind} error of {name}")
+        ax.set_title(name)
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     log(f"refdem bench: figure written to {path}")

@@ -45,6 +45,8 @@ def register(sub):
         if name == "accuracy":
             q.add_argument("--horizon", type=float, metavar="TC",
                            help="shear-cell horizon in contact times (default 20; --quick 3)")
+            q.add_argument("--oblique", action="store_true",
+                           help="instead: oblique frictional impacts (section G of docs/accuracy.md, ~3 min)")
         q.add_argument("--quick", action="store_true", help="tiny cases: the whole subcommand in seconds (tests)")
         q.add_argument("--cache", default=tempfile.gettempdir(),
                        help="folder for prepared packings (default: the system temporary folder)")
@@ -57,6 +59,7 @@ def command_line(args, name) -> str:
     flags = [flag for flag, on in (("--quick", args.quick),
                                    (f"--plot {getattr(args, 'plot', None)}", getattr(args, "plot", None)),
                                    (f"--horizon {getattr(args, 'horizon', None)}", getattr(args, "horizon", None)),
+                                   ("--oblique", getattr(args, "oblique", False)),
                                    (f"--engine {args.engine}", args.engine != "reference"))
              if on]
     return " ".join(["refdem bench", name, *flags])

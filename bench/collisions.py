@@ -14,7 +14,7 @@ import numpy as np
 
 from refdem.errors import SimulationError
 
-from .scenes import pair_scene, with_dt
+from .scenes import pair_scene, quiet_scene, time_keys, with_dt
 from .timing import cpu
 
 #: t_c/dt of the collision sweeps
@@ -83,3 +83,132 @@ def restitution_at_step(restitution, w0dt, scheme, max_steps=400, engine="refere
     if len(sim.contacts):
         return "stuck"
     return float(v[1, 0] - v[0, 0])
+
+
+# ----------------------------------------------------------------------------- oblique impacts
+#: one measured oblique collision: normal and tangential restitution, rebound spin, share of the
+#: contact steps with the Coulomb cap active, steps that ended in contact, dt, CPU s
+Oblique = namedtuple("Oblique", "e_n e_t omega sliding_fraction steps_in_contact dt cpu")
+
+#: kt/kn and tangential damping eta_t/eta_n of the oblique impacts
+OBLIQUE_CONTACT = {"kt_over_kn": 2 / 7, "tangential_damping": 0.5}
+
+
+def oblique_scene(restitution, friction, angle, ratio, gap, scheme="predicted", kn=1e4):
+    """Two unit disks (density 1, no spin) that touch at impact angle ``angle`` (degrees, between
+    the relative velocity and the normal) after travelling ``gap`` at relative speed 1.
+
+    Disk 0 at (4, 5) moves at (0.5, 0), disk 1 at (4 + cos a + gap, 5 + sin a) at (-0.5, 0):
+    they touch with normal n = (cos a, sin a), v_n = -cos a, v_t = sin a."""
+    a = math.radians(angle)
+    raw = {
+        "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
+        "particles": {"position": [[4.0, 5.0], [4.0 + math.cos(a) + gap, 5.0 + math.sin(a)]],
+                      "velocity": [[0.5, 0.0], [-0.5, 0.0]], "diameter": 1.0},
+        "contact": {"kn": kn, "restitution": restitution, "friction": friction, **OBLIQUE_CONTACT},
+        "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, **time_keys(scheme)},
+        "output": {"every": 1},
+    }
+    return quiet_scene(raw)
+
+
+def rebound(d, dv, omega, angle, radius=0.5):
+    """(e_n, e_t, omega') of a pair in free flight after an impact at ``angle`` (relative speed 1).
+
+    ``d`` = x_1 - x_0 and ``dv`` = v_1 - v_0 in free flight, ``omega`` the spins: the exit
+    normal is where the free-flight line d + s dv crosses |d| = 2R (the root s <= 0 nearest
+    the present), e_n = -v_n'/v_n and e_t = -v_t'/v_t with the contact-point slip
+    v_t = dv.t - R(omega_0 + omega_1) (lever arms R at zero overlap); omega' the spin of disk 0."""
+    a = float(dv @ dv)
+    b = float(d @ dv)
+    c = float(d @ d) - (2 * radius) ** 2
+    s = (-b + math.sqrt(max(b * b - a * c, 0.0))) / a if a > 0 else 0.0
+    n = (d + s * dv) / (2 * radius)
+    v_n = float(dv @ n)
+    v_t = float(dv[1] * n[0] - dv[0] * n[1]) - radius * float(omega[0] + omega[1])
+    a = math.radians(angle)
+    return -v_n / -math.cos(a), -v_t / math.sin(a), float(omega[0])
+
+
+def oblique_collide(restitution, friction, angle, ratio, phase, scheme="predicted", engine="reference", kn=1e4):
+    """One oblique collision at t_c/dt = ``ratio``; the contact starts ``phase`` of a step into step 1.
+
+    Stepped until the first step without contact after the collision; returns an
+    :data:`Oblique` (the rebound measured by :func:`rebound` from that free-flight state)."""
+    from refdem.simulate import Simulation
+
+    dt = oblique_scene(restitution, friction, angle, ratio, 0.0, scheme, kn).time.dt
+    # after the drift of step 1 the gap has shrunk by dt (relative speed 1, along x)
+    scene = oblique_scene(restitution, friction, angle, ratio, phase * dt + 1e-13, scheme, kn)
+    sim = Simulation(scene, engine=engine)
+    in_contact = sliding = 0
+    touched = False
+    t0 = cpu()
+    for _ in range(int(4 * ratio) + 20):
+        sim.step()
+        if len(sim.contacts):
+            in_contact += 1
+            sliding += int(sim.contacts.sliding[0])
+            touched = True
+        elif touched:
+            break
+    seconds = cpu() - t0
+    if not touched or len(sim.contacts):
+        raise RuntimeError(f"oblique collision e={restitution} mu={friction} angle={angle} t_c/dt={ratio} "
+                           f"phase={phase} did not complete")
+    s = sim.state
+    e_n, e_t, omega = rebound(s.position[1] - s.position[0], s.velocity[1] - s.velocity[0], s.omega, angle)
+    return Oblique(e_n, e_t, omega, sliding / in_contact, in_contact, dt, seconds)
+
+
+def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14):
+    """(e_n, e_t, omega') of an oblique impact that sticks throughout, from the equations refdem
+    discretises, integrated by ``scipy.integrate.solve_ivp`` (DOP853) to ``rtol``.
+
+    Two unit disks (m = pi/4, I = m R^2/2), relative coordinate d = x_1 - x_0, touching at
+    t = 0 with d = (cos a, sin a), dv = (-1, 0), no spin, spring xi = 0. While in contact
+    (delta = 1 - |d| > 0; n = d/|d|, t = (-n_y, n_x), lever arms R - delta/2):
+    F_n = kn delta - eta_n v_n, F_t = -kt xi - eta_t v_t (no Coulomb cap), d'' = (F_n n +
+    F_t t)/m_eff, omega_k' = -F_t (R - delta/2)/I, xi' = v_t. The exact ODE of refdem's
+    continuous model: the normal direction turns and the lever arms vary with the overlap, so
+    the tangential motion is not the frozen-arm oscillator m_t xi'' + eta_t xi' + kt xi = 0 of
+    the text (that one is exact only to first order in delta/R and in the turn of n).
+    Ends at delta = 0; returns :func:`rebound` of the exit state."""
+    from scipy.integrate import solve_ivp
+
+    from refdem.laws.linear import normal_damping_coefficient
+
+    radius = 0.5
+    mass = math.pi * radius**2
+    inertia = 0.5 * mass * radius**2
+    m_eff = 0.5 * mass
+    eta_n = float(normal_damping_coefficient(kn, m_eff, restitution=restitution))
+    eta_t = OBLIQUE_CONTACT["tangential_damping"] * eta_n
+    kt = OBLIQUE_CONTACT["kt_over_kn"] * kn
+
+    def rhs(_, y):
+        d_x, d_y, v_x, v_y, w_0, w_1, xi = y
+        r = math.hypot(d_x, d_y)
+        n_x, n_y = d_x / r, d_y / r
+        delta = 2 * radius - r
+        arm = radius - 0.5 * delta
+        v_n = v_x * n_x + v_y * n_y
+        v_t = v_y * n_x - v_x * n_y - arm * (w_0 + w_1)
+        f_n = kn * delta - eta_n * v_n
+        f_t = -kt * xi - eta_t * v_t
+        f_x, f_y = f_n * n_x - f_t * n_y, f_n * n_y + f_t * n_x
+        torque = -f_t * arm / inertia
+        return [v_x, v_y, f_x / m_eff, f_y / m_eff, torque, torque, v_t]
+
+    def separated(_, y):
+        return math.hypot(y[0], y[1]) - 2 * radius
+
+    separated.terminal, separated.direction = True, 1.0
+    a = math.radians(angle)
+    y0 = [2 * radius * math.cos(a), 2 * radius * math.sin(a), -1.0, 0.0, 0.0, 0.0, 0.0]
+    tc = math.pi / math.sqrt(kn / m_eff - (eta_n / (2 * m_eff)) ** 2)
+    sol = solve_ivp(rhs, (0.0, 3 * tc), y0, method="DOP853", rtol=rtol, atol=atol, events=separated)
+    if sol.status != 1:
+        raise RuntimeError(f"the sticking reference (e={restitution}, angle={angle}) did not separate")
+    y = sol.y_events[0][0]
+    return rebound(y[0:2], y[2:4], y[4:6], angle)
