@@ -221,15 +221,15 @@ OBLIQUE = {
 #: the measured quantities: (key, label, error kind)
 QUANTITIES = (("e_n", "e_n", "relative"), ("e_t", "e_t", "absolute"), ("omega", "omega'", "relative"))
 #: regimes by the reference run's sliding fraction f (share of contact steps with the Coulomb cap
-#: active): sticking f < 0.1, sliding f > 0.9, mixed between
-REGIME_BOUNDS = (0.1, 0.9)
+#: active): sticking f < 0.1, sliding f = 1 (at the cap at every contact step), mixed between
+REGIME_BOUNDS = (0.1, 1.0)
 REGIMES = ("sticking", "mixed", "sliding")
 
 
 def regime(sliding_fraction) -> str:
     """sticking, mixed or sliding by :data:`REGIME_BOUNDS`."""
     low, high = REGIME_BOUNDS
-    return "sticking" if sliding_fraction < low else "sliding" if sliding_fraction > high else "mixed"
+    return "sticking" if sliding_fraction < low else "sliding" if sliding_fraction >= high else "mixed"
 
 
 def rebound_error(measured, reference) -> dict:
@@ -402,7 +402,7 @@ def print_oblique(out, spec, rows, exact_rows):
           f"no initial spin): angles {tuple(spec['angles'])} deg, e in {tuple(spec['restitutions'])}, mu in "
           f"{tuple(spec['frictions'])}, {spec['phases']} impact phases; worst errors against the resolved scheme at "
           f"t_c/dt = {spec['reference_ratio']} (e_n, omega' relative; e_t absolute); regimes by the reference's "
-          f"sliding fraction f: sticking f < {REGIME_BOUNDS[0]}, sliding f > {REGIME_BOUNDS[1]}")
+          f"sliding fraction f: sticking f < {REGIME_BOUNDS[0]}, sliding f = {REGIME_BOUNDS[1]:g}, mixed between")
     print(markdown_table(("scheme", "t_c/dt", "regime", "cases", "e_n", "e_t", "omega'", "CPU ms per collision"),
                          rows))
     last = spec["ratios"][-2:]
@@ -438,6 +438,8 @@ def plot_oblique(results, path):
                 if sweep:
                     ax.loglog([s["tc_over_dt"] for s in sweep], [s["worst"][reg][q] for s in sweep], styles[reg],
                               color=f"C{index}", label=f"{label}, {reg}")
+        ax.set_xticks(results["oblique"]["setup"]["ratios"], [str(x) for x in results["oblique"]["setup"]["ratios"]])
+        ax.minorticks_off()
         ax.set_xlabel("t_c/dt")
         ax.set_ylabel(f"worst {kind} error of {name}")
         ax.set_title(name)

@@ -212,3 +212,27 @@ def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14):
         raise RuntimeError(f"the sticking reference (e={restitution}, angle={angle}) did not separate")
     y = sol.y_events[0][0]
     return rebound(y[0:2], y[2:4], y[4:6], angle)
+
+
+def frozen_arm_rebound(restitution, angle, kn=1e4):
+    """(e_n, e_t, omega') of a no-slip impact with the lever arms frozen at R and the normal
+    frozen at its first-touch direction: the limit of :func:`sticking_reference` for
+    delta/R -> 0 (kn -> infinity).
+
+    The normal motion is the damped oscillator of the head-on collision (e_n = e, duration
+    t_c). A tangential force F changes the contact-point slip at the rate F (1/m_eff + R^2/I_0
+    + R^2/I_1) = F/m_t, m_t = m/6 for two equal solid disks, so the spring obeys m_t xi'' +
+    eta_t xi' + kt xi = 0 from xi = 0, xi' = v_t = sin a, for the time t_c: e_t = -xi'(t_c)/xi'(0),
+    and the tangential impulse m_t (v_t' - v_t) gives omega' = (1 + e_t) sin(a) / (3R)."""
+    from refdem.laws.linear import binary_contact_time, normal_damping_coefficient
+
+    radius = 0.5
+    mass = math.pi * radius**2
+    m_eff, m_t = 0.5 * mass, mass / 6
+    eta_n = float(normal_damping_coefficient(kn, m_eff, restitution=restitution))
+    tc = float(binary_contact_time(kn, m_eff, eta_n))
+    beta = OBLIQUE_CONTACT["tangential_damping"] * eta_n / (2 * m_t)
+    omega = math.sqrt(OBLIQUE_CONTACT["kt_over_kn"] * kn / m_t - beta**2)
+    # xi(t) = v0 exp(-beta t) sin(omega t) / omega, so xi'(t)/v0 = exp(-beta t) (cos - (beta/omega) sin)
+    e_t = -math.exp(-beta * tc) * (math.cos(omega * tc) - beta / omega * math.sin(omega * tc))
+    return restitution, e_t, (1 + e_t) * math.sin(math.radians(angle)) / (3 * radius)

@@ -1,0 +1,93 @@
+"""``refdem bench accuracy --oblique`` (docs/accuracy.md section G): the quick command and its
+JSON, the no-slip reference (an ODE of refdem's continuous model, checked against the closed
+form it tends to), convergence of the no-slip case to it, determinism."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from bench.accuracy import QUANTITIES, REGIMES, rebound_error, worst
+from bench.collisions import frozen_arm_rebound, oblique_collide, sticking_reference
+from bench.report import fit_slope
+from refdem.cli import main
+
+RESOLVED = {"scheme": "resolved"}
+
+
+def test_quick_command_writes_the_keys(tmp_path, capsys):
+    out = tmp_path / "oblique.json"
+    assert main(["bench", "accuracy", "--oblique", "--quick", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["command"] == "refdem bench accuracy --quick --oblique" and r["quick"]
+    assert r["schemes"] == ["resolved", "plain/predicted", "plain/half-step"]
+    g = r["oblique"]
+    assert {"setup", "cases", "schemes", "reference_check", "no_slip"} <= set(g)
+    assert g["setup"]["ratios"] == [10, 20] and g["setup"]["reference_scheme"] == "resolved"
+    for case in g["cases"]:
+        assert case["regime"] in REGIMES and 0 <= case["sliding_fraction"] <= 1
+        assert set(case["reference"]) == {"e_n", "e_t", "omega"}
+    for label in r["schemes"]:
+        s = g["schemes"][label]
+        assert [x["tc_over_dt"] for x in s["sweep"]] == [10, 20]
+        for x in s["sweep"]:
+            assert x["cpu_per_collision_s"] > 0
+            assert set(x["worst"]) == {"all", *REGIMES}
+            assert all(0 < x["worst"]["all"][q] < 0.2 for q, _, _ in QUANTITIES)
+        assert all(math.isfinite(s["orders"]["all"][q]) for q, _, _ in QUANTITIES)
+        assert len(s["runs"]) == len(g["cases"]) and len(s["runs"][0]["sweep"][0]["phases"]) == 2
+        ns = g["no_slip"]["schemes"][label]
+        assert [x["tc_over_dt"] for x in ns["sweep"]] == [10, 20] and set(ns["orders"]) == {"e_n", "e_t", "omega"}
+    assert g["no_slip"]["friction"] == 1e6 and len(g["no_slip"]["cases"]) == 2
+    text = capsys.readouterr().out
+    assert "G. oblique frictional impacts" in text and "| scheme | t_c/dt | regime |" in text
+
+
+def test_ode_reference_is_converged_and_tends_to_the_closed_form():
+    """The no-slip ODE at rtol 1e-12 against 1e-10; at a tiny angle e_n is the head-on e; for
+    kn -> infinity it tends to the frozen-arm oscillator as 1/sqrt(kn) (overlap/R and the turn
+    of the normal both scale as t_c)."""
+    fine, coarse = sticking_reference(0.5, 45), sticking_reference(0.5, 45, rtol=1e-10)
+    assert np.allclose(fine, coarse, rtol=1e-9, atol=0)
+    assert sticking_reference(0.5, 1e-3)[0] == pytest.approx(0.5, abs=1e-9)
+    gaps = [np.abs(np.subtract(sticking_reference(0.9, 30, kn=kn), frozen_arm_rebound(0.9, 30, kn=kn)))
+            for kn in (1e4, 1e6, 1e8)]
+    assert np.all(gaps[0] > 0) and np.all(gaps[0] < 1e-2)
+    for coarser, finer in zip(gaps, gaps[1:]):
+        assert np.allclose(finer / coarser, 0.1, rtol=0.02)
+
+
+def test_no_slip_case_converges_to_the_ode_at_the_observed_order():
+    """mu = 1e6 (never slides), e 0.5, 45 degrees: resolved and plain/predicted against the ODE at
+    t_c/dt 50, 100, 200, worst over 4 phases. Measured orders (fit over the three): resolved 1.81
+    in e_n, 1.11 in e_t and omega'; plain/predicted 1.23, 1.13, 1.13."""
+    exact = sticking_reference(0.5, 45)
+    ratios = (50, 100, 200)
+    for keys, bounds in ((RESOLVED, {"e_n": (1.6, 2.3), "e_t": (0.9, 1.4), "omega": (0.9, 1.4)}),
+                         ("predicted", {"e_n": (0.9, 1.4), "e_t": (0.9, 1.4), "omega": (0.9, 1.4)})):
+        errors = []  # worst over 4 impact phases (at one phase an error can change sign)
+        for ratio in ratios:
+            collisions = [oblique_collide(0.5, 1e6, 45, ratio, k / 4, keys) for k in range(4)]
+            assert all(c.sliding_fraction == 0.0 for c in collisions)
+            errors.append(worst([rebound_error((c.e_n, c.e_t, c.omega), exact) for c in collisions]))
+        for q, (low, high) in bounds.items():
+            values = [e[q] for e in errors]
+            assert values[0] > values[1] > values[2] > 0, (keys, q, values)
+            assert low < -fit_slope(ratios, values) < high, (keys, q, values)
+
+
+def test_oblique_collisions_are_deterministic():
+    """The same collision twice gives the same bits; so does the compiled engine (where numba imports)."""
+    first = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED)
+    again = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED)
+    assert first[:5] == again[:5] and 0 < first.sliding_fraction <= 1
+    pytest.importorskip("numba")
+    compiled = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED, engine="compiled")
+    assert compiled[:5] == first[:5]
+
+
+def test_regimes_by_sliding_fraction():
+    from bench.accuracy import regime
+
+    assert [regime(f) for f in (0.0, 0.099, 0.1, 0.98, 1.0)] == ["sticking", "sticking", "mixed", "mixed", "sliding"]
