@@ -78,13 +78,19 @@ def test_no_slip_case_converges_to_the_ode_at_the_observed_order():
 
 
 def test_oblique_collisions_are_deterministic():
-    """The same collision twice gives the same bits; so does the compiled engine (where numba imports)."""
+    """The same collision twice gives the same bits."""
     first = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED)
     again = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED)
     assert first[:5] == again[:5] and 0 < first.sliding_fraction <= 1
+
+
+@pytest.mark.slow
+def test_oblique_collisions_are_the_same_bits_compiled():
+    """The compiled engine gives the bits of the reference one (numba's first compilation: ~30 s)."""
     pytest.importorskip("numba")
-    compiled = oblique_collide(0.9, 0.1, 60, 20, 0.375, RESOLVED, engine="compiled")
-    assert compiled[:5] == first[:5]
+    for keys in (RESOLVED, "half-step"):
+        reference = oblique_collide(0.9, 0.1, 60, 20, 0.375, keys)
+        assert oblique_collide(0.9, 0.1, 60, 20, 0.375, keys, engine="compiled")[:5] == reference[:5]
 
 
 def test_regimes_by_sliding_fraction():
