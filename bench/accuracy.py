@@ -250,7 +250,7 @@ def oblique_cases(spec, friction_values=None):
     return [(a, e, mu) for e in spec["restitutions"] for mu in frictions for a in spec["angles"]]
 
 
-def oblique_scan(cases, spec, label, keys, references, engine):
+def oblique_scan(cases, spec, keys, references, engine):
     """Every case at every t_c/dt and phase for one scheme: per case the measured rebounds and errors,
     per t_c/dt the CPU time per collision. ``references``: (e_n, e_t, omega) per case."""
     runs, cpu_s = [], {ratio: 0.0 for ratio in spec["ratios"]}
@@ -341,7 +341,7 @@ def cmd_oblique(args):
     out["schemes"] = {}
     rows, changes = [], []
     for label, keys in found:
-        runs, cpu_s = oblique_scan(cases, spec, label, keys, references, args.engine)
+        runs, cpu_s = oblique_scan(cases, spec, keys, references, args.engine)
         done += 1
         bar(done, total)
         sweep, orders = summarise(runs, regimes_of_cases, spec)
@@ -381,7 +381,7 @@ def cmd_oblique(args):
     no_slip["reference_worst_error"] = worst([c["reference_error"] for c in no_slip["cases"]])
     exact_rows = []
     for label, keys in found:
-        runs, _ = oblique_scan(stick_cases, stick_spec, label, keys, exact, args.engine)
+        runs, _ = oblique_scan(stick_cases, stick_spec, keys, exact, args.engine)
         done += 1
         bar(done, total)
         sweep, orders = summarise(runs, ["sticking"] * len(stick_cases), stick_spec)
