@@ -45,6 +45,15 @@ def register(sub):
         if name == "accuracy":
             q.add_argument("--horizon", type=float, metavar="TC",
                            help="shear-cell horizon in contact times (default 20; --quick 3)")
+        if name == "throughput":
+            q.add_argument("--vs-lammps", action="store_true",
+                           help="the same work in refdem and LAMMPS (lmp), whole-process times and their ratio "
+                                "(skipped without lmp)")
+            q.add_argument("--sizes", type=sizes, metavar="N1,N2,...",
+                           help="--vs-lammps: disks of the jammed packings (default 1000,4000,16000; --quick 200)")
+            q.add_argument("--steps", type=int, metavar="S", help="--vs-lammps: steps of each run (default 3000)")
+            q.add_argument("--pairs", type=int, metavar="K",
+                           help="--vs-lammps: timed pairs of runs (refdem, LAMMPS) per case (default 3; --quick 1)")
         q.add_argument("--quick", action="store_true", help="tiny cases: the whole subcommand in seconds (tests)")
         q.add_argument("--cache", default=tempfile.gettempdir(),
                        help="folder for prepared packings (default: the system temporary folder)")
@@ -52,11 +61,29 @@ def register(sub):
         q.set_defaults(func=lambda args, func=func, name=name: run_bench(args, func, name))
 
 
+def sizes(text) -> tuple:
+    """``--sizes 1000,4000``: the positive integers of a comma-separated list."""
+    import argparse
+
+    try:
+        values = tuple(int(word) for word in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers separated by commas, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
 def command_line(args, name) -> str:
     """The ``refdem bench`` command that gives these results (the options that change them)."""
     flags = [flag for flag, on in (("--quick", args.quick),
                                    (f"--plot {getattr(args, 'plot', None)}", getattr(args, "plot", None)),
                                    (f"--horizon {getattr(args, 'horizon', None)}", getattr(args, "horizon", None)),
+                                   ("--vs-lammps", getattr(args, "vs_lammps", False)),
+                                   (f"--sizes {','.join(map(str, getattr(args, 'sizes', None) or ()))}",
+                                    getattr(args, "sizes", None)),
+                                   (f"--steps {getattr(args, 'steps', None)}", getattr(args, "steps", None)),
+                                   (f"--pairs {getattr(args, 'pairs', None)}", getattr(args, "pairs", None)),
                                    (f"--engine {args.engine}", args.engine != "reference"))
              if on]
     return " ".join(["refdem bench", name, *flags])

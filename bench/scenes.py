@@ -191,6 +191,13 @@ def dense_scene(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, 
     default scene), frictional (mu = ``friction``, kt/kn = 2/7) or frictionless; with
     ``shear_rate`` a Lees-Edwards box sheared at that rate. ``scheme``: [time] keys (default:
     refdem's default scheme)."""
+    return quiet_scene(dense_scene_dict(position, diameter, box, friction, speed, seed, ratio, restitution, shear_rate,
+                                        scheme))
+
+
+def dense_scene_dict(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, restitution=0.7,
+                     shear_rate=None, scheme=None) -> dict:
+    """The scene of :func:`dense_scene` as nested dicts (the parsed TOML), to change or write out."""
     rng = np.random.default_rng(seed)
     angle = rng.uniform(0.0, 2.0 * np.pi, len(diameter))
     velocity = speed * np.column_stack([np.cos(angle), np.sin(angle)])
@@ -206,7 +213,7 @@ def dense_scene(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, 
     }
     if shear_rate is not None:
         raw["shear"] = {"shear_rate": shear_rate}
-    return quiet_scene(raw)
+    return raw
 
 
 # --------------------------------------------------------------------------- the small shear cell
@@ -220,13 +227,14 @@ def cell_arguments(**kw):
 
 
 def prepared_cell(n, width, cache, max_steps=None, engine="reference"):
-    """A rough-wall packing of ``n`` disks (cell width ``width``) prepared under P by ``refdem scene
-    shear-cell --prepare-only`` and ``refdem run --engine ENGINE`` (at most ``max_steps``
-    preparation steps if given), cached as an HDF5 file in ``cache``; returns its path."""
+    """A rough-wall packing of ``n`` disks (cell width ``width``; None: the generator's default)
+    prepared under P by ``refdem scene shear-cell --prepare-only`` and ``refdem run --engine
+    ENGINE`` (at most ``max_steps`` preparation steps if given), cached as an HDF5 file in
+    ``cache``; returns its path."""
     from refdem.cli import main
     from refdem.cli_scene import shear_cell_toml
 
-    name = f"refdem_bench_cell_{n}_{width:g}_{max_steps or 'full'}.h5"
+    name = f"refdem_bench_cell_{n}_{'auto' if width is None else format(width, 'g')}_{max_steps or 'full'}.h5"
     path = Path(cache) / name
     if path.exists():
         return path

@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import re
+import subprocess
+import sys
 import tempfile
+import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -69,7 +75,15 @@ def rate_of(scene, spec, steps=None, step=None, patch=None, engine="reference"):
 
 
 def cmd_throughput(args):
-    """The throughput benchmark of ``args`` (quick, cache, engine); ``passed``: every cost exponent <= 1.1."""
+    """The throughput benchmark of ``args`` (quick, cache, engine); ``passed``: every cost exponent <= 1.1.
+    With ``args.vs_lammps``: the comparison with LAMMPS instead (:func:`cmd_vs_lammps`)."""
+    if getattr(args, "vs_lammps", False):
+        return cmd_vs_lammps(args)
+    given = [f"--{key}" for key in ("sizes", "steps", "pairs") if getattr(args, key, None) is not None]
+    if given:
+        from refdem.errors import InputError
+
+        raise InputError(f"{', '.join(given)}: only with --vs-lammps")
     spec = THROUGHPUT["quick" if args.quick else "full"]
     engine = args.engine
     results = {"systems": {}, "skips": []}
@@ -180,3 +194,263 @@ def writer_rate(scene, every, spec, engine="reference"):
             return rate_of(scene, spec, steps=steps, step=step, patch=patch, engine=engine)
         finally:
             holder["writer"].close()
+
+
+# =============================================================================== --vs-lammps
+#: the work of ``--vs-lammps`` and of ``--vs-lammps --quick``: packing sizes, steps, timed pairs
+#: of runs, and the rough-wall shear cell (n free disks, width None: the generator's, at most
+#: ``cell_prepare_steps`` preparation steps; None: until static)
+VS_LAMMPS = {
+    "full": dict(sizes=(1_000, 4_000, 16_000), steps=3000, pairs=3, cell_n=2000, cell_width=None,
+                 cell_prepare_steps=None),
+    "quick": dict(sizes=(200,), steps=200, pairs=1, cell_n=40, cell_width=8.0, cell_prepare_steps=2000),
+}
+#: the jammed periodic packing of the comparison (bench/bench_core.py's "jammed" state)
+JAMMED = dict(area_fraction=0.85, friction=0.5, speed=0.01)
+
+
+def cmd_vs_lammps(args):
+    """``refdem bench throughput --vs-lammps``: whole-process times of refdem and LAMMPS on the
+    same work (the scene exported by ``refdem export lammps``, run by both codes as separate
+    processes, alternated in pairs); ``{"skipped": "no lmp"}`` without a LAMMPS binary."""
+    from refdem.interop.lammps_export import lammps_binary
+
+    lmp = lammps_binary()
+    if lmp is None:
+        print("refdem bench throughput --vs-lammps: skipped, no LAMMPS binary (lmp or lmp_serial) on PATH")
+        return {"skipped": "no lmp"}
+    spec = dict(VS_LAMMPS["quick" if args.quick else "full"])
+    for key in ("sizes", "steps", "pairs"):
+        if getattr(args, key, None) is not None:
+            spec[key] = getattr(args, key)
+    check_vs_lammps(spec)
+    results = {"lammps": lmp, "lammps_version": lammps_version(lmp), "steps": spec["steps"], "pairs": spec["pairs"],
+               "cases": []}
+    with tempfile.TemporaryDirectory(prefix="refdem-vs-lammps-") as folder:
+        folder = Path(folder)
+        env = child_environment(folder / "kernels")
+        for label, kind, scene_path in vs_lammps_scenes(spec, args.cache, folder, args.engine):
+            log(f"refdem bench throughput --vs-lammps: {label}")
+            results["cases"].append(same_work(label, kind, scene_path, folder / scene_path.stem, spec, args.engine,
+                                              lmp, env))
+    print_vs_lammps(results, args.engine)
+    return results
+
+
+def check_vs_lammps(spec):
+    """One-line errors for sizes and steps the comparison cannot run."""
+    from refdem.errors import InputError
+
+    for n in spec["sizes"]:
+        if n < 2 or (n >= 50_000 and n % 4):
+            raise InputError(f"--sizes: {n}: a packing needs at least 2 disks, and from 50000 on a multiple of 4")
+    if spec["steps"] < 2 or spec["pairs"] < 1:
+        raise InputError("--steps must be >= 2 and --pairs >= 1")
+
+
+def vs_lammps_scenes(spec, cache, folder, engine):
+    """(label, kind, scene TOML) of every case: the jammed periodic packings of ``spec["sizes"]``
+    (:func:`bench.scenes.dense_packing`, made once and cached in ``cache``; frictional, e = 0.7,
+    dt = t_c/50, skin 0.3, no dissipation bookkeeping), then the rough-wall shear cell of
+    ``refdem scene shear-cell --n N`` started from its cached prepared packing."""
+    from refdem.cli_scene import shear_cell_toml
+
+    from .scenes import cell_arguments, dense_packing, dense_scene_dict, prepared_cell, quiet_scene
+
+    for n in spec["sizes"]:
+        position, diameter, box, _ = dense_packing(n, JAMMED["area_fraction"], cache=cache, log=io.StringIO(),
+                                                   engine=engine)
+        raw = dense_scene_dict(position, diameter, [float(x) for x in box], JAMMED["friction"], speed=JAMMED["speed"])
+        raw["name"] = f"jammed-{n}"
+        raw["output"] = {"dissipation": False}
+        path = folder / f"jammed-{n}.toml"
+        path.write_text(quiet_scene(raw, text=None).text)
+        yield f"jammed periodic packing, {n} disks", "packing", path
+    n = spec["cell_n"]
+    packing = prepared_cell(n, spec["cell_width"], cache, spec["cell_prepare_steps"], engine)
+    path = folder / f"shear-cell-{n}.toml"
+    path.write_text(shear_cell_toml(cell_arguments(n=n, width=spec["cell_width"], from_packing=str(packing))))
+    yield f"rough-wall shear cell, {n} free disks", "cell", path
+
+
+def child_environment(kernel_cache):
+    """The environment of the timed processes: one thread each, this refdem and bench first on
+    PYTHONPATH, numba's kernel cache in a folder of its own (empty at the start)."""
+    import refdem
+
+    root = str(Path(refdem.__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=path, NUMBA_CACHE_DIR=str(kernel_cache))
+
+
+def lammps_version(lmp) -> str:
+    """The first line of ``lmp -h`` that names the version, or ""."""
+    try:
+        out = subprocess.run([lmp, "-h"], capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return next((line.strip() for line in out.splitlines() if line.startswith("Large-scale")), "")
+
+
+def timed_process(command, cwd, env, kernel_cache=None):
+    """Run ``command`` as a child process: wall seconds (from start to exit), CPU seconds (user +
+    system of the child, from ``os.wait4``) and, with ``kernel_cache``, the kernels numba
+    compiled and wrote there during the run. A failing run is a RuntimeError with its stderr."""
+    before = kernel_files(kernel_cache)
+    with tempfile.TemporaryFile() as err:
+        start = time.perf_counter()
+        child = subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - start
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode != 0:
+            err.seek(0)
+            tail = err.read().decode(errors="replace").strip().splitlines()[-3:]
+            raise RuntimeError(f"{' '.join(map(str, command))} (in {cwd}) failed, exit status {child.returncode}: "
+                               + " / ".join(tail))
+    result = {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime}
+    if kernel_cache is not None:
+        result["kernels_compiled"] = len(kernel_files(kernel_cache) - before)
+    return result
+
+
+def kernel_files(folder) -> set:
+    """The compiled-kernel files (``*.nbc``) under numba's cache folder ``folder``."""
+    return set() if folder is None or not Path(folder).exists() else set(Path(folder).rglob("*.nbc"))
+
+
+def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
+    """Export one scene with ``refdem export lammps`` and time both codes on it.
+
+    Order: a 1-step run of each (the first run: numba compiles the kernels into the empty
+    cache), a second 1-step run of each (start-up with cached kernels), then ``pairs`` pairs of
+    full runs, refdem then LAMMPS. Both codes write a frame at the start and one near the end
+    (the last multiple of ``[output].observe_every``); the shear cell also writes the scene's
+    observable rows (refdem's observables; LAMMPS's wall stresses and gap, ``walls.dat``)."""
+    from refdem.interop.lammps_export import export_lammps
+
+    from refdem.scene import load_scene
+
+    steps = spec["steps"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # frames: at the start and at the last multiple of [output].observe_every (the packings: 1) up to the end
+        observe = 1 if kind == "packing" else load_scene(scene_path).output.observe_every
+        export = export_lammps(scene_path, out_dir, steps=steps, every=max(observe, steps // observe * observe),
+                               engine=engine)
+    script = export.files["in.lmp"].read_text()
+    (out_dir / "in1.lmp").write_text(re.sub(r"^run\s+\d+\s*$", "run             1", script, flags=re.M))
+    kernels = Path(env["NUMBA_CACHE_DIR"])
+
+    def refdem_run(n_steps):
+        return timed_process([sys.executable, "-m", "refdem", "run", "twin.toml", "-o", "refdem.h5", "--steps",
+                              str(n_steps), "--quiet", "--force", "--engine", engine], out_dir, env, kernels)
+
+    def lammps_run(script_name):
+        result = timed_process([lmp, "-in", script_name, "-log", "log.lammps", "-screen", "none"], out_dir, env)
+        result["loop_s"] = lammps_loop_time(out_dir / "log.lammps")
+        return result
+
+    first = {"refdem": refdem_run(1), "lammps": lammps_run("in1.lmp")}
+    startup = {"refdem": refdem_run(1), "lammps": lammps_run("in1.lmp")}
+    runs = {"refdem": [], "lammps": []}
+    for k in range(spec["pairs"]):
+        runs["refdem"].append(refdem_run(steps))
+        runs["lammps"].append(lammps_run("in.lmp"))
+        log(f"  pair {k + 1}: refdem {runs['refdem'][-1]['wall_s']:.2f} s, LAMMPS {runs['lammps'][-1]['wall_s']:.2f} s")
+    n_free = free_disks(export.files["start.h5"])
+    case = {"system": label, "kind": kind, "n": export.n, "n_free": n_free, "steps": steps, "dt": export.dt,
+            "every": export.every, "observe_every": export.observe_every, "first_run": first, "startup": startup,
+            "runs": runs}
+    pair = lambda key: [r[key] / l[key] for r, l in zip(runs["refdem"], runs["lammps"])]  # noqa: E731
+    case["pair_ratios_wall"], case["pair_ratios_cpu"] = pair("wall_s"), pair("cpu_s")
+    case["ratio_wall"], case["ratio_cpu"] = median(case["pair_ratios_wall"]), median(case["pair_ratios_cpu"])
+    for code in ("refdem", "lammps"):
+        wall = median([r["wall_s"] for r in runs[code]])
+        case[code] = {"wall_s": wall, "cpu_s": median([r["cpu_s"] for r in runs[code]]),
+                      "particle_steps_per_s": n_free * steps / wall,
+                      "startup_wall_s": startup[code]["wall_s"], "first_run_wall_s": first[code]["wall_s"],
+                      "first_run_extra_wall_s": first[code]["wall_s"] - startup[code]["wall_s"],
+                      "stepping_wall_s": wall - startup[code]["wall_s"]}
+    case["refdem"]["kernels_compiled_first_run"] = first["refdem"]["kernels_compiled"]
+    case["refdem"]["kernels_compiled_per_cached_run"] = median([r["kernels_compiled"] for r in runs["refdem"]])
+    case["lammps"]["loop_s"] = median([r["loop_s"] for r in runs["lammps"]])
+    case["ratio_stepping"] = case["refdem"]["stepping_wall_s"] / case["lammps"]["stepping_wall_s"]
+    case["final_rms_difference"] = final_difference(out_dir, steps)
+    return case
+
+
+def free_disks(path) -> int:
+    """The number of free (not wall) disks of a refdem trajectory."""
+    from refdem.io_h5md import Trajectory
+
+    with Trajectory(path) as traj:
+        return int(np.count_nonzero(traj.particle_array("wall") == 0))
+
+
+def median(values) -> float:
+    return float(np.median(values))
+
+
+def lammps_loop_time(log_path) -> float:
+    """LAMMPS's own "Loop time of T on ..." (the time of its ``run``) from its log, or NaN."""
+    found = re.findall(r"^Loop time of ([0-9.eE+-]+)", Path(log_path).read_text(), flags=re.M)
+    return float(found[-1]) if found else float("nan")
+
+
+def final_difference(out_dir, steps):
+    """RMS position difference of the free disks between refdem's and LAMMPS's frames at the
+    last step both wrote (minimum image along x, and along y when periodic), in mean diameters;
+    the step compared. A check that the two codes integrated the same system."""
+    from refdem.io_h5md import Trajectory
+
+    frames = parse_dump_frames(out_dir / "dump.lammpstrj")
+    with Trajectory(out_dir / "refdem.h5") as traj:
+        steps_refdem = list(int(s) for s in traj.steps)
+        common = [s for s in frames if s in steps_refdem]
+        step = max(common)
+        position = traj.position(steps_refdem.index(step))
+        free = traj.particle_array("wall") == 0
+        diameter = traj.particle_array("diameter")
+        size, periodic = np.array(traj.box_size), np.array(traj.periodic, bool)
+    delta = position - frames[step]  # the export writes refdem's coordinates as they are
+    delta[:, periodic] -= size[periodic] * np.round(delta[:, periodic] / size[periodic])
+    rms = float(np.sqrt(np.mean(np.sum(delta[free] ** 2, axis=1))))
+    return {"step": step, "rms_mean_diameters": rms / float(np.mean(diameter[free]))}
+
+
+def parse_dump_frames(path) -> dict:
+    """{timestep: positions (N, 2) sorted by id} of a LAMMPS text dump (``dump custom`` with id, x, y)."""
+    lines = Path(path).read_text().splitlines()
+    frames, k = {}, 0
+    while k < len(lines):
+        step, count = int(lines[k + 1]), int(lines[k + 3])
+        columns = lines[k + 8].split()[2:]
+        table = np.array([line.split() for line in lines[k + 9:k + 9 + count]], dtype=float)
+        order = np.argsort(table[:, columns.index("id")])
+        frames[step] = table[order][:, [columns.index("x"), columns.index("y")]]
+        k += 9 + count
+    return frames
+
+
+def print_vs_lammps(results, engine):
+    """The per-case tables of ``--vs-lammps`` on stdout."""
+    print(f"refdem ({engine} engine) against LAMMPS ({results['lammps_version'] or results['lammps']}): the same "
+          f"scene, {results['steps']} steps, as separate processes on one core each, {results['pairs']} alternated "
+          "pairs (median); times are whole-process wall seconds (start-up, reading the input, the run, the output)")
+    rows = [(c["system"], c["n_free"], c["steps"], f"{c['refdem']['wall_s']:.2f}", f"{c['lammps']['wall_s']:.2f}",
+             f"{c['ratio_wall']:.2f}", f"{c['ratio_cpu']:.2f}", f"{c['refdem']['particle_steps_per_s'] / 1e6:.3g}",
+             f"{c['lammps']['particle_steps_per_s'] / 1e6:.3g}", f"{c['ratio_stepping']:.2f}",
+             f"{c['final_rms_difference']['rms_mean_diameters']:.1e}") for c in results["cases"]]
+    print(markdown_table(("system", "N free", "steps", "refdem wall s", "LAMMPS wall s", "ratio (wall)",
+                          "ratio (CPU)", "refdem M particle-steps/s", "LAMMPS M particle-steps/s",
+                          "ratio without start-up", "final RMS difference (d)"), rows))
+    print("\nstart-up (a 1-step run with cached kernels) and the first run (a 1-step run into an empty kernel cache), "
+          "wall seconds; kernels numba compiled in the first run and in each timed run")
+    rows = [(c["system"], f"{c['refdem']['first_run_wall_s']:.2f}", f"{c['refdem']['startup_wall_s']:.2f}",
+             f"{c['refdem']['first_run_extra_wall_s']:.2f}", c["refdem"]["kernels_compiled_first_run"],
+             f"{c['refdem']['kernels_compiled_per_cached_run']:g}", f"{c['lammps']['first_run_wall_s']:.2f}",
+             f"{c['lammps']['startup_wall_s']:.2f}", f"{c['lammps']['loop_s']:.2f}") for c in results["cases"]]
+    print(markdown_table(("system", "refdem first run", "refdem start-up", "first-run extra", "kernels compiled (first)",
+                          "kernels compiled (timed run)", "LAMMPS first run", "LAMMPS start-up",
+                          "LAMMPS loop time"), rows))
