@@ -197,13 +197,15 @@ def writer_rate(scene, every, spec, engine="reference"):
 
 
 # =============================================================================== --vs-lammps
-#: the work of ``--vs-lammps`` and of ``--vs-lammps --quick``: packing sizes, steps, timed pairs
-#: of runs, and the rough-wall shear cell (n free disks, width None: the generator's, at most
-#: ``cell_prepare_steps`` preparation steps; None: until static)
+#: the work of ``--vs-lammps`` and of ``--vs-lammps --quick``: packing sizes; steps of a run (at
+#: most ``steps``, at most ``particle_steps`` / N free disks, at least ``min_steps``; ``--steps``
+#: sets one number for every case); timed pairs of runs; the rough-wall shear cell (n free disks,
+#: width None: the generator's, at most ``cell_prepare_steps`` preparation steps; None: until static)
 VS_LAMMPS = {
-    "full": dict(sizes=(1_000, 4_000, 16_000), steps=3000, pairs=3, cell_n=2000, cell_width=None,
-                 cell_prepare_steps=None),
-    "quick": dict(sizes=(200,), steps=200, pairs=1, cell_n=40, cell_width=8.0, cell_prepare_steps=2000),
+    "full": dict(sizes=(1_000, 4_000, 16_000), steps=3000, particle_steps=12e6, min_steps=100, pairs=3, cell_n=2000,
+                 cell_width=None, cell_prepare_steps=None),
+    "quick": dict(sizes=(200,), steps=200, particle_steps=4e4, min_steps=100, pairs=1, cell_n=40, cell_width=8.0,
+                  cell_prepare_steps=2000),
 }
 #: the jammed periodic packing of the comparison (bench/bench_core.py's "jammed" state)
 JAMMED = dict(area_fraction=0.85, friction=0.5, speed=0.01)
@@ -220,12 +222,14 @@ def cmd_vs_lammps(args):
         print("refdem bench throughput --vs-lammps: skipped, no LAMMPS binary (lmp or lmp_serial) on PATH")
         return {"skipped": "no lmp"}
     spec = dict(VS_LAMMPS["quick" if args.quick else "full"])
-    for key in ("sizes", "steps", "pairs"):
+    for key in ("sizes", "pairs"):
         if getattr(args, key, None) is not None:
             spec[key] = getattr(args, key)
+    if getattr(args, "steps", None) is not None:
+        spec.update(steps=args.steps, particle_steps=math.inf, min_steps=args.steps)
     check_vs_lammps(spec)
-    results = {"lammps": lmp, "lammps_version": lammps_version(lmp), "steps": spec["steps"], "pairs": spec["pairs"],
-               "cases": []}
+    results = {"lammps": lmp, "lammps_version": lammps_version(lmp), "steps": getattr(args, "steps", None),
+               "pairs": spec["pairs"], "cases": []}
     with tempfile.TemporaryDirectory(prefix="refdem-vs-lammps-") as folder:
         folder = Path(folder)
         env = child_environment(folder / "kernels")
@@ -244,7 +248,7 @@ def check_vs_lammps(spec):
     for n in spec["sizes"]:
         if n < 2 or (n >= 50_000 and n % 4):
             raise InputError(f"--sizes: {n}: a packing needs at least 2 disks, and from 50000 on a multiple of 4")
-    if spec["steps"] < 2 or spec["pairs"] < 1:
+    if spec["min_steps"] < 2 or spec["pairs"] < 1:
         raise InputError("--steps must be >= 2 and --pairs >= 1")
 
 
@@ -328,14 +332,15 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
     (the last multiple of ``[output].observe_every``); the shear cell also writes the scene's
     observable rows (refdem's observables; LAMMPS's wall stresses and gap, ``walls.dat``)."""
     from refdem.interop.lammps_export import export_lammps
-
     from refdem.scene import load_scene
 
-    steps = spec["steps"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        scene = load_scene(scene_path)
+        n_free = int(np.count_nonzero(scene.initial.wall == 0))
+        steps = int(min(spec["steps"], max(spec["min_steps"], round(spec["particle_steps"] / n_free))))
         # frames: at the start and at the last multiple of [output].observe_every (the packings: 1) up to the end
-        observe = 1 if kind == "packing" else load_scene(scene_path).output.observe_every
+        observe = 1 if kind == "packing" else scene.output.observe_every
         export = export_lammps(scene_path, out_dir, steps=steps, every=max(observe, steps // observe * observe),
                                engine=engine)
     script = export.files["in.lmp"].read_text()
@@ -358,7 +363,6 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
         runs["refdem"].append(refdem_run(steps))
         runs["lammps"].append(lammps_run("in.lmp"))
         log(f"  pair {k + 1}: refdem {runs['refdem'][-1]['wall_s']:.2f} s, LAMMPS {runs['lammps'][-1]['wall_s']:.2f} s")
-    n_free = free_disks(export.files["start.h5"])
     case = {"system": label, "kind": kind, "n": export.n, "n_free": n_free, "steps": steps, "dt": export.dt,
             "every": export.every, "observe_every": export.observe_every, "first_run": first, "startup": startup,
             "runs": runs}
@@ -378,14 +382,6 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
     case["ratio_stepping"] = case["refdem"]["stepping_wall_s"] / case["lammps"]["stepping_wall_s"]
     case["final_rms_difference"] = final_difference(out_dir, steps)
     return case
-
-
-def free_disks(path) -> int:
-    """The number of free (not wall) disks of a refdem trajectory."""
-    from refdem.io_h5md import Trajectory
-
-    with Trajectory(path) as traj:
-        return int(np.count_nonzero(traj.particle_array("wall") == 0))
 
 
 def median(values) -> float:
@@ -436,7 +432,7 @@ def parse_dump_frames(path) -> dict:
 def print_vs_lammps(results, engine):
     """The per-case tables of ``--vs-lammps`` on stdout."""
     print(f"refdem ({engine} engine) against LAMMPS ({results['lammps_version'] or results['lammps']}): the same "
-          f"scene, {results['steps']} steps, as separate processes on one core each, {results['pairs']} alternated "
+          f"scene, as separate processes on one core each, {results['pairs']} alternated "
           "pairs (median); times are whole-process wall seconds (start-up, reading the input, the run, the output)")
     rows = [(c["system"], c["n_free"], c["steps"], f"{c['refdem']['wall_s']:.2f}", f"{c['lammps']['wall_s']:.2f}",
              f"{c['ratio_wall']:.2f}", f"{c['ratio_cpu']:.2f}", f"{c['refdem']['particle_steps_per_s'] / 1e6:.3g}",

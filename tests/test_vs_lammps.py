@@ -48,7 +48,7 @@ def test_vs_lammps_quick_runs_both_codes(tmp_path, capsys):
     out = tmp_path / "vs.json"
     assert main(["bench", "throughput", "--vs-lammps", "--quick", "--json", str(out), "--cache", str(tmp_path)]) == 0
     r = json.loads(out.read_text())
-    assert r["steps"] == 200 and r["pairs"] == 1 and r["lammps"] and "skipped" not in r
+    assert r["steps"] is None and r["pairs"] == 1 and r["lammps"] and "skipped" not in r
     assert [c["kind"] for c in r["cases"]] == ["packing", "cell"]
     for case in r["cases"]:
         assert {"system", "n", "n_free", "steps", "dt", "ratio_wall", "ratio_cpu", "ratio_stepping", "pair_ratios_wall",
@@ -62,7 +62,7 @@ def test_vs_lammps_quick_runs_both_codes(tmp_path, capsys):
         assert case["lammps"]["loop_s"] > 0
         assert case["refdem"]["kernels_compiled_per_cached_run"] == 0  # the reference engine compiles nothing
         # the same system in both codes: after 200 steps the positions agree far below a diameter
-        assert case["final_rms_difference"]["step"] > 0
+        assert case["steps"] == 200 and case["final_rms_difference"]["step"] > 0
         assert case["final_rms_difference"]["rms_mean_diameters"] < 1e-3
     assert [c["n_free"] for c in r["cases"]] == [200, 40]
     text = capsys.readouterr().out
