@@ -6,6 +6,11 @@ x) and a Lees-Edwards box (tiles of a dense periodic packing), N free disks from
 (log time per step against log N; it must stay <= 1.1) and the tracemalloc peak and held
 bytes per particle; then the speed-ups of skipping what a scene does not need (ratios of
 CPU time per step measured in the same run).
+
+``--vs-lammps`` (:func:`cmd_vs_lammps`): the same work in refdem and LAMMPS instead, each
+scene exported by ``refdem export lammps`` and run by both codes as separate processes,
+alternated in pairs; whole-process wall and CPU times, their ratio, start-up and first-run
+(kernel compile) cost (docs/performance.md section 5).
 """
 
 from __future__ import annotations
