@@ -54,6 +54,9 @@ def register(sub):
             q.add_argument("--steps", type=int, metavar="S", help="--vs-lammps: steps of each run (default 3000)")
             q.add_argument("--pairs", type=int, metavar="K",
                            help="--vs-lammps: timed pairs of runs (refdem, LAMMPS) per case (default 3; --quick 1)")
+            q.add_argument("--refdem-scheme", choices=("twin", "default"),
+                           help="--vs-lammps: refdem's time stepping: twin (LAMMPS's, plain/half-step; the default) or "
+                                "default (refdem's default scheme, resolved)")
         q.add_argument("--quick", action="store_true", help="tiny cases: the whole subcommand in seconds (tests)")
         q.add_argument("--cache", default=tempfile.gettempdir(),
                        help="folder for prepared packings (default: the system temporary folder)")
@@ -84,6 +87,8 @@ def command_line(args, name) -> str:
                                     getattr(args, "sizes", None)),
                                    (f"--steps {getattr(args, 'steps', None)}", getattr(args, "steps", None)),
                                    (f"--pairs {getattr(args, 'pairs', None)}", getattr(args, "pairs", None)),
+                                   (f"--refdem-scheme {getattr(args, 'refdem_scheme', None)}",
+                                    getattr(args, "refdem_scheme", None)),
                                    (f"--engine {args.engine}", args.engine != "reference"))
              if on]
     return " ".join(["refdem bench", name, *flags])

@@ -84,7 +84,8 @@ def cmd_throughput(args):
     With ``args.vs_lammps``: the comparison with LAMMPS instead (:func:`cmd_vs_lammps`)."""
     if getattr(args, "vs_lammps", False):
         return cmd_vs_lammps(args)
-    given = [f"--{key}" for key in ("sizes", "steps", "pairs") if getattr(args, key, None) is not None]
+    given = [f"--{key.replace('_', '-')}" for key in ("sizes", "steps", "pairs", "refdem_scheme")
+             if getattr(args, key, None) is not None]
     if given:
         from refdem.errors import InputError
 
@@ -232,9 +233,10 @@ def cmd_vs_lammps(args):
             spec[key] = getattr(args, key)
     if getattr(args, "steps", None) is not None:
         spec.update(steps=args.steps, particle_steps=math.inf, min_steps=args.steps)
+    spec["scheme"] = getattr(args, "refdem_scheme", None) or "twin"
     check_vs_lammps(spec)
     results = {"lammps": lmp, "lammps_version": lammps_version(lmp), "steps": getattr(args, "steps", None),
-               "pairs": spec["pairs"], "cases": []}
+               "pairs": spec["pairs"], "refdem_scheme": spec["scheme"], "cases": []}
     with tempfile.TemporaryDirectory(prefix="refdem-vs-lammps-") as folder:
         folder = Path(folder)
         env = child_environment(folder / "kernels")
@@ -350,10 +352,15 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
                                engine=engine)
     script = export.files["in.lmp"].read_text()
     (out_dir / "in1.lmp").write_text(re.sub(r"^run\s+\d+\s*$", "run             1", script, flags=re.M))
+    twin = "twin.toml"
+    if spec.get("scheme") == "default":  # refdem's default time stepping instead of LAMMPS's
+        twin = "twin-default.toml"
+        text = export.files["twin.toml"].read_text()
+        (out_dir / twin).write_text(re.sub(r'^(scheme|dashpot_velocity) = "[a-z-]+"\n', "", text, flags=re.M))
     kernels = Path(env["NUMBA_CACHE_DIR"])
 
     def refdem_run(n_steps):
-        return timed_process([sys.executable, "-m", "refdem", "run", "twin.toml", "-o", "refdem.h5", "--steps",
+        return timed_process([sys.executable, "-m", "refdem", "run", twin, "-o", "refdem.h5", "--steps",
                               str(n_steps), "--quiet", "--force", "--engine", engine], out_dir, env, kernels)
 
     def lammps_run(script_name):
@@ -436,8 +443,10 @@ def parse_dump_frames(path) -> dict:
 
 def print_vs_lammps(results, engine):
     """The per-case tables of ``--vs-lammps`` on stdout."""
-    print(f"refdem ({engine} engine) against LAMMPS ({results['lammps_version'] or results['lammps']}): the same "
-          f"scene, as separate processes on one core each, {results['pairs']} alternated "
+    stepping = ("LAMMPS's time stepping (plain, half-step)" if results["refdem_scheme"] == "twin" else
+                "refdem's default time stepping")
+    print(f"refdem ({engine} engine, {stepping}) against LAMMPS ({results['lammps_version'] or results['lammps']}): "
+          f"the same scene, as separate processes on one core each, {results['pairs']} alternated "
           "pairs (median); times are whole-process wall seconds (start-up, reading the input, the run, the output)")
     rows = [(c["system"], c["n_free"], c["steps"], f"{c['refdem']['wall_s']:.2f}", f"{c['lammps']['wall_s']:.2f}",
              f"{c['ratio_wall']:.2f}", f"{c['ratio_cpu']:.2f}", f"{c['refdem']['particle_steps_per_s'] / 1e6:.3g}",
