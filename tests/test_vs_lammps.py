@@ -38,6 +38,8 @@ def test_vs_lammps_skips_cleanly_without_lmp(tmp_path):
 def test_vs_lammps_options_need_vs_lammps(capsys):
     assert main(["bench", "throughput", "--quick", "--steps", "10"]) == 2
     assert "--steps: only with --vs-lammps" in capsys.readouterr().err
+    assert main(["bench", "throughput", "--quick", "--refdem-scheme", "default"]) == 2
+    assert "--refdem-scheme: only with --vs-lammps" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["bench", "throughput", "--vs-lammps", "--sizes", "10,x"])
 
