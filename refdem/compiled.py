@@ -104,6 +104,53 @@ def _kernel(function):
     return numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
 
 
+def _physics_sources_digest() -> str:
+    """SHA-256 of the text of every module whose equations the compiled kernels inline."""
+    import hashlib
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parent
+    files = [package / "compiled.py", package / "kernels.py", package / "boundary.py",
+             *sorted((package / "laws").glob("*.py"))]
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _variant_kernel(function):
+    """:func:`_kernel` for a function made by a factory (one per variant), cached across processes.
+
+    numba keys its on-disk cache by the pickled closure of a function; the closures of the
+    factories hold functions that refer to compiled helpers, which pickle with an identifier
+    new in every process, so the key never matched and every process compiled the variant
+    again (about 10 s). The key here is the variant's qualified name (it encodes the flags and
+    the law), its bytecode and the digest of the physics sources: the same key in every
+    process, and a new one whenever an equation changes in any of those files (numba's own key
+    sees only the file of the function)."""
+    dispatcher = _kernel(function)
+    if numba is not None:
+        dispatcher._cache = _SourceKeyedCache(function)
+    return dispatcher
+
+
+if numba is not None:
+    from numba.core.caching import FunctionCache as _FunctionCache
+
+    class _SourceKeyedCache(_FunctionCache):
+        """numba's function cache with the index key of :func:`_variant_kernel`."""
+
+        _digest = None
+
+        def _index_key(self, sig, codegen):
+            import hashlib
+
+            if _SourceKeyedCache._digest is None:
+                _SourceKeyedCache._digest = _physics_sources_digest()
+            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+            return sig, codegen.magic_tuple(), (self._py_func.__qualname__, code, _SourceKeyedCache._digest)
+
+
 # =============================================================================== passes
 # The equations are the functions of refdem/kernels.py, refdem/boundary.py and the law's
 # kernels (refdem/laws/): the loops below only read, call and write; numba inlines the calls.
@@ -513,7 +560,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     evaluate.__name__ = evaluate.__qualname__ = "_".join((
         "_evaluate", "frictional" if frictional else "frictionless", "lees_edwards" if lees_edwards else "box",
         law_name))
-    return _kernel(evaluate)
+    return _variant_kernel(evaluate)
 
 
 class _Variants:
@@ -605,7 +652,7 @@ def _make_dashpot_work(law_name):
         return work
 
     dashpot_work.__name__ = dashpot_work.__qualname__ = f"_dashpot_work_{law_name}"
-    return _kernel(dashpot_work)
+    return _variant_kernel(dashpot_work)
 
 
 #: the dashpot work of a law: ``_dashpot_work(law_name)``

@@ -15,8 +15,12 @@ from a compiled Simulation.
 import copy
 import dataclasses
 import inspect
+import os
 import re
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -708,3 +712,30 @@ def test_parallel_run_from_a_compiled_simulation(case):
     stats = comm.allgather(par.stats())
     assert all(s["owned"] > 0 and s["ghosts"] > 0 for s in stats), stats
     assert len(serial.contacts) > 10
+
+
+CACHE_PROBE = """
+import warnings
+import refdem
+from refdem import compiled
+from conftest import packing_scene
+warnings.simplefilter("ignore")
+sim = refdem.Simulation(packing_scene(n=60, area_fraction=0.5, friction=0.5, steps=5), engine="compiled")
+sim.run(5)
+kernels = [k for k in list(compiled._evaluator.kernels.values()) + list(compiled._dashpot_work.kernels.values())]
+print(len(kernels), sum(sum(k.stats.cache_misses.values()) for k in kernels))
+"""
+
+
+def test_variant_kernels_load_from_the_cache_in_a_new_process(tmp_path):
+    """A second process loads the factory-made kernels from numba's cache instead of compiling them
+    (their key is the physics sources' digest, not the pickled closure, which changes per process)."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path),
+               PYTHONPATH=os.pathsep.join([str(root), str(root / "tests"), os.environ.get("PYTHONPATH", "")]))
+    runs = [subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, env=env, timeout=600)
+            for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[-1].stderr
+    (count, first_misses), (_, second_misses) = [tuple(map(int, r.stdout.split())) for r in runs]
+    assert count >= 2 and first_misses >= count  # the first process compiled each variant it used
+    assert second_misses == 0
