@@ -126,6 +126,7 @@ def test_analyze_json_keys_and_types(shear_traj, capsys):
     assert code == 0 and "finite clusters: alpha = " in out
 
 
+@pytest.mark.slow
 def test_analyze_split_over_frames_equals_whole(shear_traj, capsys):
     for every in (1, 3):
         whole = run_json(capsys, "analyze", shear_traj, "--json", "--bootstrap", 4, "--every", every,

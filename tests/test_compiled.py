@@ -727,6 +727,7 @@ print(len(kernels), sum(sum(k.stats.cache_misses.values()) for k in kernels))
 """
 
 
+@pytest.mark.slow
 def test_variant_kernels_load_from_the_cache_in_a_new_process(tmp_path):
     """A second process loads the factory-made kernels from numba's cache instead of compiling them
     (their key is the physics sources' digest, not the pickled closure, which changes per process)."""

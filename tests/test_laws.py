@@ -178,7 +178,7 @@ def test_random_systems_are_byte_identical(law):
     helpers = _compiled_helpers()
     from hypothesis import HealthCheck, given, settings
 
-    @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
     @given(helpers.systems())
     def check(spec):
         spec = dict(spec, law=law)

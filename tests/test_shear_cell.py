@@ -68,6 +68,7 @@ def test_lees_edwards_crossing_shifts_position_and_velocity():
     assert position[2].tolist() == [5.0, 4.0] and velocity[2].tolist() == [0.3, 0.0]
 
 
+@pytest.mark.slow
 def test_lees_edwards_contacts_equal_brute_force_and_keep_history():
     text = shear_cell_toml(cell_args(n=150, boundary="lees-edwards", area_fraction=0.6, inertial_number=0.3))
     text = text.replace("growth_steps = 20000", "growth_steps = 300")
