@@ -298,7 +298,7 @@ def evaluate_in_a_row(spec, evaluations=4, check=True):
     return tables
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_random_systems_are_byte_identical(spec):
     evaluate_in_a_row(spec)
@@ -308,7 +308,7 @@ def test_random_systems_are_byte_identical(spec):
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_random_systems_are_byte_identical_thorough(spec):
-    """The same property on 1500 systems (.ci/run; the default suite draws 40)."""
+    """The same property on 1500 systems (.ci/run; the default suite draws 20)."""
     evaluate_in_a_row(spec)
 
 

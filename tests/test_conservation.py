@@ -52,7 +52,8 @@ def test_elastic_energy_has_no_secular_drift():
     assert abs(slope * len(samples)) < 1e-3
 
 
-@pytest.mark.parametrize("friction", [pytest.param(0.0, marks=pytest.mark.slow), 0.5])
+@pytest.mark.slow
+@pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_energy_balance_with_damping(friction):
     """kinetic + elastic + dissipated is conserved to 1e-3 relative while most energy is dissipated."""
     scene = packing_scene(n=200, area_fraction=0.55, friction=friction, restitution=0.6, steps=20_000, speed=1.0)

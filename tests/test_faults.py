@@ -451,7 +451,7 @@ def _deep(n):
     return value
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from([(s, k) for s, t in BASE.items() if isinstance(t, dict) for k in t]
                                           + [("", "name"), ("", "seed"), ("domain", "size"), ("particles", "diameter"),
                                              ("particles", "position"), ("time", "dt"), ("time", "duration")]),

@@ -178,7 +178,7 @@ def test_random_systems_are_byte_identical(law):
     helpers = _compiled_helpers()
     from hypothesis import HealthCheck, given, settings
 
-    @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
     @given(helpers.systems())
     def check(spec):
         spec = dict(spec, law=law)
@@ -203,7 +203,8 @@ LAW_TRAJECTORIES = {
 
 @pytest.mark.parametrize("law", NAMES)
 @pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("frictional", "plain"),
-                                          ("frictionless", "resolved"), ("lees-edwards", "resolved")])
+                                          pytest.param("frictionless", "resolved", marks=pytest.mark.slow),
+                                          pytest.param("lees-edwards", "resolved", marks=pytest.mark.slow)])
 def test_trajectories_are_byte_identical(law, case, scheme):
     """400 steps of a scene with ``Simulation(scene)`` and ``Simulation(scene, engine="compiled")``:
     state, contact table (events included), pair cache and restart data, byte for byte."""

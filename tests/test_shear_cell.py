@@ -95,6 +95,7 @@ def test_lees_edwards_contacts_equal_brute_force_and_keep_history():
     assert crossed_with_history > 0  # contacts across the sheared boundary carry their springs
 
 
+@pytest.mark.slow
 def test_lees_edwards_dilute_shear_keeps_the_imposed_profile():
     rate = 0.05
     raw = {
@@ -188,6 +189,7 @@ def test_shear_from_packing_two_rates_restart(prepared, tmp_path):
         same_rows(a, b, "gap")
 
 
+@pytest.mark.slow
 def test_preparation_restart_is_bit_identical(tmp_path):
     """A restart in the middle of the preparation, across the switch to shear, equals the straight run."""
     text = shear_cell_toml(cell_args(n=60, width=10.0, strain=0.002)).replace("[prepare]", "[prepare]\nmax_steps = 3000")
