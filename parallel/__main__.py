@@ -239,8 +239,20 @@ def main(argv=None) -> int:
             comm.Abort(1)
             return 1
     watch.done()  # before any rank may end: the watcher must not take a finished rank for a lost one
-    comm.Barrier()
+    _end_together(comm)
     return status
+
+
+def _end_together(comm, seconds: float = 10.0):
+    """Wait until every rank has ended its command (at most ``seconds``: a rank that stopped
+    elsewhere, in a collective of its own, must not make the others hang here)."""
+    import time
+
+    if comm.size == 1:
+        return
+    request, deadline = comm.Ibarrier(), time.monotonic() + seconds
+    while not request.Test() and time.monotonic() < deadline:
+        time.sleep(0.001)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
