@@ -70,7 +70,7 @@ def _collective(comm, fn):
 
 def cmd_run(args, comm, stop, watch) -> int:
     from refdem.cli import (_positive_steps, copy_file, default_scene_path, ensure_writable_output,
-                            restart_output, run_summary, shear_summary, stop_message)
+                            restart_output, run_summary, shear_summary, stop_message, target_step)
     from refdem.io_h5md import Trajectory, TrajectoryWriter
     from refdem.progress import ProgressBar
     from refdem.scene import load_scene, scene_from_text
@@ -128,8 +128,7 @@ def cmd_run(args, comm, stop, watch) -> int:
             return scene, serial, out
 
         scene, serial, output = _collective(comm, setup)
-    target = serial.state.step + steps if steps is not None else \
-        (scene.time.steps if scene.prepare is None and not args.restart else None)
+    target = target_step(serial.state.step, steps, scene, bool(args.restart))
     watch.output(output, target)
     sim = ParallelSimulation(comm, serial)
     del serial

@@ -261,7 +261,15 @@ def restart_output(args) -> Path:
     return ensure_writable_output(output, (), getattr(args, "force", False))
 
 
-def stop_message(exc, writer, output, target_step) -> str:
+def target_step(start_step, steps, scene, restart) -> int | None:
+    """The step a run ends at: ``start_step + steps`` with ``--steps``; else the scene's own
+    ``[time].steps`` for a new run without preparation; None where it is not known ahead."""
+    if steps is not None:
+        return start_step + steps
+    return scene.time.steps if scene.prepare is None and not restart else None
+
+
+def stop_message(exc, writer, output, target) -> str:
     """One line for a run stopped by a signal or a write failure: what, where, how to continue."""
     frames = writer.committed if writer is not None else 0
     last = writer.last_step if writer is not None else None
@@ -272,7 +280,7 @@ def stop_message(exc, writer, output, target_step) -> str:
                f"{frames} complete frames"
     if last is None or not frames:
         return head
-    more = "N" if target_step is None else str(max(target_step - last, 0))
+    more = "N" if target is None else str(max(target - last, 0))
     return f"{head} (up to step {last}); continue with: refdem run --restart {output} --steps {more}"
 
 
@@ -301,8 +309,7 @@ def cmd_run(args) -> int:
             output = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
             sim = Simulation(scene, engine=args.engine)
-        target = sim.state.step + steps if steps is not None else \
-            (scene.time.steps if scene.prepare is None and not args.restart else None)  # else: not known ahead
+        target = target_step(sim.state.step, steps, scene, bool(args.restart))
         bars = []
 
         def progress(label, total):
