@@ -66,7 +66,7 @@ def cell_run(packing, spec, keys, ratio, tc, engine="reference"):
     The horizon is the same physical time for every ratio: steps = samples * ceil(ratio *
     horizon / samples), dt = horizon * t_c / steps. Returns the samples of the wall shear
     stress, the final positions and the CPU time of the steps."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     samples = spec["samples"]
     per_sample = int(math.ceil(ratio * spec["horizon_tc"] / samples))

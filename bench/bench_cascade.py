@@ -40,7 +40,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from refdem import cascade, network  # noqa: E402
+from refdem.analysis import cascade, network  # noqa: E402
+from refdem.engine import neighbours  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------
@@ -48,7 +49,7 @@ from refdem import cascade, network  # noqa: E402
 # ---------------------------------------------------------------------------------------
 def _relax_step(x, radii, box, offset, step=0.3):
     """One steepest-descent step on sum of overlap^2 / 2 in a Lees-Edwards cell."""
-    i, j, ov = network.contacts_from_disks(x, radii, box=box, shear_offset=offset)
+    i, j, ov = neighbours.contacts_from_disks(x, radii, box=box, shear_offset=offset)
     d = x[j] - x[i]
     k = np.round(d[:, 1] / box[1])
     d[:, 1] -= k * box[1]
@@ -87,7 +88,7 @@ def make_frame(kind: str, n: int, seed: int = 0):
     else:
         for _ in range(200):
             x, z = _relax_step(x, radii, box, offset)
-    i, j, ov = network.contacts_from_disks(x, radii, box=box, shear_offset=offset)
+    i, j, ov = neighbours.contacts_from_disks(x, radii, box=box, shear_offset=offset)
     tolerance = 0.0
     if kind == "sparse":   # keep the most compressed contacts: mean z = 1.8
         tolerance = float(np.quantile(ov, 1.0 - 1.8 * n / (2.0 * ov.size)))
@@ -170,7 +171,7 @@ def dem_frame(path, tiles):
     A real DEM frame (contacts as written by the engine); the copies are joined through the
     periodic x boundary, so the tiled frame is itself a valid periodic packing. Wall disks
     are returned as fixed."""
-    from refdem.io_h5md import Trajectory
+    from refdem.io.h5md import Trajectory
 
     with Trajectory(path) as traj:
         c = traj.contacts(-1)

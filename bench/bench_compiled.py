@@ -8,7 +8,7 @@ frictional (mu = 0.5) and frictionless, and both integration schemes (``[time] s
 refdem's default "resolved" first, then "plain"; both with the predicted dashpot
 velocity), two simulations of the same scene run side by side: ``Simulation(scene)`` with
 refdem's numpy functions and ``Simulation(scene, engine="compiled")`` with those of
-:mod:`refdem.compiled`.
+:mod:`refdem.engine.compiled`.
 
 After ``--warmup`` steps each (which also compiles or loads the kernels), the two are timed
 in alternating chunks of ``Simulation.run`` (``--repeats`` chunks each, CPU time of the
@@ -41,7 +41,7 @@ import refdem  # noqa: E402
 from bench.provenance import machine  # noqa: E402
 from bench.report import markdown_table  # noqa: E402
 from bench.scenes import dense_packing, dense_scene  # noqa: E402
-from refdem import compiled  # noqa: E402
+from refdem.engine import compiled  # noqa: E402
 
 #: (label, area fraction, initial speed), the states of bench_core.py
 STATES = (("jammed", 0.85, 0.01), ("gas", 0.80, 1.0))

@@ -15,7 +15,7 @@ of these subcommands (run from the repository root)::
 Units are the scenes' (small diameter 1, density 1 = mass per area, kn = force per length).
 
 * ``collisions``: head-on binary collisions of two unit disks (relative speed 1) against the
-  exact solution of the linear spring-dashpot (``refdem.contact``). For each scheme
+  exact solution of the linear spring-dashpot (``refdem.engine.contact``). For each scheme
   (``[time].dashpot_velocity`` = "predicted" and "half-step"), each t_c/dt in
   {10, 20, 50, 100, 200}, each e in {0.3, 0.5, 0.7, 0.9} and each impact phase p = k/P
   (the contact starts a fraction p into a step), the measured restitution is
@@ -59,13 +59,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
-from refdem import forces, neighbours, simulate  # noqa: E402
+from refdem.engine import forces, neighbours, simulate  # noqa: E402
 from bench.collisions import RATIOS, RESTITUTIONS, collide, restitution_at_step  # noqa: E402
 from bench.provenance import machine  # noqa: E402
 from bench.report import markdown_table  # noqa: E402
 from bench.scenes import dense_packing, dense_scene, energy_terms, gas_scene, quiet_scene  # noqa: E402
 from bench.timing import measure_throughput, profile_run  # noqa: E402
-from refdem.observe import exact_sum  # noqa: E402
+from refdem.engine.observe import exact_sum  # noqa: E402
 
 
 # =========================================================================== collisions
@@ -152,7 +152,7 @@ def cmd_collisions(args):
 
 def cmd_stability(args):
     """Restitution of one head-on collision against omega_0 dt, up to the validator's limit 2."""
-    from refdem.contact import restitution_damping_factor
+    from refdem.engine.contact import restitution_damping_factor
 
     steps_w0 = (0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 1.95)
     rows, results = [], {}
@@ -465,7 +465,7 @@ def cmd_micro(args):
     # 6. the contact law over all contacts at once vs in blocks that stay in cache (the same
     #    elementwise operations, so the same bits), on 200 000 synthetic contacts with a
     #    controlled fraction of sliding ones (the Coulomb branch costs extra passes)
-    from refdem.contact import normal_force, tangential_force
+    from refdem.engine.contact import normal_force, tangential_force
 
     rng = np.random.default_rng(0)
     big = 200_000

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def scene_text(n, prepare_steps):
-    from refdem.cli_scene import DEFAULTS, shear_cell_toml
+    from refdem.cli.scene import DEFAULTS, shear_cell_toml
 
     args = dict(DEFAULTS, inertial_number=0.01, savage_number=None, width=None, from_packing=None,
                 prepare_only=False, n=n, strain=1.0, boundary="lees-edwards")
@@ -78,8 +78,8 @@ def worker(args):
     from mpi4py import MPI
 
     from parallel import ParallelSimulation
-    from refdem.io_h5md import Trajectory
-    from refdem.scene import scene_from_text
+    from refdem.io.h5md import Trajectory
+    from refdem.io.scene import scene_from_text
 
     from parallel import halo, reduce, simulate
 

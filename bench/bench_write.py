@@ -3,7 +3,7 @@
     PYTHONPATH=. python bench/bench_write.py [SCENE.toml] [--frames 40] [--repeat 3]
 
 Prints the median CPU milliseconds per frame (process time, so other jobs on the machine
-matter little), with HDF5's fletcher32 filter on and off (``refdem.io_h5md.CHECKSUM_FILTER``),
+matter little), with HDF5's fletcher32 filter on and off (``refdem.io.h5md.CHECKSUM_FILTER``),
 and the file size. The observables are computed once, outside the timing. docs/reliability.md
 quotes it for the default scene.
 """
@@ -18,10 +18,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from refdem import io_h5md  # noqa: E402
-from refdem.cli import default_scene_path  # noqa: E402
-from refdem.scene import load_scene  # noqa: E402
-from refdem.simulate import Simulation  # noqa: E402
+from refdem.io import h5md as io_h5md  # noqa: E402
+from refdem.cli.main import default_scene_path  # noqa: E402
+from refdem.io.scene import load_scene  # noqa: E402
+from refdem.engine.simulate import Simulation  # noqa: E402
 
 
 def measure(scene, frames, repeat, folder):

@@ -1,4 +1,4 @@
-"""The ``refdem bench accuracy | stability | throughput`` command line (registered by :mod:`refdem.cli_bench`).
+"""The ``refdem bench accuracy | stability | throughput`` command line (registered by :mod:`refdem.cli.bench`).
 
 Each subcommand prints Markdown tables on stdout (progress on stderr) and, with ``--json
 FILE``, writes every number with the machine, the git state, the engine and the command;
@@ -32,7 +32,7 @@ BENCHMARKS = (
 
 def register(sub):
     """Add ``bench`` with its subcommands to refdem's subparsers ``sub``."""
-    from refdem.cli import add_engine_argument
+    from refdem.cli.main import add_engine_argument
 
     p = sub.add_parser("bench", help="accuracy, stability and throughput benchmarks (docs/bench.md)")
     kinds = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))
@@ -99,7 +99,7 @@ def command_line(args, name) -> str:
 
 def run_bench(args, func, name) -> int:
     """Run one benchmark; write ``--json``; exit status 1 if a pass/fail criterion failed, else 0."""
-    from refdem.simulate import engine_name
+    from refdem.engine.simulate import engine_name
 
     args.engine = engine_name(args.engine)  # before the work: an InputError without numba
     if getattr(args, "plot", None):

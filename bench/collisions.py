@@ -33,7 +33,7 @@ def collide(restitution, ratio, phase, scheme="predicted", engine="reference"):
     where the overlap 1 - |x_1 - x_0|, linearly interpolated between the last step with a
     contact and the first without, crosses zero. ``cpu``: CPU seconds of the stepping.
     ``scheme``: [time] keys or a dashpot-velocity name (:func:`bench.scenes.time_keys`)."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     dt = pair_scene(restitution, ratio, 0.0, scheme).time.dt
     # after the drift of step 1 the gap has shrunk by dt (relative speed 1)
@@ -63,8 +63,8 @@ def restitution_at_step(restitution, w0dt, scheme, max_steps=400, engine="refere
 
     Returns the measured e, or "diverged" (|v| > 1e3, non-finite, or refdem stopped the run as
     unstable) or "stuck" (still in contact after ``max_steps`` steps)."""
-    from refdem.contact import restitution_damping_factor
-    from refdem.simulate import Simulation
+    from refdem.engine.contact import restitution_damping_factor
+    from refdem.engine.simulate import Simulation
 
     c = restitution_damping_factor(restitution)
     tc_w0 = math.pi / math.sqrt(1 - c * c)  # t_c omega_0
@@ -135,7 +135,7 @@ def oblique_collide(restitution, friction, angle, ratio, phase, scheme="predicte
 
     Stepped until the first step without contact after the collision; returns an
     :data:`Oblique` (the rebound measured by :func:`rebound` from that free-flight state)."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     dt = oblique_scene(restitution, friction, angle, ratio, 0.0, scheme, kn).time.dt
     # after the drift of step 1 the gap has shrunk by dt (relative speed 1, along x)
@@ -176,7 +176,7 @@ def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14):
     Ends at delta = 0; returns :func:`rebound` of the exit state."""
     from scipy.integrate import solve_ivp
 
-    from refdem.laws.linear import normal_damping_coefficient
+    from refdem.engine.laws.linear import normal_damping_coefficient
 
     radius = 0.5
     mass = math.pi * radius**2
@@ -224,7 +224,7 @@ def frozen_arm_rebound(restitution, angle, kn=1e4):
     + R^2/I_1) = F/m_t, m_t = m/6 for two equal solid disks, so the spring obeys m_t xi'' +
     eta_t xi' + kt xi = 0 from xi = 0, xi' = v_t = sin a, for the time t_c: e_t = -xi'(t_c)/xi'(0),
     and the tangential impulse m_t (v_t' - v_t) gives omega' = (1 + e_t) sin(a) / (3R)."""
-    from refdem.laws.linear import binary_contact_time, normal_damping_coefficient
+    from refdem.engine.laws.linear import binary_contact_time, normal_damping_coefficient
 
     radius = 0.5
     mass = math.pi * radius**2

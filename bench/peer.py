@@ -57,7 +57,7 @@ def equal_accuracy(collisions, spec, cache):
     particle-steps/s are measured here on the jammed N = 10^4 periodic packing (10^3 with
     --quick) for each scheme, with the reference force functions and, when numba is
     installed, the compiled ones; the peer's from ``peer.json``."""
-    from refdem.simulate import Simulation, engine_name
+    from refdem.engine.simulate import Simulation, engine_name
 
     peer = peer_numbers()
     n = 1000 if spec["phases"] < 16 else 10000

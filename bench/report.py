@@ -19,7 +19,7 @@ def markdown_table(header, rows) -> str:
 
 def progress_bar(total, particles, label):
     """refdem's progress bar (stderr) for ``total`` steps of ``particles`` particles."""
-    from refdem.progress import ProgressBar
+    from refdem.io.progress import ProgressBar
 
     return ProgressBar(total, particles, label=f"refdem bench {label}")
 

@@ -7,7 +7,7 @@
 * :func:`prepared_cell`, :func:`cell_scene`, :func:`tiled_cell`: the rough-wall shear cell of
   ``refdem scene shear-cell`` prepared once (cached as HDF5), sheared, tiled along x.
 
-``engine`` arguments are those of :class:`refdem.simulate.Simulation`: the packings and
+``engine`` arguments are those of :class:`refdem.engine.simulate.Simulation`: the packings and
 scenes are the same bytes whatever the engine, only the time to make them differs.
 """
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from refdem import scene as scene_module
+from refdem.io import scene as scene_module
 
 from .report import log
 from .timing import cpu
@@ -105,7 +105,7 @@ def relax(position, diameter, box, steps, seed, ratio=20, restitution=0.1, engin
     """Run refdem on a listed packing: frictionless, strongly damped, starting at rest.
 
     Returns (position (n, 2), largest overlap, number of contacts) after ``steps`` steps."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     raw = {
         "domain": {"size": list(box), "periodic": [True, True]},
@@ -219,7 +219,7 @@ def dense_scene_dict(position, diameter, box, friction, speed=1.0, seed=2, ratio
 # --------------------------------------------------------------------------- the small shear cell
 def cell_arguments(**kw):
     """The arguments of ``refdem scene shear-cell`` with its defaults, some replaced."""
-    from refdem.cli_scene import DEFAULTS
+    from refdem.cli.scene import DEFAULTS
 
     base = dict(DEFAULTS, inertial_number=None, savage_number=None, width=None, from_packing=None, prepare_only=False)
     base.update(kw)
@@ -231,8 +231,8 @@ def prepared_cell(n, width, cache, max_steps=None, engine="reference"):
     prepared under P by ``refdem scene shear-cell --prepare-only`` and ``refdem run --engine
     ENGINE`` (at most ``max_steps`` preparation steps if given), cached as an HDF5 file in
     ``cache``; returns its path."""
-    from refdem.cli import main
-    from refdem.cli_scene import shear_cell_toml
+    from refdem.cli.main import main
+    from refdem.cli.scene import shear_cell_toml
 
     name = f"refdem_bench_cell_{n}_{'auto' if width is None else format(width, 'g')}_{max_steps or 'full'}.h5"
     path = Path(cache) / name
@@ -261,7 +261,7 @@ def prepared_cell(n, width, cache, max_steps=None, engine="reference"):
 def cell_scene(packing, n, width, keys=None, dt=None, steps=1, inertial_number=1e-2):
     """The rough-wall shear scene starting from ``packing`` at inertial number I, with ``[time]``
     keys ``keys`` and a given ``dt`` (default: the generator's t_c/25) and number of steps."""
-    from refdem.cli_scene import shear_cell_toml
+    from refdem.cli.scene import shear_cell_toml
 
     raw = tomllib.loads(shear_cell_toml(cell_arguments(n=n, width=width, from_packing=str(packing),
                                                        inertial_number=inertial_number)))
@@ -279,8 +279,8 @@ def tiled_cell(scene, tiles):
     offsets k L_x; free particles first, then the bottom row, then the top row. The scene is
     built directly (not validated again) and starts the shear from these positions, without
     the packing's contact history."""
-    from refdem.boundary import Box
-    from refdem.state import BOTTOM_WALL, FREE, TOP_WALL, disk_state
+    from refdem.engine.boundary import Box
+    from refdem.engine.state import BOTTOM_WALL, FREE, TOP_WALL, disk_state
 
     s = scene.initial
     lx, ly = scene.box.size

@@ -1,7 +1,7 @@
 """``refdem bench stability``: the time-step guard and named stress cases, each pass or fail.
 
 Every case returns ``{"name", "passed", "criterion", "measured"}``: the time-step limit of
-the scene validator (:func:`refdem.scene.stiffest_pair`) checked against the spectral radius
+the scene validator (:func:`refdem.io.scene.stiffest_pair`) checked against the spectral radius
 of a damped contact and a contact stepped with refdem's integrator, jammed packings against
 the pair limit, a long elastic run, size ratio 1:10, friction 10, soft contacts, kt/kn from
 0.1 to 1, strongly overlapping starts, very slow shear, and runs forced past the limit
@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from refdem import scene as scene_module
+from refdem.io import scene as scene_module
 from refdem.errors import InputError, SimulationError
 
 from .accuracy import ACCURACY
@@ -63,10 +63,10 @@ def amplification_radius(w, c, dashpot_velocity):
 
 def persistent_contact_growth(w, c, dashpot_velocity, steps=3000):
     """Amplitude growth of a contact that never lets go, stepped with refdem's own integrator
-    pieces (:mod:`refdem.integrate`) and normal force (:func:`refdem.contact.normal_force`):
+    pieces (:mod:`refdem.engine.integrate`) and normal force (:func:`refdem.engine.contact.normal_force`):
     unit mass, omega_0 = 1, dt = w. Returns max |state| over the last 100 steps / over the first 100."""
-    from refdem import integrate
-    from refdem.contact import normal_force
+    from refdem.engine import integrate
+    from refdem.engine.contact import normal_force
 
     x, v, f = np.zeros((1, 2)), np.array([[1.0, 0.0]]), np.zeros((1, 2))
     half = np.array([[0.5 * w]])
@@ -108,8 +108,8 @@ def case(name, passed, criterion, **measured):
 
 
 def case_step_limit(quick, cache, engine):
-    from refdem.contact import restitution_damping_factor
-    from refdem.simulate import Simulation
+    from refdem.engine.contact import restitution_damping_factor
+    from refdem.engine.simulate import Simulation
 
     grid = [(e, dv, mu, kt) for e in ((1.0, 0.7, 0.05) if quick else (1.0, 0.9, 0.7, 0.3, 0.1, 0.05, 0.01))
             for dv in ("predicted", "half-step") for mu, kt in ((0.0, 0.0), (0.5, 2 / 7), (0.5, 1.0))]
@@ -150,7 +150,7 @@ def case_step_limit(quick, cache, engine):
 
 def case_dense_margin(quick, cache, engine):
     """Jammed packings: how far below the pair limit a dense packing stays bounded (its modes are faster)."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     position, diameter, box, _ = dense_packing(100, 0.85, cache=cache, log=io.StringIO())
     fractions = (0.5, 0.8, 0.98) if quick else (0.5, 0.6, 0.7, 0.8, 0.9, 0.98)
@@ -178,7 +178,7 @@ def case_dense_margin(quick, cache, engine):
 
 
 def case_elastic_long(quick, cache, engine):
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     steps = 10_000 if quick else 1_000_000
     scene = gas_scene(n=20, area_fraction=0.4, friction=0.0, restitution=1.0, ratio=50, scheme={}, seed=4)
@@ -200,7 +200,7 @@ def case_elastic_long(quick, cache, engine):
 
 def balance_case(name, scene, steps, criterion_extra="", check=None, engine="reference", **info):
     """Run a damped scene; pass if finite, |E + D - E0|/E0 < 1e-2 and ``check(sim, extra)`` holds."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     sim = Simulation(scene, engine=engine)
     e0 = energy_terms(sim)[0]
@@ -279,7 +279,7 @@ def case_overlapping(quick, cache, engine):
            "contact": {"kn": 1e4, "restitution": 0.3, "friction": 0.5, "kt_over_kn": 2 / 7},
            "time": {"dt_over_tc": 0.02, "steps": 1}}
     scene = quiet_scene(raw)
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     start = Simulation(scene, engine=engine).contacts
     initial = float(start.overlap.max() / (2 * scene.initial.radius.min()))
@@ -294,7 +294,7 @@ def case_overlapping(quick, cache, engine):
 
 
 def case_slow_shear(quick, cache, engine):
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     spec = ACCURACY["quick" if quick else "full"]
     packing = prepared_cell(spec["cell_n"], spec["cell_width"], cache, spec["cell_prepare_steps"], engine)
@@ -328,7 +328,7 @@ def case_unstable(quick, cache, engine):
     Runs on a jammed packing: frictional, default scheme, 1.5 x the guard's limit (it diverges
     over about a hundred steps), and frictionless, e = 0.05, plain predicted scheme, 2, 2.2,
     2.5 and 3 x the limit (non-finite within 30 to 100 steps, some between two regular checks)."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     position, diameter, box, _ = dense_packing(100, 0.85, cache=cache, log=io.StringIO())
     runs = []
@@ -422,7 +422,7 @@ def summary(c):
 
 def plot_stability(results, path):
     """The guard's limit against the damping ratio (left) and the long elastic run's energy errors (right)."""
-    from refdem.contact import restitution_damping_factor
+    from refdem.engine.contact import restitution_damping_factor
 
     plt = pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2))

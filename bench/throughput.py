@@ -64,7 +64,7 @@ def wall_cell(n, spec, cache, engine="reference"):
 def rate_of(scene, spec, steps=None, step=None, patch=None, engine="reference"):
     """Best-of-3 CPU seconds per step of ``scene`` after warm-up (``patch(sim)`` applied first;
     ``step(sim, k)`` runs k steps, default ``sim.run``), and particle-steps/s of the free disks."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     sim = Simulation(scene, engine=engine)
     if patch is not None:
@@ -183,7 +183,7 @@ def skip_wall_code(sim):
 
 def writer_rate(scene, every, spec, engine="reference"):
     """CPU seconds per step while writing a trajectory frame (with its contact table) every ``every`` steps."""
-    from refdem.io_h5md import TrajectoryWriter
+    from refdem.io.h5md import TrajectoryWriter
 
     steps = max(spec["min_steps"], spec["writer_steps"])
     with tempfile.TemporaryDirectory() as folder:
@@ -221,7 +221,7 @@ def cmd_vs_lammps(args):
     """``refdem bench throughput --vs-lammps``: whole-process times of refdem and LAMMPS on the
     same work (the scene exported by ``refdem export lammps``, run by both codes as separate
     processes, alternated in pairs); ``{"skipped": "no lmp"}`` without a LAMMPS binary."""
-    from refdem.interop.lammps_export import lammps_binary
+    from refdem.io.lammps_export import lammps_binary
 
     lmp = lammps_binary()
     if lmp is None:
@@ -264,7 +264,7 @@ def vs_lammps_scenes(spec, cache, folder, engine):
     (:func:`bench.scenes.dense_packing`, made once and cached in ``cache``; frictional, e = 0.7,
     dt = t_c/50, skin 0.3, no dissipation bookkeeping), then the rough-wall shear cell of
     ``refdem scene shear-cell --n N`` started from its cached prepared packing."""
-    from refdem.cli_scene import shear_cell_toml
+    from refdem.cli.scene import shear_cell_toml
 
     from .scenes import cell_arguments, dense_packing, dense_scene_dict, prepared_cell, quiet_scene
 
@@ -338,8 +338,8 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
     full runs, refdem then LAMMPS. Both codes write a frame at the start and one near the end
     (the last multiple of ``[output].observe_every``); the shear cell also writes the scene's
     observable rows (refdem's observables; LAMMPS's wall stresses and gap, ``walls.dat``)."""
-    from refdem.interop.lammps_export import export_lammps
-    from refdem.scene import load_scene
+    from refdem.io.lammps_export import export_lammps
+    from refdem.io.scene import load_scene
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -410,7 +410,7 @@ def final_difference(out_dir, steps):
     """RMS position difference of the free disks between refdem's and LAMMPS's frames at the
     last step both wrote (minimum image along x, and along y when periodic), in mean diameters;
     the step compared. A check that the two codes integrated the same system."""
-    from refdem.io_h5md import Trajectory
+    from refdem.io.h5md import Trajectory
 
     frames = parse_dump_frames(out_dir / "dump.lammpstrj")
     with Trajectory(out_dir / "refdem.h5") as traj:

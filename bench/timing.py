@@ -3,7 +3,7 @@
 Timings are CPU seconds of this process (:func:`cpu`, :func:`time.process_time`) unless a
 ``clock`` is given, so that they hold on a shared machine; the best of several equal chunks
 is the reported rate (the chunk least disturbed by other processes). ``engine``: as in
-:class:`refdem.simulate.Simulation` ("reference" or "compiled").
+:class:`refdem.engine.simulate.Simulation` ("reference" or "compiled").
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def cpu() -> float:
 
 def breakdown_functions():
     """The functions whose cumulative time makes the per-step breakdown: (owner, name, label)."""
-    from refdem import boundary, forces, integrate, neighbours, simulate
+    from refdem.engine import boundary, forces, integrate, neighbours, simulate
 
     return (
         (forces, "evaluate_contacts", "contact law over candidate pairs (evaluate_contacts)"),
@@ -83,7 +83,7 @@ def measure_throughput(scene, steps, warmup, profile_steps, repeats=3, clock=tim
     """Time ``steps`` steps in ``repeats`` equal chunks after ``warmup`` steps; the rate of the
     fastest chunk is the reported one (the least disturbed by other processes), the mean is kept
     too; plus a cProfile breakdown from a further run (ms per step by function)."""
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     sim = Simulation(scene, engine=engine)
     sim.run(warmup)
@@ -110,7 +110,7 @@ def peak_memory(scene, steps=10, engine="reference"):
     (numpy reports its buffers to tracemalloc), and the bytes still held at the end."""
     import tracemalloc
 
-    from refdem.simulate import Simulation
+    from refdem.engine.simulate import Simulation
 
     tracemalloc.start()
     try:

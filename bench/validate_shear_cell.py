@@ -7,7 +7,7 @@ Reports, over the steady state (strain above --skip-strain):
 * time-averaged wall and virial shear stress and their relative difference (target < 5 %),
 * mu = tau / P, coordination, rattler fraction, inertial number,
 * Pearson r between shear stress and elastic energy (levels and increments),
-* slip events (refdem.stickslip) and the kinetic-energy peak ratio inside slips,
+* slip events (refdem.analysis.stickslip) and the kinetic-energy peak ratio inside slips,
 * with --wall-seconds (the wall time of the shear stage), the time per unit strain and
   particle-steps per second.
 """
@@ -20,8 +20,8 @@ import sys
 
 import numpy as np
 
-from refdem import stickslip
-from refdem.io_h5md import Trajectory
+from refdem.analysis import stickslip
+from refdem.io.h5md import Trajectory
 
 
 def steady(traj, name, keep):

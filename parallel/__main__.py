@@ -35,8 +35,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    from refdem import cli as refdem_cli
-    from refdem import cli_analysis
+    from refdem.cli import main as refdem_cli
+    from refdem.cli import analysis as cli_analysis
 
     parser = _Parser(prog="python -m parallel", description="refdem over MPI ranks (bit-identical to refdem run)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -69,12 +69,12 @@ def _collective(comm, fn):
 
 
 def cmd_run(args, comm, stop, watch) -> int:
-    from refdem.cli import (_positive_steps, copy_file, default_scene_path, ensure_writable_output,
+    from refdem.cli.main import (positive_steps, copy_file, default_scene_path, ensure_writable_output,
                             restart_output, run_summary, shear_summary, stop_message, target_step)
-    from refdem.io_h5md import Trajectory, TrajectoryWriter
-    from refdem.progress import ProgressBar
-    from refdem.scene import load_scene, scene_from_text
-    from refdem.simulate import Simulation
+    from refdem.io.h5md import Trajectory, TrajectoryWriter
+    from refdem.io.progress import ProgressBar
+    from refdem.io.scene import load_scene, scene_from_text
+    from refdem.engine.simulate import Simulation
 
     from .reduce import global_max
     from .simulate import ParallelSimulation, RootWriter
@@ -87,7 +87,7 @@ def cmd_run(args, comm, stop, watch) -> int:
         if signum:
             raise Interrupted(signum)
 
-    steps = _positive_steps(args.steps)
+    steps = positive_steps(args.steps)
     holder = {}
     if args.restart:
         if args.scene:
@@ -171,16 +171,16 @@ def cmd_run(args, comm, stop, watch) -> int:
 
 
 def cmd_analyze(args, comm, stop, watch) -> int:
-    from refdem.analysis import analyse_frames, combine, plan_analysis, trajectory_context
-    from refdem.cli_analysis import _analysis_options, frame_progress, report_analysis
+    from refdem.analysis.frames import analyse_frames, combine, plan_analysis, trajectory_context
+    from refdem.cli.analysis import analysis_options, frame_progress, report_analysis
 
     def plan_frames():
         if args.output and comm.rank == 0:
-            from refdem.cli import ensure_writable_output
+            from refdem.cli.main import ensure_writable_output
 
             ensure_writable_output(args.output, (args.trajectory,), args.force)
         with trajectory_context(args.trajectory) as traj:
-            plan = plan_analysis(traj, _analysis_options(args))
+            plan = plan_analysis(traj, analysis_options(args))
             frames = list(plan.frames)[comm.rank::comm.size]
             bar = None if (args.quiet or comm.rank != 0) else frame_progress(len(frames), f"analyze {args.trajectory}")
             return plan, analyse_frames(traj, frames, plan, progress=bar)
@@ -203,7 +203,7 @@ def cmd_analyze(args, comm, stop, watch) -> int:
 def main(argv=None) -> int:
     from mpi4py import MPI
 
-    from refdem.cli import StopSignals
+    from refdem.cli.main import StopSignals
 
     from .watch import Watch
 

@@ -52,7 +52,7 @@ def ghost_mask(box, position, time, low, high, cutoff):
 
     A pair closer than the cutoff is closer than the cutoff along x after the minimum image;
     the box lists the x coordinates under which each particle is seen through its images
-    (:meth:`refdem.boundary.Box.ghost_images`: the particle itself, and under Lees-Edwards
+    (:meth:`refdem.engine.boundary.Box.ghost_images`: the particle itself, and under Lees-Edwards
     the copies near the sheared boundary), and every one of them is tested.
     """
     period = box.size[0] if box.periodic[0] else None

@@ -1,6 +1,6 @@
 """Ghosts, migration (with the tangential springs) and the per-step force halo exchange.
 
-A rank's local :class:`~refdem.state.State` holds its owned particles plus ghosts, sorted
+A rank's local :class:`~refdem.engine.state.State` holds its owned particles plus ghosts, sorted
 by global id. At a neighbour-list rebuild:
 
 1. every owned particle goes to the owner of the slab that contains its x
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from refdem.state import State
+from refdem.engine.state import State
 
 from .decompose import ghost_mask
 

@@ -1,6 +1,6 @@
 """The refdem loop over a rank's local arrays (owned particles + ghosts, sorted by global id).
 
-A distributed run is a :class:`refdem.simulate.Simulation` whose decomposition is a
+A distributed run is a :class:`refdem.engine.simulate.Simulation` whose decomposition is a
 :class:`SlabDecomposition`: ``step``, ``run``, ``run_scene``, the stages, the boundaries,
 the contact law, the integrator and the observables are refdem's own code, and nothing of
 it is overridden. The decomposition answers what involves the other ranks:
@@ -16,8 +16,8 @@ it is overridden. The decomposition answers what involves the other ranks:
   State and ContactTable (the serial ones, bit for bit) held by a serial view of the
   simulation; refdem's own ``observables``, the writer and ``restart_data`` run on it.
 
-A run starts from a serial :class:`~refdem.simulate.Simulation` (scene start or
-:meth:`~refdem.simulate.Simulation.from_restart`): it does the stage set-up and the first
+A run starts from a serial :class:`~refdem.engine.simulate.Simulation` (scene start or
+:meth:`~refdem.engine.simulate.Simulation.from_restart`): it does the stage set-up and the first
 force evaluation exactly as refdem does, then :meth:`SlabDecomposition.distribute` keeps
 every rank's slab.
 """
@@ -28,11 +28,11 @@ import copy
 
 import numpy as np
 
-from refdem.decomposition import SERIAL
-from refdem.forces import TRANSIENT_FIELDS, ContactTable, carried_history, pair_cache
-from refdem.neighbours import VerletList, pair_key
-from refdem.simulate import Simulation
-from refdem.state import State
+from refdem.engine.decomposition import SERIAL
+from refdem.engine.forces import TRANSIENT_FIELDS, ContactTable, carried_history, pair_cache
+from refdem.engine.neighbours import VerletList, pair_key
+from refdem.engine.simulate import Simulation
+from refdem.engine.state import State
 
 from . import halo
 from .decompose import slab_cuts, slab_of
@@ -43,7 +43,7 @@ GHOST_MARGIN = 1e-9
 
 
 class SlabDecomposition:
-    """The rows of a rank in a slab decomposition along x over ``comm`` (see :mod:`refdem.decomposition`).
+    """The rows of a rank in a slab decomposition along x over ``comm`` (see :mod:`refdem.engine.decomposition`).
 
     ``cuts``: slab cut points (K + 1,) along x (None: equal-count x quantiles at
     :meth:`distribute`). ``plan``: the :class:`~parallel.halo.HaloPlan` of the last rebuild;
@@ -178,7 +178,7 @@ class SlabDecomposition:
 
 
 class ParallelSimulation(Simulation):
-    """A :class:`~refdem.simulate.Simulation` distributed over ``comm`` in x slabs: refdem's
+    """A :class:`~refdem.engine.simulate.Simulation` distributed over ``comm`` in x slabs: refdem's
     Simulation with a :class:`SlabDecomposition` (no method of the step, the stages or the
     output is replaced).
 

@@ -75,7 +75,7 @@ class Watch:
 def what_the_file_keeps(path, target_step) -> str:
     """'PATH' keeps N complete frames (up to step S); continue with: ... (or why it cannot be read)."""
     from refdem.errors import InputError
-    from refdem.io_h5md import Trajectory
+    from refdem.io.h5md import Trajectory
 
     try:
         with Trajectory(path) as traj:

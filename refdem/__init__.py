@@ -11,10 +11,10 @@ Teaching and verification through a small API::
 
 __version__ = "0.1.0"
 
-from .errors import InputError, SimulationError  # noqa: E402
-from .scene import Scene, load_scene, scene_from_dict, scene_from_text  # noqa: E402
-from .simulate import Simulation  # noqa: E402
-from .state import State  # noqa: E402
+from refdem.errors import InputError, SimulationError  # noqa: E402
+from refdem.io.scene import Scene, load_scene, scene_from_dict, scene_from_text  # noqa: E402
+from refdem.engine.simulate import Simulation  # noqa: E402
+from refdem.engine.state import State  # noqa: E402
 
 
 def default_scene() -> Scene:
@@ -24,7 +24,7 @@ def default_scene() -> Scene:
     >>> scene.name, scene.walls is not None, int((scene.initial.wall == 0).sum())
     ('demo-shear-cell', True, 500)
     """
-    from .cli import default_scene_path
+    from refdem.cli.main import default_scene_path
 
     return load_scene(default_scene_path())
 

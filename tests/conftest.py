@@ -15,7 +15,7 @@ def pair_scene(restitution=0.5, ratio=50.0, gap=0.0, speed=1.0, friction=0.0, kt
 
     ``scheme`` : [time].scheme (default: refdem's default, or "plain" for the half-step dashpot)."""
     if scheme is None:
-        scheme = "plain" if dashpot_velocity == "half-step" else refdem.scene.DEFAULT_SCHEME
+        scheme = "plain" if dashpot_velocity == "half-step" else refdem.io.scene.DEFAULT_SCHEME
     raw = {
         "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
         "particles": {

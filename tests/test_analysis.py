@@ -1,4 +1,4 @@
-"""refdem.analysis and its commands: fragile, analyze, powerlaw, plot (docs/analysis.md).
+"""refdem.analysis.frames and its commands: fragile, analyze, powerlaw, plot (docs/analysis.md).
 
 One small sheared trajectory is made per session (80 disks between rough walls, 5000
 steps, about 5 s): a real refdem.Simulation written by TrajectoryWriter.
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem import analysis, cascade, network, powerlaw
-from refdem.cli import main
-from refdem.io_h5md import Trajectory, TrajectoryWriter
+from refdem.analysis import frames as analysis, cascade, network, powerlaw
+from refdem.cli.main import main
+from refdem.io.h5md import Trajectory, TrajectoryWriter
 
 from conftest import packing_scene
 
@@ -398,7 +398,7 @@ def test_plots_are_valid_pngs(kind, shear_traj, periodic_traj, capsys, tmp_path)
 
 
 def test_log_binned_pdf_is_normalised():
-    from refdem.plot import log_binned_pdf
+    from refdem.analysis.plot import log_binned_pdf
 
     s = powerlaw.sample_discrete_powerlaw(2.0, 1, 5000, np.random.default_rng(1))
     centres, pdf, counts = log_binned_pdf(s)
@@ -421,7 +421,7 @@ def test_plan_and_partial_results_pickle(shear_traj):
 def test_frame_progress_bar_counts_frames_and_stays_quiet_when_short():
     import io
 
-    from refdem.cli_analysis import frame_progress
+    from refdem.cli.analysis import frame_progress
 
     bar = frame_progress(4, "analyze x.h5")
     bar.stream, bar.tty = io.StringIO(), False

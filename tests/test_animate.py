@@ -2,8 +2,8 @@
 
 import pytest
 
-from refdem import animate
-from refdem.cli import main
+from refdem.analysis import animate
+from refdem.cli.main import main
 from tools_scenes import small_walls_trajectory
 
 pytest.importorskip("matplotlib")

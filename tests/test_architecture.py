@@ -4,15 +4,16 @@ processes, and the box owns its images (docs/architecture.md)."""
 import copy
 import inspect
 import math
+from pathlib import Path
 
 import numpy as np
 
 import refdem
-from refdem.boundary import Boundary, Box
-from refdem.decomposition import SERIAL
-from refdem.neighbours import VerletList, all_pairs_within
-from refdem.simulate import Simulation
-from refdem.walls import Walls
+from refdem.engine.boundary import Boundary, Box
+from refdem.engine.decomposition import SERIAL
+from refdem.engine.neighbours import VerletList, all_pairs_within
+from refdem.engine.simulate import Simulation
+from refdem.engine.walls import Walls
 
 from tools_scenes import lees_edwards_scene, small_walls_scene
 
@@ -103,3 +104,70 @@ def test_start_shear_belongs_to_the_boundaries(tmp_path):
     assert walled.walls.speed == walled.scene.shear.shear_rate * walled.walls.gap
     snapshot = copy.copy(walled.walls)
     assert snapshot.restart_data()["wall_speed"] == walled.walls.speed
+
+
+# --- the layers of the package -------------------------------------------------------------
+
+#: what each subpackage may import (besides itself, refdem.errors and third-party modules):
+#: the engine knows no files, io knows no analysis, the analysis runs no simulation.
+LAYERS = {
+    "engine": set(),
+    "io": {"engine"},
+    "analysis": {"engine", "io"},
+    "study": {"engine", "io", "analysis", "cli"},
+    "cli": {"engine", "io", "analysis", "study"},
+}
+
+
+def refdem_imports(path):
+    """(line, module) of every ``refdem`` module that the file at ``path`` imports, at any depth
+    (imports inside functions included), relative imports resolved."""
+    import ast
+
+    package = path.relative_to(Path(refdem.__file__).parent.parent).with_suffix("").parts
+    if package[-1] == "__init__":
+        package = package + ("",)
+    tree = ast.parse(path.read_text())
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = list(package[:-node.level])
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            names = [module] + [f"{module}.{a.name}" for a in node.names]
+            found += [(node.lineno, m) for m in names if m.startswith("refdem")]
+        elif isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names if a.name.startswith("refdem")]
+    return found
+
+
+def layer_of(module):
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def test_every_subpackage_imports_only_the_layers_below_it():
+    root = Path(refdem.__file__).parent
+    wrong = []
+    for layer, allowed in LAYERS.items():
+        for path in sorted((root / layer).rglob("*.py")):
+            for line, module in refdem_imports(path):
+                other = layer_of(module)
+                if other is not None and other != layer and other not in allowed:
+                    wrong.append(f"{path.relative_to(root)}:{line} imports {module}")
+    assert not wrong, "\n".join(wrong)
+    assert len(list((root / "engine").rglob("*.py"))) >= 14
+
+
+def test_no_module_is_left_flat_beside_the_subpackages():
+    root = Path(refdem.__file__).parent
+    assert sorted(p.name for p in root.glob("*.py")) == ["__init__.py", "__main__.py", "errors.py"]
+
+
+def test_parallel_imports_only_public_names_of_refdem():
+    root = Path(refdem.__file__).parent.parent / "parallel"
+    private = [f"{path.name}:{line} {module}" for path in sorted(root.glob("*.py"))
+               for line, module in refdem_imports(path) if module.rsplit(".", 1)[-1].startswith("_")]
+    assert not private, "\n".join(private)

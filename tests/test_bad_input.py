@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from refdem.cli import main
+from refdem.cli.main import main
 
 GOOD = {
     "domain": 'size = [10.0, 10.0]\nperiodic = [true, true]',
@@ -79,7 +79,7 @@ def test_good_scene_runs(tmp_path):
 
 @pytest.mark.parametrize("option", [["--engine", "compiled"], ["--compiled"]])
 def test_compiled_engine_without_numba_one_line(option, tmp_path, capsys, monkeypatch):
-    from refdem import compiled
+    from refdem.engine import compiled
 
     monkeypatch.setattr(compiled, "available", lambda: False)
     path = tmp_path / "good.toml"

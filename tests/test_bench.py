@@ -9,8 +9,8 @@ import pytest
 import refdem
 from bench.scenes import energy_terms, quiet_scene
 from bench.stability import persistent_contact_growth, step_limit
-from refdem.cli import main
-from refdem.contact import restitution_damping_factor
+from refdem.cli.main import main
+from refdem.engine.contact import restitution_damping_factor
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +155,7 @@ def test_bench_without_the_package_is_one_line(monkeypatch, capsys):
 
 
 def test_bench_engine_is_checked_before_the_work(monkeypatch, capsys):
-    from refdem import compiled
+    from refdem.engine import compiled
 
     monkeypatch.setattr(compiled, "available", lambda: False)
     assert main(["bench", "throughput", "--quick", "--engine", "compiled"]) == 2

@@ -1,7 +1,7 @@
 """Fragile clusters: the fast all-seeds path against a plain per-seed breadth-first reference.
 
 The reference below is deliberately naive (Python sets and a queue, one seed at a time) and
-shares no code with refdem.cascade beyond the graph's edge list.
+shares no code with refdem.analysis.cascade beyond the graph's edge list.
 """
 
 from collections import deque
@@ -12,7 +12,8 @@ import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
 from scipy.spatial import cKDTree
 
-from refdem import cascade, network
+from refdem.analysis import cascade, network
+from refdem.engine import neighbours
 from refdem.errors import InputError
 
 
@@ -484,12 +485,12 @@ def test_spanning_lees_edwards_frame():
     ly, lx, n = 10.0, 6.0, 10
     pos = ring_positions(n, ly, x0=0.3)
     offset = 2.0
-    i, j, ov = network.contacts_from_disks(pos, np.full(n, 0.55), box=(lx, ly), shear_offset=0.0)
+    i, j, ov = neighbours.contacts_from_disks(pos, np.full(n, 0.55), box=(lx, ly), shear_offset=0.0)
     g = network.contact_graph(n, i, j, ov)
     assert g.n_contacts == n
     assert cascade.spanning(np.arange(n), g, positions=pos, box=(lx, ly)) is True
     # with a Lees-Edwards shift the image across y is displaced: the column is cut
-    i, j, ov = network.contacts_from_disks(pos, np.full(n, 0.55), box=(lx, ly), shear_offset=offset)
+    i, j, ov = neighbours.contacts_from_disks(pos, np.full(n, 0.55), box=(lx, ly), shear_offset=offset)
     g = network.contact_graph(n, i, j, ov)
     assert g.n_contacts == n - 1
     assert cascade.spanning(np.arange(n), g, positions=pos, box=(lx, ly)) is False
@@ -525,7 +526,7 @@ def relaxed_packing(n, area_fraction, steps, seed=0):
 @pytest.fixture(scope="module")
 def packing_frame():
     x, radii, box = relaxed_packing(2000, 0.85, 150)
-    i, j, ov = network.contacts_from_disks(x, radii, box=box)
+    i, j, ov = neighbours.contacts_from_disks(x, radii, box=box)
     g = network.contact_graph(x.shape[0], i, j, ov)
     # a wall-like slab: particles in the bottom and top 1.5 diameters are fixed
     fixed = (x[:, 1] < 1.5) | (x[:, 1] > box[1] - 1.5)
@@ -703,7 +704,7 @@ def test_contacts_from_disks_against_all_pairs(offset):
     n, lx, ly = 300, 14.0, 11.0
     x = rng.uniform(0, 1, (n, 2)) * [lx, ly]
     r = np.where(rng.random(n) < 0.5, 0.5, 0.7)
-    i, j, ov = network.contacts_from_disks(x, r, box=(lx, ly), shear_offset=offset)
+    i, j, ov = neighbours.contacts_from_disks(x, r, box=(lx, ly), shear_offset=offset)
     d = x[None, :, :] - x[:, None, :]
     k = np.round(d[..., 1] / ly)
     d[..., 1] -= k * ly
@@ -714,7 +715,7 @@ def test_contacts_from_disks_against_all_pairs(offset):
     assert i.tolist() == a.tolist() and j.tolist() == b.tolist()
     np.testing.assert_allclose(ov, overlap[a, b])
     # open space
-    i, j, ov = network.contacts_from_disks(x, r)
+    i, j, ov = neighbours.contacts_from_disks(x, r)
     dist = np.hypot(*(x[None] - x[:, None]).transpose(2, 0, 1))
     a, b = np.nonzero(np.triu(r[:, None] + r[None, :] - dist > 0, 1))
     assert i.tolist() == a.tolist() and j.tolist() == b.tolist()
@@ -727,7 +728,7 @@ def refdem_frames():
     import argparse
 
     import refdem
-    from refdem.cli_scene import DEFAULTS, shear_cell_toml
+    from refdem.cli.scene import DEFAULTS, shear_cell_toml
 
     def args(**kw):
         base = dict(DEFAULTS, inertial_number=0.05, savage_number=None, width=None, from_packing=None,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem.contact import binary_contact_time, binary_restitution, restitution_damping_factor
+from refdem.engine.contact import binary_contact_time, binary_restitution, restitution_damping_factor
 
 from conftest import pair_scene
 

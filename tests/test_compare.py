@@ -6,8 +6,8 @@ import shutil
 import numpy as np
 import pytest
 
-from refdem import compare
-from refdem.cli import main
+from refdem.analysis import compare
+from refdem.cli.main import main
 from tools_scenes import small_walls_trajectory
 
 

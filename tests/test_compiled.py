@@ -30,12 +30,12 @@ numba = pytest.importorskip("numba")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
 import refdem  # noqa: E402
-import refdem.boundary  # noqa: E402
-import refdem.kernels  # noqa: E402
-from refdem import compiled, forces  # noqa: E402
-from refdem.laws import LAWS  # noqa: E402
-from refdem.boundary import Box  # noqa: E402
-from refdem.contact import ContactLaw  # noqa: E402
+import refdem.engine.boundary  # noqa: E402
+import refdem.engine.kernels  # noqa: E402
+from refdem.engine import compiled, forces  # noqa: E402
+from refdem.engine.laws import LAWS  # noqa: E402
+from refdem.engine.boundary import Box  # noqa: E402
+from refdem.engine.contact import ContactLaw  # noqa: E402
 
 from conftest import packing_scene, pair_scene  # noqa: E402
 
@@ -128,7 +128,7 @@ def test_available_and_signatures_match_the_reference():
         reference = inspect.signature(getattr(forces, name)).parameters
         ours = inspect.signature(getattr(compiled, name)).parameters
         # every argument of the reference is accepted, in the same position, with the same default
-        assert list(reference) == list(ours)[:len(reference)], f"{name}: refdem.compiled is out of date"
+        assert list(reference) == list(ours)[:len(reference)], f"{name}: refdem.engine.compiled is out of date"
         for key, parameter in reference.items():
             assert ours[key].default == parameter.default, f"{name}({key}=...)"
         assert compiled.FUNCTIONS[name] is getattr(compiled, name)
@@ -163,18 +163,18 @@ def test_no_fused_multiply_add_in_the_kernels():
     options = dict(fastmath=False, error_model="numpy", boundscheck=False)
     float64, boolean = numba.float64, numba.boolean
     pair = numba.types.UniTuple(float64, 2)
-    kernels = [(refdem.kernels.normal_force, (float64,) * 3),
-               (refdem.kernels.without_tension, (float64,)),
-               (refdem.kernels.slip_velocity, (float64,) * 8),
-               (refdem.kernels.trial_force_t, (float64,) * 4),
-               (refdem.kernels.spring_after_slip, (float64,) * 4),
-               (refdem.kernels.slip_work, (float64,) * 4),
-               (refdem.boundary.minimum_image, (float64,) * 4 + (boolean,) * 3 + (float64,)),
-               (refdem.kernels.own_contact_velocity, (float64,) * 5),
-               (refdem.kernels.onset_gap, (float64,) * 6),
-               (refdem.kernels.event_fraction, (float64,) * 2),
-               (refdem.kernels.capped_dashpot, (float64,) * 2),
-               (refdem.boundary._image_count_scalar, (float64,) * 2)]
+    kernels = [(refdem.engine.kernels.normal_force, (float64,) * 3),
+               (refdem.engine.kernels.without_tension, (float64,)),
+               (refdem.engine.kernels.slip_velocity, (float64,) * 8),
+               (refdem.engine.kernels.trial_force_t, (float64,) * 4),
+               (refdem.engine.kernels.spring_after_slip, (float64,) * 4),
+               (refdem.engine.kernels.slip_work, (float64,) * 4),
+               (refdem.engine.boundary.minimum_image, (float64,) * 4 + (boolean,) * 3 + (float64,)),
+               (refdem.engine.kernels.own_contact_velocity, (float64,) * 5),
+               (refdem.engine.kernels.onset_gap, (float64,) * 6),
+               (refdem.engine.kernels.event_fraction, (float64,) * 2),
+               (refdem.engine.kernels.capped_dashpot, (float64,) * 2),
+               (refdem.engine.boundary._image_count_scalar, (float64,) * 2)]
     kernels += [(getattr(law.kernels, name), (float64, pair)) for law in LAWS.values()
                 for name in ("elastic_force_n", "stiffness_t", "elastic_energy_n")]
     kernels += [(law.kernels.dashpot_n, (float64,) * 2) for law in LAWS.values() if law.name != "linear"]
@@ -411,18 +411,18 @@ def test_image_count_and_capped_dashpot_edge_values():
 
 @numba.njit(fastmath=False, error_model="numpy")
 def scalar_image_count(d, size):
-    return refdem.boundary.image_count(d, size)
+    return refdem.engine.boundary.image_count(d, size)
 
 
 @numba.njit(fastmath=False, error_model="numpy")
 def scalar_capped_dashpot(v_t, eta_t, dashpot_n, friction):
-    return refdem.kernels.capped_dashpot(refdem.kernels.dashpot_force_t(eta_t, v_t),
-                                         refdem.kernels.coulomb_limit(friction, dashpot_n))
+    return refdem.engine.kernels.capped_dashpot(refdem.engine.kernels.dashpot_force_t(eta_t, v_t),
+                                         refdem.engine.kernels.coulomb_limit(friction, dashpot_n))
 
 
 @numba.njit(fastmath=False, error_model="numpy")
 def scalar_event_fraction(outside, inside):
-    return refdem.kernels.event_fraction(outside, inside)
+    return refdem.engine.kernels.event_fraction(outside, inside)
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
@@ -459,7 +459,7 @@ def test_lees_edwards_with_a_shear_offset(scheme):
     position = rng.uniform(0.0, side, (n, 2))
     law = ContactLaw(kn=1e4, kt=1e4 * 2 / 7, friction=0.5, restitution=0.7, gamma_n=None, tangential_damping=0.5,
                      clip_tension=False)
-    from refdem.neighbours import all_pairs_within
+    from refdem.engine.neighbours import all_pairs_within
     pair_i, pair_j = all_pairs_within(box, position, radius, 0.3, time)
     cache = forces.pair_cache(pair_i, pair_j, radius, np.pi * radius**2, np.zeros(n, bool), law)
     cache.spring[:] = rng.normal(size=len(pair_i)) * 1e-3
@@ -482,7 +482,7 @@ def test_lees_edwards_with_a_shear_offset(scheme):
 def shear_cell_scene(scheme="resolved", n=60, stiffness=100.0):
     """The generator's rough-wall shear cell, small and soft (kn/P = 100) so that the
     compression reaches a contact network within a few hundred steps."""
-    from refdem.cli_scene import DEFAULTS, shear_cell_toml
+    from refdem.cli.scene import DEFAULTS, shear_cell_toml
     import argparse
 
     args = dict(DEFAULTS, inertial_number=None, savage_number=None, width=None, from_packing=None, prepare_only=False,
@@ -717,7 +717,7 @@ def test_parallel_run_from_a_compiled_simulation(case):
 CACHE_PROBE = """
 import warnings
 import refdem
-from refdem import compiled
+from refdem.engine import compiled
 from conftest import packing_scene
 warnings.simplefilter("ignore")
 sim = refdem.Simulation(packing_scene(n=60, area_fraction=0.5, friction=0.5, steps=5), engine="compiled")

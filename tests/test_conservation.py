@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem.observe import exact_sum
+from refdem.engine.observe import exact_sum
 
 from conftest import packing_scene
 

@@ -10,8 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from refdem.cli import main
-from refdem.scene import SCHEMA
+from refdem.cli.main import main
+from refdem.io.scene import SCHEMA
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -212,7 +212,7 @@ def test_every_dataset_of_a_file_is_documented(trajectory):
 
 
 def test_contact_columns_are_documented():
-    from refdem.io_h5md import CONTACT_COLUMNS
+    from refdem.io.h5md import CONTACT_COLUMNS
 
     text = (DOCS / "trajectory.md").read_text().split("## 2. The contact table", 1)[1].split("\n## ", 1)[0]
     assert [c for c in CONTACT_COLUMNS if f"`{c}`" not in text] == []

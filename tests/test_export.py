@@ -13,11 +13,11 @@ import warnings
 import numpy as np
 import pytest
 
-from refdem.cli import default_scene_path, main
-from refdem.contact import restitution_damping_factor
-from refdem.interop import lammps_export
-from refdem.interop.xyz import bonds_path, read_xyz
-from refdem.io_h5md import Trajectory
+from refdem.cli.main import default_scene_path, main
+from refdem.engine.contact import restitution_damping_factor
+from refdem.io import lammps_export
+from refdem.analysis.xyz import bonds_path, read_xyz
+from refdem.io.h5md import Trajectory
 from tools_scenes import lees_edwards_scene, small_walls_scene, small_walls_trajectory
 
 LMP = lammps_export.lammps_binary()

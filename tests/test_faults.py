@@ -27,10 +27,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import refdem
-from refdem.cli import main
+from refdem.cli.main import main
 from refdem.errors import InputError
-from refdem.io_h5md import GuardedFile, Trajectory
-from refdem.verify import verify
+from refdem.io.h5md import GuardedFile, Trajectory
+from refdem.io.verify import verify
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = max(1, int(os.environ.get("REFDEM_FAULT_CASES", "1")))
@@ -180,7 +180,7 @@ def test_signal_at_random_instants(sig, cases, scene_file, reference, tmp_path):
 
 def test_interrupt_is_held_until_the_frame_is_written(scene_file, tmp_path, monkeypatch):
     """A SIGTERM that arrives while a frame is written lands after the frame is committed."""
-    from refdem import io_h5md
+    from refdem.io import h5md as io_h5md
 
     calls = []
     original = io_h5md.TrajectoryWriter._write_frame
@@ -202,7 +202,7 @@ def test_interrupt_is_held_until_the_frame_is_written(scene_file, tmp_path, monk
 def test_signal_is_recorded_and_raised_at_the_next_check():
     """The first SIGTERM is only recorded (nothing raises inside compiled code); check() raises it; a
     second one raises at once; insist=False (the MPI ranks) never raises from the handler."""
-    from refdem.cli import StopSignals, interrupt_in
+    from refdem.cli.main import StopSignals, interrupt_in
     from refdem.errors import Interrupted
 
     with StopSignals() as stop:
@@ -589,7 +589,7 @@ def test_watcher_names_the_first_process_to_end(tmp_path):
 CUT_SCRIPT = """
 import os, sys
 import h5py
-from refdem.cli import main
+from refdem.cli.main import main
 mode, frame = sys.argv[1], int(sys.argv[2])
 if mode == "after-move":  # /restart_next renamed and on disk, /@frames not yet: the commit cut in the middle
     move = h5py.Group.move
@@ -600,7 +600,7 @@ if mode == "after-move":  # /restart_next renamed and on disk, /@frames not yet:
             os._exit(9)
     h5py.Group.move = cut
 else:  # "after-data": the frame and /restart_next flushed, the commit not started
-    from refdem import io_h5md
+    from refdem.io import h5md as io_h5md
     flush = io_h5md.TrajectoryWriter._flush
     def cut(self, what):
         flush(self, what)
@@ -642,7 +642,7 @@ def test_stale_end_of_allocation_is_read_through(small_trajectory, tmp_path):
     every frame still reads as written; appending repairs the superblock."""
     import struct
 
-    from refdem.io_h5md import EOA_OFFSET, superblock_eoa
+    from refdem.io.h5md import EOA_OFFSET, superblock_eoa
 
     original = read_everything(small_trajectory)
     path = tmp_path / "stale.h5"

@@ -7,7 +7,7 @@ import pytest
 
 import refdem
 from refdem.errors import SimulationError
-from refdem.io_h5md import Trajectory, TrajectoryWriter
+from refdem.io.h5md import Trajectory, TrajectoryWriter
 
 from conftest import packing_scene
 

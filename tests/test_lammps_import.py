@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem import analysis
-from refdem.cli import main
-from refdem.interop import lammps
-from refdem.io_h5md import Trajectory
+from refdem.analysis import frames as analysis
+from refdem.cli.main import main
+from refdem.io import lammps
+from refdem.io.h5md import Trajectory
 
 
 def frame_text(step, atoms, columns="id type x y diameter vx vy omegaz", box=((0, 10), (0, 6)), flags="pp ff pp",

@@ -1,4 +1,4 @@
-"""Every registered contact law (``[contact] law``, refdem/laws/) passes the same suite.
+"""Every registered contact law (``[contact] law``, refdem/engine/laws/) passes the same suite.
 
 Binary head-on collisions against the law's closed-form contact time and restitution,
 energy conservation at e = 1, momentum conservation to round-off, the numpy reference ==
@@ -17,7 +17,7 @@ import pytest
 
 import refdem
 from refdem.errors import InputError
-from refdem.laws import LAWS
+from refdem.engine.laws import LAWS
 
 from conftest import packing_scene
 
@@ -106,7 +106,7 @@ def test_elastic_collision_conserves_energy(law):
 def test_hertz_elastic_contact_time_closed_form():
     """The integrated dimensionless collision at alpha = 0 against 2 (delta_max / v0) int_0^1 (1 - x^(5/2))^(-1/2) dx,
     and the time and overlap scales (delta_max = (5 m v0^2 / (4 k))^(2/5))."""
-    from refdem.laws import hertz
+    from refdem.engine.laws import hertz
 
     tau, e = hertz.dimensionless_collision(0.0)
     assert e == pytest.approx(1.0, abs=1e-9)
@@ -213,7 +213,7 @@ def test_trajectories_are_byte_identical(law, case, scheme):
     assert scene.law.name == law
     reference = helpers.run_trajectory(scene, False)
     fast = helpers.run_trajectory(scene, True)
-    assert fast.forces is refdem.compiled
+    assert fast.forces is refdem.engine.compiled
     helpers.assert_same_simulation(reference, fast)
     assert len(reference.contacts) > 5 and np.any(reference.state.dissipated > 0)
 
@@ -275,7 +275,7 @@ def test_hertz_time_step_uses_the_reference_overlap():
     """t_c of the scene is the binary contact time at the speed whose elastic maximum overlap is
     reference_overlap * d; a smaller reference overlap (a slower impact) gives a longer t_c
     (t_c ~ v^(-1/5)) and a larger stable step (omega_0 ~ delta^(1/4))."""
-    from refdem.laws import hertz
+    from refdem.engine.laws import hertz
 
     scenes = [contact_scene(law="hertz", reference_overlap=x) for x in (0.005, 0.02)]
     m = scenes[0].initial.mass
@@ -291,8 +291,8 @@ def test_hertz_time_step_uses_the_reference_overlap():
 
 
 def test_linear_law_is_the_contact_law_of_old():
-    """``refdem.contact.ContactLaw`` is the linear law; a scene without ``law`` builds it."""
-    from refdem.contact import ContactLaw
+    """``refdem.engine.contact.ContactLaw`` is the linear law; a scene without ``law`` builds it."""
+    from refdem.engine.contact import ContactLaw
 
     law = contact_scene().law
     assert type(law) is ContactLaw and law == copy.copy(law)

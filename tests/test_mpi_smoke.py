@@ -28,7 +28,7 @@ def test_exact_sum_is_order_independent_across_ranks():
     """observe.exact_sum of gathered terms gives the same bits whatever the split over ranks."""
     from mpi4py import MPI
 
-    from refdem.observe import exact_sum
+    from refdem.engine.observe import exact_sum
 
     comm = MPI.COMM_WORLD
     terms = np.random.default_rng(3).standard_normal(10_001) * 10.0 ** np.random.default_rng(4).integers(-8, 8, 10_001)

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import refdem
-from refdem.boundary import Box
-from refdem.neighbours import VerletList, all_pairs_within
+from refdem.engine.boundary import Box
+from refdem.engine.neighbours import VerletList, all_pairs_within
 
 from conftest import packing_scene
 

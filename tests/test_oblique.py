@@ -11,7 +11,7 @@ import pytest
 from bench.accuracy import QUANTITIES, REGIMES, rebound_error, worst
 from bench.collisions import frozen_arm_rebound, oblique_collide, sticking_reference
 from bench.report import fit_slope
-from refdem.cli import main
+from refdem.cli.main import main
 
 RESOLVED = {"scheme": "resolved"}
 

@@ -29,7 +29,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import refdem  # noqa: E402
-from refdem.cli_scene import DEFAULTS, shear_cell_toml  # noqa: E402
+from refdem.cli.scene import DEFAULTS, shear_cell_toml  # noqa: E402
 
 MPI = pytest.importorskip("mpi4py.MPI")
 from parallel import ParallelSimulation  # noqa: E402

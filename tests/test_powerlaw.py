@@ -1,4 +1,4 @@
-"""Tests of refdem.powerlaw: recovery, exactness, cross-checks with the `powerlaw` package."""
+"""Tests of refdem.analysis.powerlaw: recovery, exactness, cross-checks with the `powerlaw` package."""
 
 import warnings
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import assume, given, settings, strategies as st
 from scipy import optimize, special, stats
 
-from refdem import powerlaw
+from refdem.analysis import powerlaw
 from refdem.errors import InputError
 
 

@@ -4,9 +4,9 @@ measurements, and the wall labels of imported LAMMPS dumps with headroom above t
 import numpy as np
 import pytest
 
-from refdem.cli import main
-from refdem.interop import lammps
-from refdem.io_h5md import Trajectory
+from refdem.cli.main import main
+from refdem.io import lammps
+from refdem.io.h5md import Trajectory
 
 BASE = """
 name = "hostile"

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem.boundary import Box
-from refdem.cli import main
-from refdem.cli_scene import DEFAULTS, shear_cell_toml
-from refdem.io_h5md import Trajectory
-from refdem.neighbours import all_pairs_within
-from refdem.state import BOTTOM_WALL, TOP_WALL
+from refdem.engine.boundary import Box
+from refdem.cli.main import main
+from refdem.cli.scene import DEFAULTS, shear_cell_toml
+from refdem.io.h5md import Trajectory
+from refdem.engine.neighbours import all_pairs_within
+from refdem.engine.state import BOTTOM_WALL, TOP_WALL
 
 
 def same_rows(traj_a, traj_b, name):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from refdem import analysis, powerlaw
+from refdem.analysis import frames as analysis, powerlaw
 
 
 def _frames(samples, n_frames):

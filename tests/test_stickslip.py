@@ -1,4 +1,4 @@
-"""Tests of refdem.stickslip on synthetic sawtooth records with planted slips."""
+"""Tests of refdem.analysis.stickslip on synthetic sawtooth records with planted slips."""
 
 from dataclasses import dataclass
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from refdem import stickslip
+from refdem.analysis import stickslip
 from refdem.errors import InputError
 
 

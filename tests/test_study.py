@@ -8,10 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from refdem import stickslip, study, studymetrics
-from refdem.cli import main
+from refdem.analysis import stickslip
+from refdem.study import grid as study, metrics as studymetrics
+from refdem.cli.main import main
 from refdem.errors import InputError
-from refdem.io_h5md import Trajectory
+from refdem.io.h5md import Trajectory
 
 
 def test_grid_is_the_product_of_listed_values_and_slices_add_cells():
@@ -81,7 +82,7 @@ def test_pooled_coincidence_counts_events_in_slips_over_runs():
 
 def test_frame_permutation_test_separates_different_laws_only():
     rng = np.random.default_rng(2)
-    from refdem import powerlaw
+    from refdem.analysis import powerlaw
 
     a = [powerlaw.sample_discrete_powerlaw(2.1, 1, 300, rng) for _ in range(10)]
     b = [powerlaw.sample_discrete_powerlaw(2.1, 1, 300, rng) for _ in range(10)]
@@ -93,7 +94,7 @@ def test_frame_permutation_test_separates_different_laws_only():
 @pytest.mark.slow
 def test_a_run_in_chunks_is_bit_identical_to_one_run(tmp_path, monkeypatch):
     """The study's resume path (refdem run, then --restart in chunks) gives the bytes of one run."""
-    from refdem import compiled
+    from refdem.engine import compiled
 
     engine = "compiled" if compiled.available() else "reference"   # bit-identical either way
     cell = study.Cell(n=60, stiffness=1e3, inertial_number=3.162e-2, strain=0.03, frames_per_strain=500)

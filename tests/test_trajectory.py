@@ -11,8 +11,8 @@ import h5py
 import numpy as np
 import pytest
 
-from refdem.cli import main
-from refdem.io_h5md import Trajectory
+from refdem.cli.main import main
+from refdem.io.h5md import Trajectory
 
 SCENE = """
 name = "restart-test"

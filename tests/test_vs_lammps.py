@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 import refdem
-from refdem.cli import main
-from refdem.interop.lammps_export import lammps_binary
+from refdem.cli.main import main
+from refdem.io.lammps_export import lammps_binary
 
 ROOT = Path(refdem.__file__).resolve().parents[1]
 

@@ -65,7 +65,7 @@ def small_walls_scene(folder, strain=0.02, every=60, observe=20) -> Path:
 
 def small_walls_trajectory(folder, strain=0.02, every=60, observe=20) -> Path:
     """Run the small walled scene (a few hundred steps) and return its trajectory."""
-    from refdem.cli import main
+    from refdem.cli.main import main
 
     scene = small_walls_scene(folder, strain, every, observe)
     out = Path(folder) / "small.h5"

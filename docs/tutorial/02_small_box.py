@@ -12,7 +12,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
-from refdem.io_h5md import Trajectory  # noqa: E402
+from refdem.io.h5md import Trajectory  # noqa: E402
 from tutorial_box import box_trajectory, pyplot, save  # noqa: E402
 
 path = box_trajectory()

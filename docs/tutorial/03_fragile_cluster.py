@@ -5,7 +5,7 @@
 # has lost a contact and is left with fewer than z_iso = 3 (frictional disks) becomes
 # unstable and takes its contacts with it; repeat until nothing changes. Wall disks never
 # fail. The disks that failed are the seed's fragile cluster. Here it is written out as a
-# loop over the contact list, and compared with refdem.cascade.fragile_cluster (rule
+# loop over the contact list, and compared with refdem.analysis.cascade.fragile_cluster (rule
 # "literal", the definition as written).
 
 # %%
@@ -15,8 +15,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
-from refdem import cascade, network  # noqa: E402
-from refdem.io_h5md import Trajectory  # noqa: E402
+from refdem.analysis import cascade, network  # noqa: E402
+from refdem.io.h5md import Trajectory  # noqa: E402
 from tutorial_box import box_trajectory, pyplot, save  # noqa: E402
 
 Z_ISO = 3

@@ -13,8 +13,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
-from refdem import analysis, powerlaw  # noqa: E402
-from refdem.plot import log_binned_pdf  # noqa: E402
+from refdem.analysis import frames as analysis, powerlaw  # noqa: E402
+from refdem.analysis.plot import log_binned_pdf  # noqa: E402
 from tutorial_box import box_trajectory, pyplot, save  # noqa: E402
 
 rng = np.random.default_rng(1)

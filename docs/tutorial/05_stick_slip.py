@@ -3,7 +3,7 @@
 #
 # Under slow shear the elastic energy (the paper's $\sum\delta^2$) builds up while the
 # packing sticks and drops when it slips; the wall shear stress follows (docs/stickslip.md).
-# refdem.stickslip.slip_events finds the slips as intervals where dE/dt falls below a
+# refdem.analysis.stickslip.slip_events finds the slips as intervals where dE/dt falls below a
 # threshold of a few robust spreads.
 
 # %%
@@ -13,8 +13,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
-from refdem import stickslip  # noqa: E402
-from refdem.io_h5md import Trajectory  # noqa: E402
+from refdem.analysis import stickslip  # noqa: E402
+from refdem.io.h5md import Trajectory  # noqa: E402
 from tutorial_box import box_trajectory, pyplot, save  # noqa: E402
 
 with Trajectory(box_trajectory()) as traj:

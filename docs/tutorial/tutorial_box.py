@@ -13,14 +13,14 @@ OUT.mkdir(parents=True, exist_ok=True)
 
 def pyplot():
     """matplotlib.pyplot with a file backend (the refdem 'plot' extra)."""
-    from refdem.plot import require_matplotlib
+    from refdem.analysis.plot import require_matplotlib
 
     return require_matplotlib()
 
 
 def save(fig, name):
     """Write a figure into OUT as a PNG with at most 256 colours (small files for the docs)."""
-    from refdem.plot import _save
+    from refdem.analysis.plot import _save
 
     fig.set_dpi(80)
     return _save(fig, OUT / name, pyplot(), palette=True)
@@ -64,7 +64,7 @@ observe_every = 10
 def box_trajectory():
     """Run the box once (about 1400 steps, a few seconds) and return the trajectory path."""
     import refdem
-    from refdem.io_h5md import TrajectoryWriter
+    from refdem.io.h5md import TrajectoryWriter
 
     path = OUT / "box.h5"
     if path.exists():

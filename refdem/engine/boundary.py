@@ -1,0 +1,304 @@
+r"""Boundaries: the box (periodic or Lees-Edwards images) and the protocol every boundary follows.
+
+A box is rectangular, :math:`[0, L_x) \times [0, L_y)`, each direction periodic or open.
+Open directions are bounded by walls of glued particles (:mod:`refdem.engine.walls`) or not
+bounded at all. The box owns its images: the minimum-image separation
+(:meth:`Box.displacement`), the wrap with its velocity jump (:meth:`Box.wrap`), the
+candidate pairs through the images (:meth:`Box.pairs_within`), the ghost images of the
+parallel halo (:meth:`Box.ghost_images`) and the part of the neighbour-list skin the
+images use up (:meth:`Box.skin_slide`). The step, the neighbour list and the parallel
+halo do not branch on Lees-Edwards themselves (the compiled engine carries its own numba
+copy of the minimum image, :mod:`refdem.engine.compiled`).
+
+A simulation holds a tuple of :class:`Boundary` objects (the walls, if any, then the box)
+and calls every one of them at fixed points of the step (:meth:`Boundary.kick`,
+:meth:`Boundary.drift`, :meth:`Boundary.place`, :meth:`Boundary.wrap`); each hook is a
+no-op unless the boundary has something to do there.
+
+Lees-Edwards (sliding periodic images along x across the y boundary) is a periodic box
+with a ``shear_rate``: the image above is shifted by :math:`\Delta x = \dot\gamma L_y t`
+and moves with :math:`\Delta v_x = \dot\gamma L_y`. The offset is computed from the
+absolute time of the step, never accumulated, so it is the same on every rank and after
+a restart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class Boundary:
+    """What the step asks of a boundary, at fixed points; every hook does nothing by default.
+
+    ``total`` arguments are the exact, order-independent global sum of the run's
+    decomposition (:meth:`refdem.engine.decomposition.SerialDecomposition.total`).
+    """
+
+    def kick(self, force, half_dt: float, total=math.fsum):
+        """Half kick of the boundary's rigid bodies with the particle forces ``force`` (N, 2)."""
+
+    def drift(self, dt: float):
+        """Move the boundary's rigid bodies by ``dt`` with their half-step velocities."""
+
+    def place(self, position, velocity):
+        """Set the rows the boundary constrains (wall disks) from its bodies, in place."""
+
+    def wrap(self, position, velocity=None, time: float = 0.0) -> bool:
+        """Map positions through the boundary's images (in place); True if a particle moved."""
+        return False
+
+    def damp(self, factor: float):
+        """Multiply the bodies' velocities by ``factor`` (preparation drag)."""
+
+    def settled(self, force, tolerance: float, total=math.fsum) -> bool:
+        """Whether the boundary is in balance with the particle forces (end of preparation)."""
+        return True
+
+    def start_shear(self, rate: float, time: float, state=None) -> "Boundary":
+        r"""The boundary under the imposed shear rate :math:`\dot\gamma` (1/time) from ``time`` on.
+
+        ``state`` given: the shear starts now and the boundary sets what it imposes on the
+        particles; None: a restart resumes a shear started at ``time``. Returns the boundary
+        to use from then on (``self`` or a new object).
+        """
+        return self
+
+    def attach(self, state, owned=None):
+        """Find the boundary's rows in ``state`` (again after particles changed rows)."""
+
+    def restart_data(self) -> dict:
+        """The boundary's state in a restart (datasets by name)."""
+        return {}
+
+    def restore(self, data: dict, moving: bool = True):
+        """Take the boundary's state from restart data (``moving`` False: at rest, a prepared packing)."""
+
+from .kernels import jitable, jitable_as
+
+
+def _image_count_scalar(d, size):
+    """The compiled ``image_count``: where :math:`|d| < L/2` the exact quotient is below 1/2 in
+    magnitude, its rounded value at most 1/2 and its rint (half to even) a zero with the sign
+    of d, returned without the division (most separations are far below L/2); otherwise (and
+    for NaN) the division. The same bits as ``np.rint(d / size)`` in every case."""
+    if abs(d) < 0.5 * size:
+        return np.copysign(0.0, d)
+    return np.rint(d / size)
+
+
+@jitable_as(_image_count_scalar)
+def image_count(d, size):
+    r"""Number of periods to remove from a separation, :math:`k = \mathrm{rint}(d/L)` (half to even)."""
+    return np.rint(d / size)
+
+
+@jitable
+def minimum_image(d_x, d_y, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
+    r"""Minimum-image separation (d_x, d_y) and the y image index (0.0 unless Lees-Edwards).
+
+    Lees-Edwards: :math:`k = \mathrm{rint}(d_y/L_y)`, :math:`d_y - k L_y`,
+    :math:`d_x - k\,\Delta x(t)` (``offset`` = :meth:`Box.image_offset`), then
+    :math:`d_x - L_x\,\mathrm{rint}(d_x/L_x)`; otherwise :math:`d - L\,\mathrm{rint}(d/L)` on each
+    periodic axis. Scalars or arrays (new arrays; :meth:`Box.minimum_image` writes them back).
+    """
+    image_y = 0.0
+    if lees_edwards:
+        image_y = image_count(d_y, size_y)
+        d_y = d_y - image_y * size_y
+        d_x = d_x - image_y * offset
+        d_x = d_x - size_x * image_count(d_x, size_x)
+        return d_x, d_y, image_y
+    if periodic_x:
+        d_x = d_x - size_x * image_count(d_x, size_x)
+    if periodic_y:
+        d_y = d_y - size_y * image_count(d_y, size_y)
+    return d_x, d_y, image_y
+
+
+@jitable
+def sheared_velocity_x(dv_x, image_y, jump_rate):
+    r"""x velocity of j's image relative to i: the image ``k`` cells above moves with
+    :math:`-k\dot\gamma L_y` (``jump_rate`` = :math:`\dot\gamma L_y`)."""
+    return dv_x - image_y * jump_rate
+
+
+@dataclass(frozen=True)
+class Box(Boundary):
+    """A rectangular 2D box.
+
+    size : (2,) edge lengths (L_x, L_y).  periodic : (2,) bool per direction.
+    shear_rate : Lees-Edwards shear rate (0: plain periodic). Requires both periodic.
+    shear_start : time at which the shear started.
+    """
+
+    size: tuple
+    periodic: tuple
+    shear_rate: float = 0.0
+    #: time at which the Lees-Edwards shear started (the image offset is 0 then)
+    shear_start: float = 0.0
+
+    @property
+    def lees_edwards(self) -> bool:
+        return self.shear_rate != 0.0
+
+    @property
+    def boxsize(self):
+        """Argument for ``scipy.spatial.cKDTree(boxsize=...)``: L for periodic directions, 0 for open."""
+        return np.array([L if p else 0.0 for L, p in zip(self.size, self.periodic)])
+
+    @property
+    def area(self) -> float:
+        return float(self.size[0] * self.size[1])
+
+    def skin_slide(self, elapsed: float) -> float:
+        r"""Part of the neighbour-list skin used up by the images in ``elapsed`` time since a build.
+
+        Under Lees-Edwards a pair across the sheared boundary approaches by up to the sum of
+        the two displacements plus the slide of the images,
+        :math:`\tfrac12|\dot\gamma L_y (t - t_\mathrm{build})|` per particle; 0 otherwise.
+        """
+        if not self.lees_edwards:
+            return 0.0
+        return 0.5 * abs(self.shear_rate * self.size[1] * elapsed)
+
+    def start_shear(self, rate: float, time: float, state=None) -> "Box":
+        r"""Lees-Edwards from ``time`` on for a box periodic in both directions (else the walls shear: ``self``).
+
+        ``state`` given: the particles get the mean profile
+        :math:`v_x \mathrel{+}= \dot\gamma (y - L_y/2)` as the images start sliding.
+        """
+        if not all(self.periodic):
+            return self
+        box = Box(self.size, self.periodic, shear_rate=rate, shear_start=time)
+        if state is not None:
+            state.velocity[:, 0] += rate * (state.position[:, 1] - 0.5 * box.size[1])
+        return box
+
+    def image_offset(self, time: float) -> float:
+        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
+        return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
+
+    def minimum_image(self, d_x, d_y, time=0.0):
+        r"""Reduce separations (components, modified in place) to the minimum image.
+
+        Returns the y image index ``k`` (M,) under Lees-Edwards, else None: j was taken
+        from the image ``k`` cells above, so its velocity is shifted by
+        :math:`-k\dot\gamma L_y` relative to i. The same operations on the same coordinates
+        give the same bits on every rank.
+        """
+        Lx, Ly = self.size
+        offset = self.image_offset(time) if self.lees_edwards else 0.0
+        d_x[...], d_y[...], image_y = minimum_image(d_x, d_y, Lx, Ly, bool(self.periodic[0]), bool(self.periodic[1]),
+                                                    self.lees_edwards, offset)
+        return image_y if self.lees_edwards else None
+
+    def displacement(self, x_i, x_j, time=0.0):
+        r"""Minimum-image separation :math:`\mathbf{x}_j - \mathbf{x}_i` (M, 2) and the y image index (M,) or None."""
+        d = x_j - x_i
+        d_x, d_y = d[:, 0].copy(), d[:, 1].copy()
+        image_y = self.minimum_image(d_x, d_y, time)
+        d[:, 0], d[:, 1] = d_x, d_y
+        return d, image_y
+
+    def wrap(self, position, velocity=None, time=0.0):
+        r"""Map positions back into the box in place (periodic directions only).
+
+        Under Lees-Edwards a particle crossing the top (bottom) boundary is shifted back by
+        the image offset along x and its velocity changes by :math:`\mp\dot\gamma L_y`.
+        Returns True if any particle was moved.
+        """
+        moved = False
+        if self.lees_edwards:
+            Lx, Ly = self.size
+            cross = np.floor(position[:, 1] / Ly)
+            hit = np.nonzero(cross)[0]
+            if hit.size:
+                k = cross[hit]
+                position[hit, 1] -= k * Ly
+                position[hit, 0] -= k * self.image_offset(time)
+                if velocity is not None:
+                    velocity[hit, 0] -= k * self.shear_rate * Ly
+                moved = True
+        for axis in (0, 1):
+            if not self.periodic[axis]:
+                continue
+            L = self.size[axis]
+            column = position[:, axis]
+            out = np.nonzero((column < 0.0) | (column >= L))[0]
+            if out.size:
+                wrapped = column[out] - L * np.floor(column[out] / L)
+                # x - L*floor(x/L) can round up to exactly L for tiny negative x
+                column[out] = np.where(wrapped >= L, wrapped - L, wrapped)
+                moved = True
+        return moved
+
+    def pairs_within(self, position, cutoff: float, time: float = 0.0):
+        """Pairs (K, 2) of rows closer than ``cutoff`` through the images (each pair once, i < j under Lees-Edwards).
+
+        Periodic directions use the tree's ``boxsize``; under Lees-Edwards the tree is periodic
+        in x only and the particles near the top are added again, shifted one period down
+        and back by the image offset along x.
+        """
+        if not self.lees_edwards:
+            tree = cKDTree(position, boxsize=self.boxsize if any(self.periodic) else None)
+            return tree.query_pairs(cutoff, output_type="ndarray")
+        Lx, Ly = self.size
+        offset = self.image_offset(time)
+        n = len(position)
+        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
+        image = position[near_top].copy()
+        image[:, 1] -= Ly
+        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
+        points = np.vstack([position, image])
+        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
+        owner = np.concatenate([np.arange(n), near_top])
+        tree = cKDTree(points, boxsize=[Lx, 0.0])
+        pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        keep = a != b
+        a, b = a[keep], b[keep]
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        key = np.unique(i.astype(np.int64) * np.int64(n) + j)
+        return np.column_stack([key // n, key % n])
+
+    def image_copies(self, position, cutoff: float, offset: float = 0.0):
+        """Positions wrapped into a doubly periodic cell plus their copies in the 8 neighbour
+        cells within ``cutoff`` of it: (points (M, 2), row of each point (M,)), the cell's own
+        rows first. The cells above and below are shifted along x by ``+offset`` and
+        ``-offset`` (a Lees-Edwards offset in length units, any value) and re-wrapped along x.
+        """
+        lx, ly = self.size
+        xm = np.column_stack([np.mod(position[:, 0], lx), np.mod(position[:, 1], ly)])
+        points, ids = [xm], [np.arange(len(position))]
+        for iy in (-1, 0, 1):
+            for ix in (-1, 0, 1):
+                if ix == 0 and iy == 0:
+                    continue
+                g = xm + [ix * lx + iy * offset, iy * ly]
+                if iy != 0:  # Lees-Edwards images may sit anywhere along x: re-wrap them
+                    g[:, 0] = np.mod(g[:, 0], lx) + ix * lx
+                near = ((g[:, 0] > -cutoff) & (g[:, 0] < lx + cutoff)
+                        & (g[:, 1] > -cutoff) & (g[:, 1] < ly + cutoff))
+                points.append(g[near])
+                ids.append(np.flatnonzero(near))
+        return np.concatenate(points), np.concatenate(ids)
+
+    def ghost_images(self, position, time: float, cutoff: float):
+        r"""The x coordinates under which other slabs can see each particle: a list of (rows or None, x).
+
+        Every particle at its own x; under Lees-Edwards also the particles within ``cutoff``
+        of the top at :math:`x - \Delta x(t)` and of the bottom at :math:`x + \Delta x(t)`
+        (their images across the sheared boundary), ``rows`` a boolean mask.
+        """
+        x, y = position[:, 0], position[:, 1]
+        images = [(None, x)]
+        if self.lees_edwards:
+            Lx, Ly = self.size
+            offset = self.image_offset(time)
+            images.append((y > Ly - cutoff, np.mod(x - offset, Lx)))
+            images.append((y < cutoff, np.mod(x + offset, Lx)))
+        return images

@@ -1,0 +1,836 @@
+r"""Optional compiled (numba) force evaluation that reproduces the numpy reference bit for bit.
+
+The numpy functions of :mod:`refdem.engine.forces` are the reference and the readable default.
+This module provides drop-in replacements with the same signatures and the same return
+values, byte for byte:
+
+==========================  ==============================================
+``evaluate_contacts``       :func:`refdem.engine.forces.evaluate_contacts`, both schemes
+                            (``resolved=False``: plain; ``resolved=True``: the
+                            sub-step scheme, with ``table.events``)
+``particle_sums``           :func:`refdem.engine.forces.particle_sums`
+``dashpot_work``            :func:`refdem.engine.forces.dashpot_work`
+``particle_dissipation``    :func:`refdem.engine.forces.particle_dissipation`
+==========================  ==============================================
+
+``refdem.Simulation(scene, engine="compiled")`` (or ``refdem run --engine compiled``)
+uses them; ``FUNCTIONS`` maps the names to the functions. ``available()``
+tells whether numba can be imported; without numba the module still imports, and calling
+a compiled function raises an ImportError that says what to install.
+
+**Why the bits are the same** (docs/compiled.md has the long version):
+
+* there is one copy of every equation: the functions of :mod:`refdem.engine.kernels`, of
+  :mod:`refdem.engine.boundary` (``minimum_image``, ``sheared_velocity_x``) and the law's kernels
+  (:mod:`refdem.engine.laws`) are called here with scalars and by :mod:`refdem.engine.forces` with arrays;
+  this module holds only the loops over pairs and contacts and the jit wrapping;
+* every kernel is ``numba.njit(cache=True, fastmath=False, error_model="numpy")``, serial
+  (no ``parallel=True``): IEEE double arithmetic, no reassociation, no FMA contraction
+  (numba emits plain ``fmul``/``fadd`` without the ``contract`` flag, so LLVM never fuses
+  them), divisions by zero give inf/nan as in numpy instead of raising; numpy's elementwise
+  operations are correctly rounded and so are LLVM's, so equal expressions give equal bits;
+* ``np.bincount`` adds its weights one by one in index order, starting from 0.0 in every
+  bin: the sums here do the same, one accumulator per ``bincount`` of the reference, and
+  combine the accumulators afterwards exactly as the reference combines its bincounts
+  (``sum_j - sum_i``; ``-(sum_i + sum_j)``; ``loss`` starts from ``np.zeros`` and has the
+  slip work *added* to it, so a ``-0.0`` becomes ``+0.0`` as in the reference);
+* the contacts come out in candidate-list order (the order of ``np.nonzero``), the events
+  in the reference's order (started contacts in table order, then ended ones in the order
+  of ``cache.contacts``), and the candidate-pair cache (springs; the contact history of
+  ``PairCache.remember``: touching, overlap, force_n, force_t, contacts) is left exactly
+  as the reference leaves it.
+
+The kernels: one pass over the candidate pairs (:func:`_touching_pairs`: minimum image,
+distance test, springs of contacts that ended), one pass over the touching pairs
+(``contact_law`` of :func:`_make_evaluator`: the contact law, the own-contact dashpot and
+the onset of new contacts, the history), the events (``contact_events``), all run by one
+call of a kernel made by :func:`_make_evaluator` (one variant per frictional / Lees-Edwards /
+contact-law combination); and one pass each for the per-particle sums, the dashpot work
+(one variant per law) and the dissipation. Each pass is a plain loop: a per-pair input is
+one more array argument read at the candidate row ``k``, a per-contact output one more
+array written at the contact row ``c``.
+
+Not compiled: the neighbour list, the kicks and drift, the wrap, the sums and work of the
+event table (``refdem.engine.simulate`` uses the reference functions there; the compiled
+``particle_sums`` and ``particle_dissipation`` give the same bytes on it), and everything
+else outside the force pass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernels
+from .boundary import minimum_image, sheared_velocity_x
+from .forces import ContactEvents, ContactTable
+from .kernels import jitable
+from .laws import law_class
+
+try:  # numba is optional: the module must import (and ``available()`` answer) without it
+    import numba
+except ImportError as _exc:  # pragma: no cover - exercised only without numba
+    numba = None
+    _NUMBA_ERROR = _exc
+else:
+    _NUMBA_ERROR = None
+
+__all__ = ["available", "evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation", "FUNCTIONS"]
+
+
+def available() -> bool:
+    """True if numba can be imported (the compiled functions can run)."""
+    return numba is not None
+
+
+def _require():
+    if numba is None:
+        raise ImportError("refdem.engine.compiled needs numba, which is not installed (pip install numba, or "
+                          "pip install -e '.[compiled]' if the extra is defined); the numpy functions of "
+                          "refdem.engine.forces compute the same results bit for bit") from _NUMBA_ERROR
+
+
+def _inline(function):
+    """A small helper of the loops, inlined into them by numba (so that the flags it gets from a
+    variant's closure constants prune its branches); the function as is without numba."""
+    if numba is None:
+        return function
+    return numba.njit(inline="always", fastmath=False, error_model="numpy", boundscheck=False)(function)
+
+
+def _kernel(function):
+    """``numba.njit`` with the settings that keep IEEE semantics (and the function as is without numba)."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
+
+
+def _physics_sources_digest() -> str:
+    """SHA-256 of the text of every module whose equations the compiled kernels inline."""
+    import hashlib
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parent
+    files = [package / "compiled.py", package / "kernels.py", package / "boundary.py",
+             *sorted((package / "laws").glob("*.py"))]
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _variant_kernel(function):
+    """:func:`_kernel` for a function made by a factory (one per variant), cached across processes.
+
+    numba keys its on-disk cache by the pickled closure of a function; the closures of the
+    factories hold functions that refer to compiled helpers, which pickle with an identifier
+    new in every process, so the key never matched and every process compiled the variant
+    again (about 10 s). The key here is the variant's qualified name (it encodes the flags and
+    the law), its bytecode and the digest of the physics sources: the same key in every
+    process, and a new one whenever an equation changes in any of those files (numba's own key
+    sees only the file of the function)."""
+    dispatcher = _kernel(function)
+    if numba is not None:
+        dispatcher._cache = _SourceKeyedCache(function)
+    return dispatcher
+
+
+if numba is not None:
+    from numba.core.caching import FunctionCache as _FunctionCache
+
+    class _SourceKeyedCache(_FunctionCache):
+        """numba's function cache with the index key of :func:`_variant_kernel`."""
+
+        _digest = None
+
+        def _index_key(self, sig, codegen):
+            import hashlib
+
+            if _SourceKeyedCache._digest is None:
+                _SourceKeyedCache._digest = _physics_sources_digest()
+            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+            return sig, codegen.magic_tuple(), (self._py_func.__qualname__, code, _SourceKeyedCache._digest)
+
+
+# =============================================================================== passes
+# The equations are the functions of refdem/engine/kernels.py, refdem/engine/boundary.py and the law's
+# kernels (refdem/engine/laws/): the loops below only read, call and write; numba inlines the calls.
+# Indices into arrays are cast to unsigned integers (``_row``): numba then skips the
+# negative-index wraparound it otherwise emits for every access with a signed index (a
+# shift, an and and an add per access). The kernels index only with valid rows: candidate
+# rows of the pair cache and particle rows of its pair lists (as the reference does).
+
+@jitable
+def _row(index):
+    """An array index as uint64 (no wraparound code for negative indices)."""
+    return np.uint64(index)
+
+
+@_inline
+def _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate):
+    r""":math:`\mathbf{v}_q - \mathbf{v}_p`, under Lees-Edwards with the image's velocity jump
+    (:func:`refdem.engine.boundary.sheared_velocity_x`)."""
+    dv_x = v[q, 0] - v[p, 0]
+    if lees_edwards:
+        dv_x = sheared_velocity_x(dv_x, image_y, jump_rate)
+    dv_y = v[q, 1] - v[p, 1]
+    return dv_x, dv_y
+
+
+@_inline
+def _relative_velocities(v, w, p, q, n_x, n_y, arm_i, arm_j, frictional, lees_edwards, image_y, jump_rate):
+    r"""(dv_x, dv_y, v_n, v_t) of the pair (p, q) in the velocity field (v, w); v_t = 0.0 without friction."""
+    dv_x, dv_y = _velocity_difference(v, p, q, lees_edwards, image_y, jump_rate)
+    v_n = kernels.normal_velocity(n_x, n_y, dv_x, dv_y)
+    v_t = 0.0
+    if frictional:
+        v_t = kernels.slip_velocity(n_x, n_y, dv_x, dv_y, w[p], w[q], arm_i, arm_j)
+    return dv_x, dv_y, v_n, v_t
+
+
+@_inline
+def _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset):
+    """Minimum-image :math:`\\mathbf x_q - \\mathbf x_p` and the y image index (``boundary.minimum_image``)."""
+    return minimum_image(position[q, 0] - position[p, 0], position[q, 1] - position[p, 1], size_x, size_y,
+                         periodic_x, periodic_y, lees_edwards, offset)
+
+
+@_inline
+def _lever_arms(radius, p, q, overlap, frictional):
+    """(a_i, a_j) of the pair (p, q) at ``overlap`` (0.0, 0.0 without friction)."""
+    if frictional:
+        return kernels.lever_arm(radius[p], overlap), kernels.lever_arm(radius[q], overlap)
+    return 0.0, 0.0
+
+
+@_kernel
+def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
+                    size_x, size_y, periodic_x, periodic_y, lees_edwards, offset,
+                    rows, sep_x, sep_y, image, gone, now):
+    r"""Pass 1, over the candidate pairs k: which pairs touch, and the springs of those that ended.
+
+    :math:`\mathbf{d} = \mathbf{x}_j - \mathbf{x}_i` (minimum image), touching where
+    :math:`d_x^2 + d_y^2 < (R_i + R_j)^2` (also written to ``now[k]``). For the touching
+    pairs (in candidate order) it writes the row k, :math:`\mathbf{d}` and the image index
+    to the first entries of the work arrays ``rows``, ``sep_x``, ``sep_y``, ``image`` (length
+    M + 1 at least). In a frictional evaluation a pair that does not touch but still holds
+    a spring has ended: its row goes to ``gone`` (its energy is taken and the spring zeroed
+    by the evaluation kernel at the end, after the events have read it).
+
+    Returns (number of touching pairs, number of ended springs).
+    """
+    m = len(pair_i)
+    c = 0
+    g = 0
+    for k in range(m):
+        p = _row(pair_i[k])
+        q = _row(pair_j[k])
+        d_x, d_y, image_y = _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset)
+        inside = kernels.squared_length(d_x, d_y) < reach_sq[k]
+        now[k] = inside
+        # every candidate is written at the next free row, which advances only if the pair
+        # touches (no data-dependent branch: a mispredicted one costs more than this)
+        row = _row(c)
+        rows[row] = k
+        sep_x[row] = d_x
+        sep_y[row] = d_y
+        if lees_edwards:
+            image[row] = image_y
+        c += inside
+        if frictional:
+            # ended: not touching but still holding a spring (np.nonzero(springs) after
+            # zeroing the touching ones; a NaN counts as nonzero). The same branchless scheme
+            # (a branch on this rare case measured 15 % slower for the whole evaluation)
+            gone[_row(g)] = k
+            g += (spring[k] != 0.0) > inside
+    return c, g
+
+
+def _make_evaluator(frictional, lees_edwards, law_name):
+    """The kernel of one force evaluation for one variant (frictional or not, Lees-Edwards or
+    not, one contact law): the flags are closure constants, which numba types as literals, and
+    the law's kernels closure functions; the passes are compiled for those values, without the
+    branches of the other variants (about 10 % faster than one kernel with run-time flags; the
+    scheme flag ``resolved`` gains nothing measurable and stays a run-time argument)."""
+    law = law_class(law_name).kernels
+    elastic_force_n, dashpot_n, stiffness_t, dashpot_t = (law.elastic_force_n, law.dashpot_n, law.stiffness_t,
+                                                          law.dashpot_t)
+
+    @jitable
+    def normal_force_of(elastic, eta, v_n, clip_tension):
+        force_n = kernels.normal_force(elastic, eta, v_n)
+        if clip_tension:
+            force_n = kernels.without_tension(force_n)
+        return force_n
+
+    @jitable
+    def at_zero_overlap(v_n, v_t, eta_n, eta_t, parameters, friction, clip_tension):
+        """Normal and capped tangential force of a contact at zero overlap (``forces.contact_events``)."""
+        dashpot = normal_force_of(elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n), v_n, clip_tension)
+        if not frictional:
+            return dashpot, 0.0
+        capped = kernels.capped_dashpot(kernels.dashpot_force_t(dashpot_t(0.0, eta_t), v_t),
+                                        kernels.coulomb_limit(friction, dashpot))
+        return dashpot, capped
+
+    @jitable
+    def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
+                    eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
+                    friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
+                    old_force_t, start_c, start_theta, start_v_n, start_v_t):
+        r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
+        order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
+        velocities of the half-step and of the dashpot velocities, the own-contact dashpot
+        velocity and the onset of a contact that started (resolved), :math:`F_n`, and with
+        friction the spring increment, the Coulomb test and reset, the slip work; the new
+        spring is written to ``spring[k]`` in place and (``remember``) the history of
+        ``PairCache.remember`` at k after it was read. (c, theta, v_n, v_t) of the contacts
+        that started go to the work arrays ``start_*``.
+
+        Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
+        output another (C,) array allocated below, written at ``c`` and added to the returned
+        tuple; a per-ended-contact quantity belongs to pass 1 or to ``contact_events``.
+        """
+        touching = np.empty(count, np.int64)
+        ci = np.empty(count, pair_i.dtype)
+        cj = np.empty(count, pair_j.dtype)
+        sep_x = np.empty(count)
+        sep_y = np.empty(count)
+        image = np.empty(count if lees_edwards else 0)
+        overlap = np.empty(count)
+        normal_x = np.empty(count)
+        normal_y = np.empty(count)
+        force_n = np.empty(count)
+        # with friction every entry is written below; without, the loss stays 0 (the other
+        # tangential columns are empty: the wrapper gives the reference's zeros)
+        loss = np.empty(count) if frictional else np.zeros(count)
+        n_friction = count if frictional else 0
+        force_t = np.empty(n_friction)
+        spring_t = np.empty(n_friction)
+        sliding = np.empty(n_friction, np.bool_)
+        arm_i = np.empty(n_friction)
+        arm_j = np.empty(n_friction)
+        s = 0
+        half_dt = 0.5 * dt
+        for c in range(count):
+            k = _row(rows[c])
+            touching[c] = k
+            p_row = pair_i[k]
+            q_row = pair_j[k]
+            ci[c] = p_row
+            cj[c] = q_row
+            p = _row(p_row)
+            q = _row(q_row)
+            d_x = sep_x_work[c]
+            d_y = sep_y_work[c]
+            sep_x[c] = d_x
+            sep_y[c] = d_y
+            # r^2 of pass 1, recomputed (the same bits)
+            delta, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(kernels.squared_length(d_x, d_y)), reach[k])
+            overlap[c] = delta
+            normal_x[c] = n_x
+            normal_y[c] = n_y
+            a_i, a_j = _lever_arms(radius, p, q, delta, frictional)
+            if frictional:
+                arm_i[c] = a_i
+                arm_j[c] = a_j
+            image_y = 0.0
+            if lees_edwards:
+                image_y = image_work[c]
+                image[c] = image_y
+            # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
+            dv_x, dv_y, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional,
+                                                        lees_edwards, image_y, jump_rate)
+            _, _, vd_n, vd_t = _relative_velocities(dashpot_velocity, dashpot_omega, p, q, n_x, n_y, a_i, a_j,
+                                                    frictional, lees_edwards, image_y, jump_rate)
+            elastic = elastic_force_n(delta, parameters)
+            eta_n = dashpot_n(delta, eta_n_of[k])
+            started = False
+            theta = 0.0
+            if resolved:
+                was = was_touching[k]
+                previous_n = old_force_n[k] if was else 0.0
+                vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
+                if not was:
+                    started = True
+                    theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
+                    slot = _row(s)
+                    start_c[slot] = c
+                    start_theta[slot] = theta
+                    start_v_n[slot] = v_n
+                    start_v_t[slot] = v_t
+                    s += 1
+            f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
+            force_n[c] = f_n
+            f_t = 0.0
+            if frictional:
+                # spring increment with the half-step slip (of a new contact: the part of the step
+                # after it started), Coulomb test with the dashpot slip
+                spring_old = spring[k]
+                increment = kernels.spring_increment(v_t, dt)
+                if started:
+                    increment = kernels.after_onset(increment, theta)
+                spring_trial = spring_old + increment
+                kt = stiffness_t(delta, parameters)
+                eta_t = dashpot_t(delta, eta_t_of[k])
+                f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
+                limit = kernels.coulomb_limit(friction, f_n)
+                xi = spring_trial
+                slides = kernels.is_sliding(f_t, limit)
+                if slides:
+                    f_t = kernels.coulomb_capped_force(limit, f_t)
+                    xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
+                force_t[c] = f_t
+                spring_t[c] = xi
+                sliding[c] = slides
+                # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0)
+                loss[c] = 0.0 + kernels.slip_work(kt, spring_old, xi, spring_trial)
+                spring[k] = xi
+            if remember:
+                was_touching[k] = True
+                old_overlap[k] = delta
+                old_force_n[k] = f_n
+                old_force_t[k] = f_t
+        return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding,
+                loss, image, arm_i, arm_j, s)
+
+    @jitable
+    def contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
+                       overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
+                       position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
+                       velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
+                       friction, clip_tension):
+        r"""The rows of ``refdem.engine.forces.contact_events``: the contacts that started (in table
+        order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
+        ``ended[:n_end]``, in the order of the pair cache's ``contacts``; their separation
+        recomputed with the same minimum image as pass 1, the history and the springs as the
+        evaluation found them).
+
+        Returns (index, real): the rows i, j (2, K) and the other columns of ContactEvents
+        (12, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
+        friction, image without Lees-Edwards; force_t and damping_t 0 without friction).
+        """
+        rows = n_start + n_end
+        # one block per dtype (rows i, j; 12 real columns): two arrays to return instead of 14
+        ev_index = np.empty((2, rows), pair_i.dtype)
+        ev_real = np.zeros((12, rows))
+        ev_i, ev_j = ev_index[0], ev_index[1]
+        ev_n_x, ev_n_y, ev_force_n, ev_force_t = ev_real[0], ev_real[1], ev_real[2], ev_real[3]
+        ev_arm_i, ev_arm_j, ev_v_n, ev_v_t = ev_real[4], ev_real[5], ev_real[6], ev_real[7]
+        ev_theta, ev_image, ev_damping_n, ev_damping_t = ev_real[8], ev_real[9], ev_real[10], ev_real[11]
+        for s in range(n_start):
+            c = _row(start_c[s])
+            k = _row(touching[c])
+            theta = start_theta[s]
+            v_n = start_v_n[s]
+            v_t = start_v_t[s]
+            ev_i[s] = ci[c]
+            ev_j[s] = cj[c]
+            ev_n_x[s] = normal_x[c]
+            ev_n_y[s] = normal_y[c]
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                                                          clip_tension)
+            f_n = force_n[c]
+            delta = overlap[c]
+            ev_force_n[s] = kernels.started_correction(theta, dashpot, f_n)
+            ev_damping_n[s] = kernels.started_correction(
+                theta, dashpot, kernels.damping_part_n(f_n, elastic_force_n(delta, parameters)))
+            ev_v_n[s] = v_n
+            ev_theta[s] = theta
+            if lees_edwards:
+                ev_image[s] = image[c]
+            if frictional:
+                f_t = force_t[c]
+                ev_force_t[s] = kernels.started_correction(theta, dashpot_tangential, f_t)
+                ev_damping_t[s] = kernels.started_correction(
+                    theta, dashpot_tangential, kernels.damping_part_t(f_t, stiffness_t(delta, parameters), spring_t[c]))
+                ev_arm_i[s] = arm_i[c]
+                ev_arm_j[s] = arm_j[c]
+                ev_v_t[s] = v_t
+        for e in range(n_end):
+            r = n_start + e
+            k = _row(ended[e])
+            p_row = pair_i[k]
+            q_row = pair_j[k]
+            ev_i[r] = p_row
+            ev_j[r] = q_row
+            d_x, d_y, image_y = _separation(position, _row(p_row), _row(q_row), size_x, size_y, periodic_x,
+                                            periodic_y, lees_edwards, offset)
+            p = _row(p_row)
+            q = _row(q_row)
+            distance = np.sqrt(kernels.squared_length(d_x, d_y))
+            overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, reach[k])
+            ev_n_x[r] = n_x
+            ev_n_y[r] = n_y
+            # lever arms at the (negative) overlap now: a_i + a_j = r
+            a_i, a_j = _lever_arms(radius, p, q, overlap_now, frictional)
+            if frictional:
+                ev_arm_i[r] = a_i
+                ev_arm_j[r] = a_j
+            if lees_edwards:
+                ev_image[r] = image_y
+            _, _, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional, lees_edwards,
+                                                  image_y, jump_rate)
+            if frictional:
+                ev_v_t[r] = v_t
+            ev_v_n[r] = v_n
+            before = old_overlap[k]
+            theta = kernels.event_fraction(before, distance - reach[k])
+            ev_theta[r] = theta
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                                                          clip_tension)
+            previous_n = old_force_n[k]
+            ev_force_n[r] = kernels.ended_correction(theta, dashpot, previous_n)
+            ev_damping_n[r] = kernels.ended_correction(
+                theta, dashpot, kernels.damping_part_n(previous_n, elastic_force_n(before, parameters)))
+            if frictional:
+                previous_t = old_force_t[k]
+                ev_force_t[r] = kernels.ended_correction(theta, dashpot_tangential, previous_t)
+                ev_damping_t[r] = kernels.ended_correction(
+                    theta, dashpot_tangential,
+                    kernels.damping_part_t(previous_t, stiffness_t(before, parameters), spring[k]))
+        return ev_index, ev_real
+
+    def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
+                 dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
+                 parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now):
+        """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
+        (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
+        False at the old ``contacts`` that no longer touch, True at the new ones), the events of
+        the resolved scheme, and the springs of the contacts that ended: their energy at the
+        last overlap of the history taken, then set to 0.
+
+        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (7, >= M + 1) float64 and ``now``
+        (>= M,) bool are work arrays, reused between calls (their content does not matter).
+
+        Returns the columns of the contact table, the (rows i, rows j, energy) of the released
+        springs, and the event blocks of ``contact_events`` (empty unless ``resolved``)."""
+        rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
+        sep_x_work, sep_y_work, image_work = work_real[0], work_real[1], work_real[2]
+        start_theta, start_v_n, start_v_t = work_real[4], work_real[5], work_real[6]
+        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional, size_x, size_y,
+                                        periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work, sep_y_work,
+                                        image_work, gone, now)
+        (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
+         arm_i, arm_j, n_start) = contact_law(
+            count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
+            velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
+            resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
+            start_theta, start_v_n, start_v_t)
+        # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
+        # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
+        ended = rows  # pass 1's rows are not needed any more
+        n_end = 0
+        if has_contacts:
+            m = len(pair_i)
+            for a in range(len(contacts)):
+                if contacts[a] < 0 or contacts[a] >= m:
+                    raise ValueError("the pair cache's contacts name a row outside its candidate pairs")
+                k = _row(contacts[a])
+                inside = now[k]
+                if remember:
+                    was_touching[k] = inside
+                if resolved and not inside:
+                    ended[_row(n_end)] = k
+                    n_end += 1
+        if not resolved:
+            n_start = 0
+            n_end = 0
+        events = contact_events(
+            n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
+            force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
+            eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension)
+        # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
+        released_i = np.empty(n_gone, pair_i.dtype)
+        released_j = np.empty(n_gone, pair_j.dtype)
+        released_energy = np.empty(n_gone)
+        for g in range(n_gone):
+            k = _row(gone[g])
+            released_i[g] = pair_i[k]
+            released_j[g] = pair_j[k]
+            released_energy[g] = kernels.spring_energy(stiffness_t(old_overlap[k], parameters), spring[k])
+            spring[k] = 0.0
+        return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
+                image, arm_i, arm_j, released_i, released_j, released_energy, events)
+
+    # a name of its own per variant: numba names a compiled function (and its environment of
+    # constants) and its cache file by the qualified name, and two variants under one name
+    # loaded from the cache would share one environment
+    evaluate.__name__ = evaluate.__qualname__ = "_".join((
+        "_evaluate", "frictional" if frictional else "frictionless", "lees_edwards" if lees_edwards else "box",
+        law_name))
+    return _variant_kernel(evaluate)
+
+
+class _Variants:
+    """The kernels of a factory, one per combination of flags (made on first use)."""
+
+    def __init__(self, make):
+        self.make = make
+        self.kernels = {}
+
+    def __call__(self, *flags):
+        kernel = self.kernels.get(flags)
+        if kernel is None:
+            kernel = self.kernels[flags] = self.make(*flags)
+        return kernel
+
+
+#: the force evaluation of a variant: ``_evaluator(frictional, lees_edwards, law_name)``
+_evaluator = _Variants(_make_evaluator)
+
+
+@_kernel
+def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, frictional, work):
+    r"""Per-particle force and torque, one accumulator per ``np.bincount`` of the reference.
+
+    :func:`refdem.engine.kernels.contact_force` per contact; the force on a particle is (sum over
+    the contacts where it is j) - (sum where it is i), each sum in table order from 0.0; the
+    torque :math:`-(\sum_i F_t a_i + \sum_j F_t a_j)`. The sums over j (and the torque sum
+    over i) are kept in the returned arrays, the others in the rows of the work array
+    ``work`` (3, >= n), zeroed here.
+    """
+    force = np.zeros((n, 2))
+    torque = np.zeros(n if frictional else 0)
+    sum_i_x, sum_i_y, torque_j = work[0], work[1], work[2]
+    for p in range(n):
+        sum_i_x[p] = 0.0
+        sum_i_y[p] = 0.0
+        torque_j[p] = 0.0
+    for c in range(len(i)):
+        p_row = i[c]
+        q_row = j[c]
+        if p_row < 0 or q_row < 0 or p_row >= n or q_row >= n:
+            raise ValueError("a contact names a particle outside 0 .. n-1")
+        p = _row(p_row)
+        q = _row(q_row)
+        f_x, f_y = kernels.contact_force(force_n[c], force_t[c], normal_x[c], normal_y[c])
+        force[q, 0] += f_x
+        sum_i_x[p] += f_x
+        force[q, 1] += f_y
+        sum_i_y[p] += f_y
+        if frictional:
+            torque[p] += kernels.moment(force_t[c], arm_i[c])
+            torque_j[q] += kernels.moment(force_t[c], arm_j[c])
+    for p in range(n):
+        force[p, 0] = force[p, 0] - sum_i_x[p]
+        force[p, 1] = force[p, 1] - sum_i_y[p]
+    if frictional:
+        for p in range(n):
+            torque[p] = -(torque[p] + torque_j[p])
+    return force, torque
+
+
+def _make_dashpot_work(law_name):
+    """The dashpot work kernel of one law (``forces.dashpot_work``, full-step velocities)."""
+    law = law_class(law_name).kernels
+    elastic_force_n, stiffness_t = law.elastic_force_n, law.stiffness_t
+
+    def dashpot_work(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image, velocity,
+                     omega, frictional, lees_edwards, jump_rate, parameters, dt):
+        count = len(i)
+        work = np.empty(count)
+        for c in range(count):
+            p = _row(i[c])
+            q = _row(j[c])
+            # the velocity differences written out here: through the helpers of pass 2 (with the
+            # run-time flags of this kernel) the loop measured 3 times slower
+            dv_x = velocity[q, 0] - velocity[p, 0]
+            if lees_edwards:
+                dv_x = sheared_velocity_x(dv_x, image[c], jump_rate)
+            dv_y = velocity[q, 1] - velocity[p, 1]
+            v_n = kernels.normal_velocity(normal_x[c], normal_y[c], dv_x, dv_y)
+            damping_n = kernels.damping_part_n(force_n[c], elastic_force_n(overlap[c], parameters))
+            if frictional:
+                v_t = kernels.slip_velocity(normal_x[c], normal_y[c], dv_x, dv_y, omega[p], omega[q], arm_i[c],
+                                            arm_j[c])
+                damping_t = kernels.damping_part_t(force_t[c], stiffness_t(overlap[c], parameters), spring_t[c])
+                work[c] = kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
+            else:
+                work[c] = kernels.dashpot_loss_n(damping_n, v_n, dt)
+        return work
+
+    dashpot_work.__name__ = dashpot_work.__qualname__ = f"_dashpot_work_{law_name}"
+    return _variant_kernel(dashpot_work)
+
+
+#: the dashpot work of a law: ``_dashpot_work(law_name)``
+_dashpot_work = _Variants(_make_dashpot_work)
+
+
+@_kernel
+def _particle_dissipation(i, loss, end_i, energy, n, with_released, work):
+    """Losses booked on particle i (``sum_by(i, loss)``), plus, as a separate sum added
+    afterwards, the released spring energies (``sum_by(end_i, energy)``, in the work array
+    ``work`` (>= n,), zeroed here)."""
+    dissipated = np.zeros(n)
+    for c in range(len(i)):
+        p = i[c]
+        if p < 0 or p >= n:
+            raise ValueError("a contact names a particle outside 0 .. n-1")
+        dissipated[_row(p)] += loss[c]
+    if with_released:
+        for p in range(n):
+            work[p] = 0.0
+        for g in range(len(end_i)):
+            p = end_i[g]
+            if p < 0 or p >= n:
+                raise ValueError("a contact names a particle outside 0 .. n-1")
+            work[_row(p)] += energy[g]
+        for p in range(n):
+            dissipated[p] = dissipated[p] + work[p]
+    return dissipated
+
+
+# =============================================================================== drop-in functions
+_EMPTY = np.zeros(0)
+_EMPTY_ROWS = np.zeros(0, np.int64)
+_EMPTY_FLAGS = np.zeros(0, np.bool_)
+
+
+def _box_arguments(box, time):
+    """(size_x, size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate) of a Box, as
+    ``Box.minimum_image`` and the relative velocities use them."""
+    size_x, size_y = (float(v) for v in box.size)
+    lees_edwards = bool(box.lees_edwards)
+    offset = float(box.image_offset(time)) if lees_edwards else 0.0
+    jump_rate = float(box.shear_rate * box.size[1])
+    return size_x, size_y, bool(box.periodic[0]), bool(box.periodic[1]), lees_edwards, offset, jump_rate
+
+
+class _Workspace:
+    """Work arrays of the kernels, kept between calls (about 81 bytes per candidate pair and
+    24 per particle), grown when a call needs more and given back when it needs far less
+    (their content never matters: the kernels write before they read). Not results: every
+    array a function returns is new. One per process; the kernels hold the GIL (no nogil),
+    so two calls never use it at the same time."""
+
+    def __init__(self):
+        self.arrays = {}
+
+    def get(self, name, rows, length, dtype):
+        """A (rows, >= length) array of ``dtype`` (rows 0: a (>= length,) array)."""
+        array = self.arrays.get(name)
+        if array is None or array.shape[-1] < length or array.shape[-1] > 4 * length + 4096:
+            grown = length + length // 4 + 16
+            array = self.arrays[name] = np.empty((rows, grown) if rows else grown, dtype)
+        return array
+
+
+_WORK = _Workspace()
+
+
+def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, time, dashpot_velocity=None,
+                      dashpot_omega=None, resolved=False):
+    """Compiled :func:`refdem.engine.forces.evaluate_contacts`, both schemes: the same ContactTable
+    (with ``resolved``: the same ``events``), byte for byte, and the same in-place update of
+    ``cache`` (springs, and the contact history of ``PairCache.remember``, written by the
+    kernel; ``cache.contacts`` is set to the touching rows as ``remember`` does)."""
+    _require()
+    frictional = omega is not None
+    has_dashpot = dashpot_velocity is not None
+    if frictional and has_dashpot and dashpot_omega is None:
+        raise TypeError("dashpot_omega is needed with dashpot_velocity in a frictional evaluation")
+    history = getattr(cache, "touching", None) is not None
+    if resolved and not (history and cache.inv_mass is not None):
+        raise ValueError("the resolved scheme needs the contact history of the pair cache "
+                         "(touching, overlap, force_n, force_t, inv_mass: refdem.engine.forces.pair_cache)")
+    size_x, size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate = _box_arguments(box, time)
+    contacts = cache.contacts if history else None
+    pair_i = cache.pair_i
+    size = max(len(pair_i), 0 if contacts is None else len(contacts)) + 1
+    if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
+        dashpot_velocity, dashpot_omega = velocity, omega
+    (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
+     arm_i, arm_j, released_i, released_j, energy, events) = _evaluator(frictional, lees_edwards, law.name)(
+        pair_i, cache.pair_j, position, cache.reach_sq, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
+        radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
+        size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
+        bool(law.clip_tension), float(dt), bool(resolved), history, cache.inv_mass if resolved else _EMPTY,
+        cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
+        cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
+        _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
+        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 7, size, np.float64),
+        _WORK.get("now", 0, size, np.bool_))
+    if frictional:
+        released = (released_i, released_j, energy)
+    else:
+        arm_i = arm_j = released = None
+        # the reference uses one array of zeros for both fields
+        force_t = spring_t = np.zeros(len(touching))
+        sliding = np.zeros(len(touching), dtype=bool)
+    table = ContactTable(ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
+                         released, image if lees_edwards else None, arm_i, arm_j)
+    if resolved:
+        table.events = _event_table(events, frictional, lees_edwards)
+    if history:
+        cache.contacts = touching  # the rest of PairCache.remember was done by the kernel
+    else:
+        remember = getattr(cache, "remember", None)
+        if remember is not None:
+            remember(touching, overlap, force_n, force_t)
+    return table
+
+
+#: the real columns of ContactEvents in the rows of the block :func:`_contact_events` returns
+_EVENT_COLUMNS = ("normal_x", "normal_y", "force_n", "force_t", "arm_i", "arm_j", "v_n", "v_t", "theta", "image",
+                  "damping_n", "damping_t")
+#: columns that are None without friction / without Lees-Edwards
+_EVENT_FRICTION = ("arm_i", "arm_j", "v_t")
+
+
+def _event_table(events, frictional, lees_edwards):
+    """The ContactEvents of the kernel's blocks (each column a row of a block: contiguous,
+    the reference's dtype and bytes), with the reference's None fields and, when there are
+    no events, its empty table (int64 rows, one shared empty array)."""
+    index, real = events
+    if index.shape[1] == 0:
+        empty, maybe = np.zeros(0), (np.zeros(0) if frictional else None)
+        return ContactEvents(np.zeros(0, np.int64), np.zeros(0, np.int64), empty, empty, empty, empty, maybe, maybe,
+                             empty, maybe, empty, np.zeros(0) if lees_edwards else None, empty, empty)
+    columns = dict(zip(_EVENT_COLUMNS, real))
+    if not frictional:
+        for name in _EVENT_FRICTION:
+            columns[name] = None
+    if not lees_edwards:
+        columns["image"] = None
+    return ContactEvents(index[0], index[1], **columns)
+
+
+def particle_sums(table, radius, n, frictional=True):
+    """Compiled :func:`refdem.engine.forces.particle_sums`: force (n, 2) and torque (n,) or None, byte for byte."""
+    _require()
+    n = int(n)
+    force, torque = _particle_sums(table.i, table.j, table.force_n, table.force_t, table.normal_x, table.normal_y,
+                                   table.arm_i if frictional else _EMPTY, table.arm_j if frictional else _EMPTY,
+                                   n, bool(frictional), _WORK.get("sums", 3, n, np.float64))
+    return force, (torque if frictional else None)
+
+
+def dashpot_work(table, box, velocity, omega, law, dt):
+    """Compiled :func:`refdem.engine.forces.dashpot_work`: the dashpot loss per contact (M,), byte for byte."""
+    _require()
+    frictional = omega is not None
+    lees_edwards = table.image is not None
+    return _dashpot_work(law.name)(table.i, table.j, table.normal_x, table.normal_y, table.overlap, table.force_n,
+                                   table.force_t, table.spring_t, table.arm_i if frictional else _EMPTY,
+                                   table.arm_j if frictional else _EMPTY, table.image if lees_edwards else _EMPTY,
+                                   velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
+                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt))
+
+
+def particle_dissipation(table, n):
+    """Compiled :func:`refdem.engine.forces.particle_dissipation`: energy dissipated per particle (n,), byte for byte."""
+    _require()
+    released = table.released
+    with_released = released is not None and len(released[0]) > 0
+    end_i, energy = (released[0], released[2]) if with_released else (table.i[:0], _EMPTY)
+    n = int(n)
+    return _particle_dissipation(table.i, table.loss, end_i, energy, n, with_released,
+                                 _WORK.get("dissipation", 0, n, np.float64))
+
+
+#: the compiled functions by the names refdem.engine.simulate imports them under
+FUNCTIONS = {"evaluate_contacts": evaluate_contacts, "particle_sums": particle_sums, "dashpot_work": dashpot_work,
+             "particle_dissipation": particle_dissipation}

@@ -1,0 +1,273 @@
+r"""The equations of a force evaluation, each written once, for both engines.
+
+Every function here is a small pure expression of scalars **or** arrays. The numpy
+reference (:mod:`refdem.engine.forces`) calls them with arrays over contacts; the compiled loops
+(:mod:`refdem.engine.compiled`) call the very same functions with scalars, inlined by numba. So
+both engines evaluate the same operations in the same order and give the same bits (no
+fast-math, no FMA: docs/compiled.md).
+
+:func:`jitable` is ``numba.extending.register_jitable`` when numba is installed and the
+identity otherwise (numba stays optional). Only arithmetic and numpy ufuncs that numba
+supports on scalars are used (``np.sqrt``, ``np.abs``, ``np.copysign``, ``np.rint``).
+The three data-dependent choices, :func:`maximum`, :func:`minimum` and :func:`select`,
+are ``np.maximum``, ``np.minimum`` and ``np.where`` on arrays; on scalars numba runs an
+implementation with numpy's exact semantics for signed zeros and NaN
+(``maximum(a, b) = a if isnan(a) or a > b else b``, ``minimum`` alike with ``<``).
+
+The contact law itself (elastic force, dashpot coefficients, tangential stiffness, elastic
+energy) is supplied by a law of :mod:`refdem.engine.laws`; the functions here combine what the law
+returns (``elastic`` = elastic normal force, ``eta`` = the dashpot coefficient at this
+overlap, ``kt`` = the tangential stiffness at this overlap). Notation and signs as in
+:mod:`refdem.engine.contact`: forces on j, along :math:`+\mathbf n` and :math:`+\mathbf t`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is optional
+    from numba.extending import overload as _overload
+    from numba.extending import register_jitable as _register_jitable
+except ImportError:  # pragma: no cover - exercised only without numba
+    _overload = _register_jitable = None
+
+#: jit options of the scalar implementations (the kernels that inline them use the same)
+JIT_OPTIONS = dict(fastmath=False, error_model="numpy")
+
+
+def jitable(function):
+    """Make ``function`` callable from compiled code (``register_jitable``); unchanged for Python."""
+    if _register_jitable is None:
+        return function
+    return _register_jitable(**JIT_OPTIONS)(function)
+
+
+def jitable_as(scalar):
+    """Like :func:`jitable`, but compiled code runs ``scalar`` (the same results on scalars as
+    the decorated numpy function on arrays)."""
+    def register(function):
+        if _overload is not None:
+            _overload(function, strict=False, jit_options=JIT_OPTIONS)(lambda *args: scalar)
+        return function
+    return register
+
+
+# ----------------------------------------------------------------------------- choices
+def _maximum_scalar(a, b):
+    return a if (np.isnan(a) or a > b) else b
+
+
+def _minimum_scalar(a, b):
+    return a if (np.isnan(a) or a < b) else b
+
+
+def _select_scalar(condition, a, b):
+    return a if condition else b
+
+
+@jitable_as(_maximum_scalar)
+def maximum(a, b):
+    """``np.maximum(a, b)`` (b where equal, so ``maximum(-0.0, 0.0)`` is +0.0; a NaN propagates)."""
+    return np.maximum(a, b)
+
+
+@jitable_as(_minimum_scalar)
+def minimum(a, b):
+    """``np.minimum(a, b)`` (b where equal; a NaN propagates)."""
+    return np.minimum(a, b)
+
+
+@jitable_as(_select_scalar)
+def select(condition, a, b):
+    """``np.where(condition, a, b)``."""
+    return np.where(condition, a, b)
+
+
+# ----------------------------------------------------------------------------- geometry
+@jitable
+def squared_length(d_x, d_y):
+    """:math:`|\\mathbf d|^2 = d_x^2 + d_y^2`."""
+    return d_x * d_x + d_y * d_y
+
+
+@jitable
+def contact_geometry(d_x, d_y, distance, reach):
+    r"""Overlap :math:`\delta = (R_i + R_j) - r` and unit normal :math:`\mathbf n = \mathbf d / r` (a division)."""
+    return reach - distance, d_x / distance, d_y / distance
+
+
+@jitable
+def lever_arm(radius, overlap):
+    r"""Distance :math:`a = R - \delta/2` from a centre to the contact point."""
+    return radius - 0.5 * overlap
+
+
+# ----------------------------------------------------------------------------- kinematics
+@jitable
+def normal_velocity(n_x, n_y, dv_x, dv_y):
+    r""":math:`v_n = (\mathbf v_j - \mathbf v_i)\cdot\mathbf n`."""
+    return dv_x * n_x + dv_y * n_y
+
+
+@jitable
+def slip_velocity(n_x, n_y, dv_x, dv_y, omega_i, omega_j, arm_i, arm_j):
+    r""":math:`v_t = (\mathbf v_j - \mathbf v_i)\cdot\mathbf t - (\omega_i a_i + \omega_j a_j)`, :math:`\mathbf t = (-n_y, n_x)`."""
+    return dv_y * n_x - dv_x * n_y - (omega_i * arm_i + omega_j * arm_j)
+
+
+# ----------------------------------------------------------------------------- normal force
+@jitable
+def normal_force(elastic, eta, v_n):
+    r""":math:`F_n = F^e_n(\delta) - \eta_n(\delta)\,v_n` (force on j along +n)."""
+    return elastic - eta * v_n
+
+
+@jitable
+def without_tension(force_n):
+    r"""``clip_tension``: :math:`\max(F_n, 0)`."""
+    return maximum(force_n, 0.0)
+
+
+@jitable
+def own_contact_velocity(v_predicted, elastic, previous_force_n, eta, half_dt_over_mass):
+    r"""Normal velocity of the resolved scheme's implicit own-contact dashpot (:mod:`refdem.engine.contact`):
+    :math:`v = (\tilde v + h(F^e_n - F^\mathrm{old}_n))/(1 + h\eta_n)`, :math:`h = \Delta t/(2 m_\mathrm{eff})`."""
+    return (v_predicted + half_dt_over_mass * (elastic - previous_force_n)) / (1.0 + half_dt_over_mass * eta)
+
+
+@jitable
+def damping_part_n(force_n, elastic):
+    r"""Dashpot part of the normal force, :math:`F_n - F^e_n`."""
+    return force_n - elastic
+
+
+# ----------------------------------------------------------------------------- tangential force
+@jitable
+def spring_increment(v_t, dt):
+    r"""Slip of the step, :math:`v_t\,\Delta t`."""
+    return v_t * dt
+
+
+@jitable
+def after_onset(increment, theta):
+    r"""The part :math:`(1 - \theta)` of a step's slip after a contact started at :math:`\theta`."""
+    return increment * (1.0 - theta)
+
+
+@jitable
+def trial_force_t(kt, spring_t, eta_t, v_t):
+    r"""Trial tangential force :math:`F_t^* = -k_t\xi - \eta_t v_t` (damping inside the Coulomb test)."""
+    return -kt * spring_t - eta_t * v_t
+
+
+@jitable
+def coulomb_limit(friction, force_n):
+    r"""Coulomb limit :math:`\mu |F_n|`."""
+    return friction * np.abs(force_n)
+
+
+@jitable
+def is_sliding(trial, limit):
+    r""":math:`|F_t^*| > \mu|F_n|`."""
+    return np.abs(trial) > limit
+
+
+@jitable
+def coulomb_capped_force(limit, trial):
+    r"""Force of a sliding contact, :math:`F_t = \mu|F_n|\,\mathrm{sign}(F_t^*)`."""
+    return np.copysign(limit, trial)
+
+
+@jitable
+def spring_after_slip(capped, eta_t, v_t, kt):
+    r"""Spring reset so that the trial formula gives the capped force, :math:`\xi = -(F_t + \eta_t v_t)/k_t`."""
+    return -(capped + eta_t * v_t) / kt
+
+
+@jitable
+def slip_work(kt, spring_old, spring_new, spring_trial):
+    r"""Energy taken by a Coulomb reset, :math:`\tfrac12 k_t(\xi_\mathrm{old} + \xi_\mathrm{new})(\xi^* - \xi_\mathrm{new})`
+    (the step-averaged spring force times the slip; 0 while sticking)."""
+    return 0.5 * kt * (spring_old + spring_new) * (spring_trial - spring_new)
+
+
+@jitable
+def spring_energy(kt, spring_t):
+    r"""Energy :math:`\tfrac12 k_t\xi^2` of a tangential spring."""
+    return 0.5 * kt * (spring_t * spring_t)
+
+
+@jitable
+def damping_part_t(force_t, kt, spring_t):
+    r"""Dashpot part of the tangential force, :math:`F_t + k_t\xi`."""
+    return force_t + kt * spring_t
+
+
+# ----------------------------------------------------------------------------- sub-step events
+@jitable
+def onset_gap(d_x, d_y, dv_x, dv_y, dt, reach):
+    r"""Gap at the start of the step, :math:`|\mathbf d - \Delta t\,\Delta\mathbf v| - (R_i + R_j)`
+    (the branch vector before the drift)."""
+    p_x = d_x - dt * dv_x
+    p_y = d_y - dt * dv_y
+    return np.sqrt(p_x * p_x + p_y * p_y) - reach
+
+
+@jitable
+def event_fraction(outside, inside):
+    r"""Fraction of the step at an event, :math:`\theta = o/(o + i)` with o, i clipped at 0 (0 where
+    :math:`o + i` is not positive): the gap taken linear in time across the step."""
+    outside = maximum(outside, 0.0)
+    inside = maximum(inside, 0.0)
+    total = outside + inside
+    positive = total > 0.0
+    return select(positive, outside / select(positive, total, 1.0), 0.0)
+
+
+@jitable
+def dashpot_force_t(eta_t, v_t):
+    r"""Tangential dashpot force :math:`-\eta_t v_t`."""
+    return -eta_t * v_t
+
+
+@jitable
+def capped_dashpot(trial, limit):
+    r"""A force capped at :math:`\pm` limit (``np.clip(trial, -limit, limit)``: the same bits)."""
+    return minimum(maximum(trial, -limit), limit)
+
+
+@jitable
+def started_correction(theta, at_event, force):
+    r"""Correction of a contact that started at :math:`\theta`: :math:`(1-\theta)F_\theta - \theta F_{n+1}`."""
+    return (1.0 - theta) * at_event - theta * force
+
+
+@jitable
+def ended_correction(theta, at_event, previous):
+    r"""Correction of a contact that ended at :math:`\theta`: :math:`\theta(F_n + F_\theta) - F_n`."""
+    return theta * (previous + at_event) - previous
+
+
+# ----------------------------------------------------------------------------- sums and work
+@jitable
+def contact_force(force_n, force_t, n_x, n_y):
+    r"""Components of the force on j, :math:`F_n\mathbf n + F_t\mathbf t`, :math:`\mathbf t = (-n_y, n_x)`."""
+    return force_n * n_x - force_t * n_y, force_n * n_y + force_t * n_x
+
+
+@jitable
+def moment(force_t, arm):
+    r""":math:`F_t a`; the torques are :math:`\tau_i = -F_t a_i`, :math:`\tau_j = -F_t a_j`."""
+    return force_t * arm
+
+
+@jitable
+def dashpot_loss_n(damping_n, v_n, dt):
+    r"""Dashpot loss of a step without friction, :math:`-F^d_n v_n\,\Delta t` (full-step velocity)."""
+    return -damping_n * v_n * dt
+
+
+@jitable
+def dashpot_loss(damping_n, v_n, damping_t, v_t, dt):
+    r"""Dashpot loss of a step, :math:`-(F^d_n v_n + F^d_t v_t)\,\Delta t` (full-step velocities)."""
+    return -(damping_n * v_n + damping_t * v_t) * dt

@@ -1,0 +1,161 @@
+r"""Verlet neighbour list on scipy's cKDTree.
+
+Candidate pairs are all pairs with :math:`|\mathbf{x}_j - \mathbf{x}_i| < R_i + R_j + s`
+(skin :math:`s`), stored as two index arrays sorted by (i, j) with i < j. The list is
+rebuilt only when the largest displacement since the last build exceeds :math:`s/2`:
+then no pair can have come into contact unseen (two particles approach by at most
+:math:`s`). The box finds the pairs through its images (:meth:`refdem.engine.boundary.Box.pairs_within`)
+and says how much of the skin its images use up (:meth:`refdem.engine.boundary.Box.skin_slide`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def pair_key(i, j, n):
+    """Integer key of pair (i, j), i < j, that sorts like (i, j): i * n + j."""
+    return i.astype(np.int64) * np.int64(n) + j
+
+
+def all_pairs_within(box, position, radius, skin, time=0.0):
+    """Brute force: every pair (i < j) with distance < R_i + R_j + skin, sorted (tests only; O(N^2))."""
+    n = len(radius)
+    i, j = np.triu_indices(n, 1)
+    d, _ = box.displacement(position[i], position[j], time)
+    reach = radius[i] + radius[j] + skin
+    keep = np.einsum("ij,ij->i", d, d) < reach * reach
+    return i[keep].astype(np.int64), j[keep].astype(np.int64)
+
+
+class VerletList:
+    """Candidate contact pairs with a skin, rebuilt on demand.
+
+    Attributes after :meth:`build`: ``pair_i``, ``pair_j`` (M,) int64 sorted by (i, j);
+    ``builds`` counts rebuilds.
+    """
+
+    def __init__(self, box, radius, skin, glued=None):
+        if skin <= 0:
+            raise ValueError("skin must be positive")
+        self.box = box
+        #: particles glued to walls: pairs of two glued particles are never candidates
+        self.glued = None if glued is None or not np.any(glued) else np.asarray(glued, dtype=bool)
+        self.radius = np.asarray(radius, dtype=float)
+        self.skin = float(skin)
+        self.builds = 0
+        self.reference = None
+        self.pair_i = self.pair_j = None
+
+    def needs_rebuild(self, position, time=0.0, radius=None, maximum=None) -> bool:
+        """True when some particle moved more than skin/2 since the last build (see :meth:`excess`)."""
+        return self.excess(position, time, radius, maximum) > 0.0
+
+    def excess(self, position, time=0.0, radius=None, maximum=None) -> float:
+        r"""How far the largest displacement since the build is beyond what the skin allows (> 0: rebuild).
+
+        The list stays complete while any two particles approached by less than the skin
+        :math:`s`: each moved less than :math:`s/2`. Growing disks (``radius`` larger than at
+        the build) use up the skin too, and so do the box's images
+        (:meth:`refdem.engine.boundary.Box.skin_slide`):
+
+        .. math::  \max_i |\Delta \mathbf{x}_i| - \bigl(s/2 - \max_i \Delta R_i - \mathrm{slide}\bigr)
+
+        The test is on particles' own displacements, so ``maximum`` (the element-wise maximum
+        over all ranks of a small array, :meth:`refdem.engine.decomposition.SerialDecomposition.maximum`;
+        None: this process holds every particle) decides a rebuild for all of them at once.
+        """
+        if self.reference is None:
+            return np.inf
+        d_x = position[:, 0] - self.reference_x
+        d_y = position[:, 1] - self.reference_y
+        self.box.minimum_image(d_x, d_y, time)
+        d_sq = float(np.max(d_x * d_x + d_y * d_y, initial=0.0))
+        growing = radius is not None and radius is not self.radius
+        grown = float(np.max(radius - self.radius, initial=0.0)) if growing else 0.0
+        if maximum is not None:
+            d_sq, grown = maximum([d_sq, grown]).tolist()
+        limit = 0.5 * self.skin
+        if growing:
+            limit -= grown
+        limit -= self.box.skin_slide(time - self.reference_time)
+        if limit <= 0:
+            return np.inf
+        return math.sqrt(d_sq) - limit
+
+    def build(self, position, time=0.0, radius=None):
+        """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""
+        if radius is not None:
+            self.radius = np.array(radius, dtype=float)
+        n = len(self.radius)
+        cutoff = 2.0 * float(self.radius.max(initial=0.0)) + self.skin
+        pairs = self.box.pairs_within(position, cutoff, time)
+        i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+        d, _ = self.box.displacement(position[i], position[j], time)
+        reach = self.radius[i] + self.radius[j] + self.skin
+        keep = np.einsum("ij,ij->i", d, d) < reach * reach
+        if self.glued is not None:
+            keep &= ~(self.glued[i] & self.glued[j])
+        i, j = i[keep], j[keep]
+        order = np.argsort(pair_key(i, j, n), kind="stable")
+        self.pair_i, self.pair_j = i[order], j[order]
+        self.reference = position.copy()
+        self.reference_x = self.reference[:, 0].copy()
+        self.reference_y = self.reference[:, 1].copy()
+        self.reference_time = time
+        self.builds += 1
+        return self.pair_i, self.pair_j
+
+
+def contacts_from_disks(positions, radii, box=None, shear_offset: float = 0.0):
+    """Geometric contacts of a disk frame: pairs with overlap ``r_i + r_j - |x_ij| > 0``.
+
+    Parameters
+    ----------
+    positions : array_like (N, 2)
+        Disk centres (length units).
+    radii : array_like (N,)
+        Disk radii.
+    box : (Lx, Ly), optional
+        Periodic cell (positions are wrapped into it). Without ``box``: open space.
+    shear_offset : float
+        Lees-Edwards shift: the image of the cell above (y + Ly) is displaced along x by
+        ``+shear_offset`` (length units). 0 gives a plain doubly periodic cell.
+
+    Returns
+    -------
+    i, j : ndarray (M,) int64 with ``i < j``, sorted;  overlap : ndarray (M,) float
+        Feed them to :func:`refdem.analysis.network.contact_graph`.
+    """
+    from scipy.spatial import cKDTree
+
+    from refdem.engine.boundary import Box
+    from refdem.errors import InputError
+
+    x = np.asarray(positions, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 2 or r.shape != (x.shape[0],):
+        raise InputError(f"positions must be (N, 2) and radii (N,), got {x.shape} and {r.shape}")
+    n = x.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    cutoff = 2.0 * float(r.max())
+    if box is None:
+        points, ids = x, np.arange(n)
+    else:
+        lx, ly = (float(v) for v in box)
+        if cutoff >= 0.5 * min(lx, ly):
+            raise InputError(f"box {box} is too small for disks of diameter {cutoff}")
+        points, ids = Box((lx, ly), (True, True)).image_copies(x, cutoff, shear_offset)
+    pairs = cKDTree(points).query_pairs(cutoff, output_type="ndarray")
+    pairs = pairs[pairs[:, 0] < n]          # at least one end in the cell itself
+    a, b = ids[pairs[:, 0]], ids[pairs[:, 1]]
+    d = points[pairs[:, 1]] - points[pairs[:, 0]]
+    overlap = r[a] + r[b] - np.sqrt(np.einsum("ij,ij->i", d, d))
+    keep = (overlap > 0.0) & (a != b)
+    i = np.minimum(a[keep], b[keep]).astype(np.int64)
+    j = np.maximum(a[keep], b[keep]).astype(np.int64)
+    key, first = np.unique(i * np.int64(n) + j, return_index=True)
+    return key // n, key % n, overlap[keep][first]
