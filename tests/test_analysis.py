@@ -15,6 +15,7 @@ import pytest
 
 import refdem
 from refdem.analysis import frames as analysis, cascade, network, powerlaw
+from refdem.engine import neighbours
 from refdem.cli.main import main
 from refdem.io.h5md import Trajectory, TrajectoryWriter
 
@@ -248,7 +249,7 @@ def _periodic_packing(n=220, phi=0.86, seed=5):
     side = float(np.sqrt(np.sum(np.pi * d**2 / 4) / phi))
     x = rng.random((n, 2)) * side
     for _ in range(60):   # push overlapping pairs apart (a crude relaxation)
-        i, j, ov = network.contacts_from_disks(x, d / 2, box=(side, side))
+        i, j, ov = neighbours.contacts_from_disks(x, d / 2, box=(side, side))
         dv = x[j] - x[i]
         dv -= side * np.round(dv / side)
         u = dv / np.linalg.norm(dv, axis=1)[:, None]
@@ -256,7 +257,7 @@ def _periodic_packing(n=220, phi=0.86, seed=5):
         np.add.at(x, i, -step)
         np.add.at(x, j, step)
         x %= side
-    i, j, ov = network.contacts_from_disks(x, d / 2, box=(side, side))
+    i, j, ov = neighbours.contacts_from_disks(x, d / 2, box=(side, side))
     return x, d, side, network.contact_graph(n, i, j, overlap=ov)
 
 

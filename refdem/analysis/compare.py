@@ -174,7 +174,7 @@ class _Run:
     """What compare needs of one trajectory: frame series with one estimator, stresses."""
 
     def __init__(self, path, series_path=None):
-        from .h5md import Trajectory
+        from refdem.io.h5md import Trajectory
 
         self.path = str(path)
         self.traj = Trajectory(path)
@@ -192,7 +192,7 @@ class _Run:
         self.times = np.asarray(t.times)
         self.extra = {}
         if series_path is not None:
-            from .lammps_export import read_series
+            from refdem.io.lammps_export import read_series
 
             try:
                 table = read_series(series_path)
@@ -283,7 +283,7 @@ def cluster_statistics(path, t_start: float, t_end: float, n_boot: int = 500) ->
     (:func:`refdem.analysis.powerlaw.block_bootstrap_alpha` at the same xmin, xmax), which counts the
     correlation of the samples; ``per_frame`` the size samples of each analysed frame."""
     from refdem.analysis import frames as analysis, powerlaw
-    from .h5md import Trajectory
+    from refdem.io.h5md import Trajectory
 
     with Trajectory(path) as traj:
         times = np.asarray(traj.times)
