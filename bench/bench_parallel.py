@@ -77,8 +77,9 @@ def worker(args):
     import numpy as np
     from mpi4py import MPI
 
-    from parallel import ParallelSimulation
+    from parallel import SlabDecomposition
     from refdem.io.h5md import Trajectory
+    from refdem.engine.simulate import Simulation
     from refdem.io.scene import scene_from_text
 
     from parallel import halo, reduce, simulate
@@ -107,10 +108,10 @@ def worker(args):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         scene = scene_from_text(text)
-        sim = ParallelSimulation.from_restart(comm, scene, data)
+        sim = Simulation.from_restart(scene, data, decomposition=SlabDecomposition(comm))
         for _ in range(10):
             sim.step()
-        rebuilds = sim.rebuilds
+        rebuilds = sim.decomposition.rebuilds
         comm.Barrier()
         comm_time[0] = 0.0
         start = time.perf_counter()
@@ -118,7 +119,7 @@ def worker(args):
             sim.step()
         comm.Barrier()
         elapsed = time.perf_counter() - start
-    stats = comm.gather(dict(sim.stats(), rebuilds=sim.rebuilds - rebuilds,
+    stats = comm.gather(dict(sim.decomposition.stats(sim), rebuilds=sim.decomposition.rebuilds - rebuilds,
                              comm_seconds_per_step=comm_time[0] / args.steps), root=0)
     if comm.rank == 0:
         print(json.dumps({"ranks": comm.size, "n": scene.n, "steps": args.steps, "seconds": elapsed,

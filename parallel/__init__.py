@@ -3,6 +3,6 @@
 See ``docs/parallel.md``. ``mpirun -n K python -m parallel run SCENE.toml -o OUT.h5``.
 """
 
-from .simulate import ParallelSimulation, RootWriter
+from .simulate import RootWriter, SlabDecomposition, distribute
 
-__all__ = ["ParallelSimulation", "RootWriter"]
+__all__ = ["RootWriter", "SlabDecomposition", "distribute"]

@@ -77,7 +77,7 @@ def cmd_run(args, comm, stop, watch) -> int:
     from refdem.engine.simulate import Simulation
 
     from .reduce import global_max
-    from .simulate import ParallelSimulation, RootWriter
+    from .simulate import RootWriter, distribute
 
     root = comm.rank == 0
 
@@ -130,8 +130,7 @@ def cmd_run(args, comm, stop, watch) -> int:
         scene, serial, output = _collective(comm, setup)
     target = target_step(serial.state.step, steps, scene, bool(args.restart))
     watch.output(output, target)
-    sim = ParallelSimulation(comm, serial)
-    del serial
+    sim = distribute(comm, serial)
     writer = RootWriter(holder.get("writer"))
     bars = []
     show = root and not args.quiet
@@ -159,12 +158,12 @@ def cmd_run(args, comm, stop, watch) -> int:
         return 128 + int(exc.signum)
     finally:
         writer.close()
-    view = sim.global_view()
-    stats = comm.gather(sim.stats(), root=0)
+    view = sim.decomposition.gather(sim)
+    stats = comm.gather(sim.decomposition.stats(sim), root=0)
     if show:
         print(run_summary(view, output, bars[-1] if bars else None))
         print(f"  {comm.size} ranks: owned {[s['owned'] for s in stats]}, ghosts {[s['ghosts'] for s in stats]}, "
-              f"{sim.rebuilds} rebuilds")
+              f"{sim.decomposition.rebuilds} rebuilds")
         if scene.shear is not None:
             print(shear_summary(output))
     return 0

@@ -142,6 +142,13 @@ class SlabDecomposition:
         sim.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, sim.glued, sim.law, history=springs, ids=s.id)
         self.rebuilds += 1
 
+    def stats(self, sim) -> dict:
+        """Owned particles, ghosts, messages and bytes per step of this rank, and the rebuilds."""
+        columns = 3 if sim.frictional else 2
+        return {"owned": int(np.count_nonzero(sim.owned)), "ghosts": self.plan.n_ghosts,
+                "halo_messages": self.plan.messages, "halo_bytes": self.plan.bytes_sent(columns),
+                "rebuilds": self.rebuilds}
+
     # ------------------------------------------------------------------ output
     def gather(self, sim):
         """On rank 0: a serial view of ``sim`` holding the gathered global state and contact table
@@ -177,55 +184,24 @@ class SlabDecomposition:
         return view
 
 
-class ParallelSimulation(Simulation):
-    """A :class:`~refdem.engine.simulate.Simulation` distributed over ``comm`` in x slabs: refdem's
-    Simulation with a :class:`SlabDecomposition` (no method of the step, the stages or the
-    output is replaced).
+def distribute(comm, sim: Simulation, cuts=None) -> Simulation:
+    """Split the serial ``sim`` (identical on every rank) over ``comm`` in x slabs, and return it.
 
-    Parameters
-    ----------
-    comm : an mpi4py communicator (``MPI.COMM_SELF`` runs the same code on one rank).
-    serial : the global serial Simulation to start from (identical on every rank); the run
-        takes it over (its engine, stage and boundaries), it is not to be stepped afterwards.
-    cuts : slab cut points (K + 1,) along x; default: equal-count x quantiles of ``serial``.
+    ``sim`` stays a :class:`~refdem.engine.simulate.Simulation`: only its ``decomposition``
+    becomes a :class:`SlabDecomposition` (and its rows this rank's owned particles and
+    ghosts), so ``step``, ``run``, ``run_scene``, the stages and the output are refdem's own.
+    ``cuts``: slab cut points (K + 1,) along x; default: equal-count x quantiles of ``sim``.
+    The same as ``Simulation(scene, decomposition=SlabDecomposition(comm, cuts))``, for a
+    Simulation that already exists (``python -m parallel run`` writes its first frame
+    before it distributes it). Collective.
     """
-
-    def __init__(self, comm, serial: Simulation, cuts=None):  # noqa: D107 (takes over ``serial``)
-        vars(self).update(vars(serial))
-        self.stages.sim = self.runner.sim = self
-        SlabDecomposition(comm, cuts).distribute(self)
-
-    @classmethod
-    def start(cls, comm, scene, cuts=None, engine="reference"):
-        """Start ``scene`` from its beginning (as ``refdem.Simulation(scene, engine=engine)`` does)."""
-        return cls(comm, Simulation(scene, engine=engine), cuts)
-
-    @classmethod
-    def from_restart(cls, comm, scene, data, cuts=None, engine="reference"):
-        """Continue from restart data (``Trajectory.restart_data``), whatever wrote it."""
-        return cls(comm, Simulation.from_restart(scene, data, engine=engine), cuts)
-
-    @property
-    def rebuilds(self) -> int:
-        """Neighbour-list rebuilds of this run (the first ghost selection included)."""
-        return self.decomposition.rebuilds
-
-    def global_view(self):
-        """On rank 0: a serial view holding the gathered global state and contact table (None on
-        other ranks). Collective."""
-        return self.decomposition.gather(self)
-
-    def stats(self) -> dict:
-        """Ghosts, owned particles and messages/bytes per step of this rank."""
-        plan = self.decomposition.plan
-        columns = 3 if self.frictional else 2
-        return {"owned": int(np.count_nonzero(self.owned)), "ghosts": plan.n_ghosts,
-                "halo_messages": plan.messages, "halo_bytes": plan.bytes_sent(columns), "rebuilds": self.rebuilds}
+    SlabDecomposition(comm, cuts).distribute(sim)
+    return sim
 
 
 class RootWriter:
     """The writer interface of ``Simulation.run``: rank 0 writes the global view of the last
-    :meth:`ParallelSimulation.observables` call with refdem's TrajectoryWriter; others do nothing."""
+    :meth:`~refdem.engine.simulate.Simulation.observables` call of a distributed run with refdem's TrajectoryWriter; others do nothing."""
 
     def __init__(self, writer=None):
         self.writer = writer

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import refdem
-from refdem.engine.boundary import Boundary, Box
+from refdem.engine.boundary import Boundary, Box, LeesEdwardsBox
 from refdem.engine.decomposition import SERIAL
 from refdem.engine.neighbours import VerletList, all_pairs_within
 from refdem.engine.simulate import Simulation
@@ -66,7 +66,7 @@ def test_serial_decomposition_is_the_one_rank_case():
 
 
 def test_skin_criterion_takes_the_reduction():
-    box = Box((10.0, 10.0), (True, True), shear_rate=0.1)
+    box = LeesEdwardsBox((10.0, 10.0), (True, True), shear_rate=0.1)
     rng = np.random.default_rng(0)
     position = rng.uniform(0, 10, (50, 2))
     nlist = VerletList(box, np.full(50, 0.5), 0.4)
@@ -81,7 +81,7 @@ def test_skin_criterion_takes_the_reduction():
 
 
 def test_box_pairs_through_lees_edwards_images_are_all_pairs():
-    box = Box((6.0, 5.0), (True, True), shear_rate=0.37)
+    box = LeesEdwardsBox((6.0, 5.0), (True, True), shear_rate=0.37)
     rng = np.random.default_rng(1)
     position = rng.uniform(0, 1, (80, 2)) * [6.0, 5.0]
     radius = np.full(80, 0.4)

@@ -34,7 +34,7 @@ import refdem.engine.boundary  # noqa: E402
 import refdem.engine.kernels  # noqa: E402
 from refdem.engine import compiled, forces  # noqa: E402
 from refdem.engine.laws import LAWS  # noqa: E402
-from refdem.engine.boundary import Box  # noqa: E402
+from refdem.engine.boundary import Box, LeesEdwardsBox  # noqa: E402
 from refdem.engine.contact import ContactLaw  # noqa: E402
 
 from conftest import packing_scene, pair_scene  # noqa: E402
@@ -231,7 +231,7 @@ def random_system(spec):
     size = (side, side * rng.uniform(0.7, 1.3))
     boundary = spec["boundary"]
     if boundary == "lees-edwards":
-        box = Box(size, (True, True), shear_rate=float(rng.uniform(0.1, 2.0)), shear_start=float(rng.uniform(0, 1)))
+        box = LeesEdwardsBox(size, (True, True), shear_rate=float(rng.uniform(0.1, 2.0)), shear_start=float(rng.uniform(0, 1)))
     else:
         box = Box(size, {"periodic": (True, True), "walls": (True, False), "open": (False, False)}[boundary])
     if spec["grid"]:
@@ -433,7 +433,7 @@ def test_minimum_image_ties_round_to_even(scheme):
     law = ContactLaw(kn=1e3, kt=1e3 * 2 / 7, friction=0.5, restitution=0.5, gamma_n=None, tangential_damping=0.5,
                      clip_tension=False)
     pair_i, pair_j = (a.astype(np.int64) for a in np.triu_indices(4, 1))
-    for box in (Box((2.0, 2.0), (True, True)), Box((2.0, 2.0), (True, True), shear_rate=0.25, shear_start=0.5),
+    for box in (Box((2.0, 2.0), (True, True)), LeesEdwardsBox((2.0, 2.0), (True, True), shear_rate=0.25, shear_start=0.5),
                 Box((2.0, 2.0), (True, False))):
         for flip in (1.0, -1.0):
             pos = np.mod(flip * position, 2.0)
@@ -453,7 +453,7 @@ def test_lees_edwards_with_a_shear_offset(scheme):
     n = 120
     radius = 0.5 * rng.choice([1.0, 1.4], n)
     side = float(np.sqrt(np.sum(np.pi * radius**2) / 0.9))
-    box = Box((side, side), (True, True), shear_rate=0.7, shear_start=1.0)
+    box = LeesEdwardsBox((side, side), (True, True), shear_rate=0.7, shear_start=1.0)
     time = 4.3
     assert 0.5 < box.image_offset(time) < side - 0.5
     position = rng.uniform(0.0, side, (n, 2))
@@ -672,25 +672,25 @@ def test_restart_continues_byte_identically(case, scheme, reference_runs):
 @pytest.mark.mpi(min_size=2)
 @pytest.mark.parametrize("case", ["frictional", "lees-edwards"])
 def test_parallel_run_from_a_compiled_simulation(case):
-    """``ParallelSimulation`` started from ``Simulation(scene, engine="compiled")`` on COMM_WORLD
+    """``Simulation(scene, engine="compiled")`` distributed over COMM_WORLD
     (it uses the same force functions) against a serial reference run: the gathered global
     state and contact table, byte for byte, every 100 steps."""
     MPI = pytest.importorskip("mpi4py.MPI")
-    from parallel.simulate import ParallelSimulation
+    from parallel import distribute
 
     comm = MPI.COMM_WORLD
     scene = TRAJECTORIES[case]("resolved")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         serial = refdem.Simulation(scene, engine="reference")
-        par = ParallelSimulation(comm, refdem.Simulation(scene, engine="compiled"))
+        par = distribute(comm, refdem.Simulation(scene, engine="compiled"))
         assert par.forces is compiled and par.engine == "compiled"
         bad = []
         for step in range(1, 601):
             serial.step()
             par.step()
             if step % 100 == 0:
-                view = par.global_view()
+                view = par.decomposition.gather(par)
                 if comm.rank == 0:
                     for name in ("position", "velocity", "omega", "force", "torque", "dissipated", "radius"):
                         if getattr(view.state, name).tobytes() != getattr(serial.state, name).tobytes():
@@ -708,8 +708,8 @@ def test_parallel_run_from_a_compiled_simulation(case):
                     break
     bad = comm.bcast(bad, root=0)
     assert not bad, f"{comm.size} ranks: first difference at step {bad[0][0]}: {bad[0][1]}"
-    assert par.rebuilds > 2
-    stats = comm.allgather(par.stats())
+    assert par.decomposition.rebuilds > 2
+    stats = comm.allgather(par.decomposition.stats(par))
     assert all(s["owned"] > 0 and s["ghosts"] > 0 for s in stats), stats
     assert len(serial.contacts) > 10
 

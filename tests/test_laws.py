@@ -220,21 +220,21 @@ def test_trajectories_are_byte_identical(law, case, scheme):
 
 @pytest.mark.parametrize("law", NAMES)
 def test_one_rank_parallel_is_bit_identical(law):
-    """``ParallelSimulation`` on ``MPI.COMM_SELF`` against the serial run, byte for byte every 100 steps
+    """A Simulation distributed on ``MPI.COMM_SELF`` against the serial run, byte for byte every 100 steps
     (a frictional packing, resolved scheme)."""
     MPI = pytest.importorskip("mpi4py.MPI")
-    from parallel import ParallelSimulation
+    from parallel import SlabDecomposition
 
     scene = law_packing(law, n=150)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         serial = refdem.Simulation(scene)
-        par = ParallelSimulation(MPI.COMM_SELF, refdem.Simulation(scene))
+        par = refdem.Simulation(scene, decomposition=SlabDecomposition(MPI.COMM_SELF))
         for step in range(1, 401):
             serial.step()
             par.step()
             if step % 100 == 0:
-                view = par.global_view()
+                view = par.decomposition.gather(par)
                 for name in ("position", "velocity", "omega", "force", "torque", "dissipated"):
                     assert getattr(view.state, name).tobytes() == getattr(serial.state, name).tobytes(), (step, name)
                 for name in ("i", "j", "overlap", "force_n", "force_t", "spring_t", "loss"):

@@ -32,7 +32,7 @@ import refdem  # noqa: E402
 from refdem.cli.scene import DEFAULTS, shear_cell_toml  # noqa: E402
 
 MPI = pytest.importorskip("mpi4py.MPI")
-from parallel import ParallelSimulation  # noqa: E402
+from parallel import SlabDecomposition, distribute  # noqa: E402
 
 PYTHON = sys.executable
 MPIRUN = shutil.which("mpirun", path=str(Path(PYTHON).parent)) or shutil.which("mpirun")
@@ -84,7 +84,7 @@ def run_both(comm, the_scene, check_every, serial=None, par=None, steps=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         serial = refdem.Simulation(the_scene) if serial is None else serial
-        par = ParallelSimulation(comm, refdem.Simulation(the_scene)) if par is None else par
+        par = refdem.Simulation(the_scene, decomposition=SlabDecomposition(comm)) if par is None else par
         if steps is None:
             limit = the_scene.prepare.max_steps + the_scene.prepare.growth_steps + 1
             steps = 0
@@ -98,7 +98,7 @@ def run_both(comm, the_scene, check_every, serial=None, par=None, steps=None):
             serial.step()
             par.step()
             if k % check_every == 0 or k == steps:
-                view = par.global_view()
+                view = par.decomposition.gather(par)
                 if comm.rank == 0:
                     what = mismatch(view, serial)
                     if what:
@@ -113,7 +113,7 @@ def check_identity(comm, boundary):
     steps, bad, serial, par = run_both(comm, the_scene, check_every=the_scene.output.every)
     assert steps >= 10_000
     assert serial.shear_start_step is not None and serial.stage == "shear"  # crossed prepare -> shear
-    assert par.rebuilds > 10
+    assert par.decomposition.rebuilds > 10
     assert not bad, f"{comm.size} ranks: first difference at step {bad[0][0]}: {bad[0][1]}"
     return par
 
@@ -132,7 +132,7 @@ def test_one_rank_is_bit_identical(boundary):
 def test_ranks_are_bit_identical(boundary):
     comm = MPI.COMM_WORLD
     par = check_identity(comm, boundary)
-    stats = comm.allgather(par.stats())  # every rank really owned particles and held ghosts
+    stats = comm.allgather(par.decomposition.stats(par))  # every rank really owned particles and held ghosts
     assert all(s["owned"] > 0 and s["ghosts"] > 0 and s["halo_messages"] > 0 for s in stats), stats
 
 
@@ -146,12 +146,12 @@ def test_restart_with_another_rank_count(boundary):
         warnings.simplefilter("ignore")
         reference = refdem.Simulation(the_scene)
         reference.run(3500)
-        par = ParallelSimulation(comm, refdem.Simulation(the_scene))
+        par = distribute(comm, refdem.Simulation(the_scene))
         par.run(3500)
         data = comm.bcast(par.restart_data(), root=0)
         sub = comm.Split(0 if comm.rank < comm.size - 1 else MPI.UNDEFINED, comm.rank)
         if sub != MPI.COMM_NULL:
-            continued = ParallelSimulation.from_restart(sub, the_scene, data)
+            continued = refdem.Simulation.from_restart(the_scene, data, decomposition=SlabDecomposition(sub))
             _, bad, _, _ = run_both(sub, the_scene, 500, serial=reference, par=continued, steps=3000)
             sub.Free()
         else:
@@ -265,14 +265,14 @@ def test_cli_missing_restart_file_no_hang(tmp_path):
 FAIL_ON_RANK_1 = """
 import sys
 import parallel.__main__ as cli
-from parallel.simulate import ParallelSimulation
+from refdem.engine.simulate import Simulation
 from mpi4py import MPI
-original = ParallelSimulation.step
+original = Simulation.step
 def step(self):
     if MPI.COMM_WORLD.rank == 1 and self.state.step == 50:
         raise RuntimeError("injected failure")
     original(self)
-ParallelSimulation.step = step
+Simulation.step = step
 sys.exit(cli.main(sys.argv[1:]))
 """
 

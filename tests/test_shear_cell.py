@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import refdem
-from refdem.engine.boundary import Box
+from refdem.engine.boundary import Box, LeesEdwardsBox
 from refdem.cli.main import main
 from refdem.cli.scene import DEFAULTS, shear_cell_toml
 from refdem.io.h5md import Trajectory
@@ -49,7 +49,7 @@ def prepared(tmp_path_factory):
 
 # ---------------------------------------------------------------- Lees-Edwards
 def test_lees_edwards_crossing_shifts_position_and_velocity():
-    box = Box((10.0, 8.0), (True, True), shear_rate=0.5)
+    box = LeesEdwardsBox((10.0, 8.0), (True, True), shear_rate=0.5)
     time = 3.0
     offset = box.image_offset(time)
     assert offset == pytest.approx(np.mod(0.5 * 8.0 * 3.0, 10.0))

@@ -209,7 +209,7 @@ class _Run:
     def frame_series(self) -> dict:
         """name -> (F,) values at the frames: phi_bulk, coordination, kinetic_energy, elastic_energy."""
         from refdem.engine import observe
-        from refdem.engine.walls import disk_area_in_slab
+        from refdem.engine.walls import BULK_MARGIN, disk_area_in_slab
 
         out = {name: np.full(self.traj.n_frames, np.nan) for name in
                ("phi_bulk", "coordination", "kinetic_energy", "elastic_energy")}
@@ -221,8 +221,8 @@ class _Run:
             out["elastic_energy"][k] = observe.elastic_energy(c["overlap"])
             out["kinetic_energy"][k] = observe.kinetic_energy(self.mass, self.traj.velocity(k), self.free)
             if walls and np.any(self.wall == 1) and np.any(self.wall == 2):
-                low = float(x[self.wall == 1, 1].mean()) + observe.BULK_MARGIN * self.d_mean
-                high = float(x[self.wall == 2, 1].mean()) - observe.BULK_MARGIN * self.d_mean
+                low = float(x[self.wall == 1, 1].mean()) + BULK_MARGIN * self.d_mean
+                high = float(x[self.wall == 2, 1].mean()) - BULK_MARGIN * self.d_mean
                 if high > low:
                     covered = disk_area_in_slab(x[self.free, 1], self.radius[self.free], low, high)
                     out["phi_bulk"][k] = observe.exact_sum(covered) / (self.box[0] * (high - low))

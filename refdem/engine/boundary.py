@@ -77,6 +77,32 @@ class Boundary:
     def restore(self, data: dict, moving: bool = True):
         """Take the boundary's state from restart data (``moving`` False: at rest, a prepared packing)."""
 
+    def sheared_layer(self, state, shear_start_time) -> "ShearedLayer | None":
+        """What the observables of a shear scene need from the boundary that drives the shear
+        (None: this boundary does not drive it). ``shear_start_time``: None before the shear."""
+        return None
+
+
+@dataclass(frozen=True)
+class ShearedLayer:
+    """The layer a boundary shears, as the shear observables see it (docs/shear_cell.md).
+
+    y_low, y_high : the layer (length).  rate : the imposed shear rate (1/time).  strain :
+    the imposed strain since the shear started.  bulk_margin : mean diameters left out of the
+    bulk next to each side.  pressure, shear_stress : the names of the observables that are
+    the confining pressure and the shear stress of the effective friction.  observables :
+    the boundary's own observables (wall stresses, the image offset).
+    """
+
+    y_low: float
+    y_high: float
+    rate: float
+    strain: float
+    bulk_margin: float
+    pressure: str
+    shear_stress: str
+    observables: dict
+
 from .kernels import jitable, jitable_as
 
 
@@ -128,22 +154,25 @@ def sheared_velocity_x(dv_x, image_y, jump_rate):
 
 @dataclass(frozen=True)
 class Box(Boundary):
-    """A rectangular 2D box.
+    """A rectangular 2D box whose images stand still (periodic or open along each axis).
 
     size : (2,) edge lengths (L_x, L_y).  periodic : (2,) bool per direction.
-    shear_rate : Lees-Edwards shear rate (0: plain periodic). Requires both periodic.
-    shear_start : time at which the shear started.
+    ``shear_rate`` and ``shear_start`` are 0 here; a sheared periodic box is a
+    :class:`LeesEdwardsBox` (what :meth:`start_shear` returns).
     """
 
     size: tuple
     periodic: tuple
+    #: the rate at which the images above slide along x (0: they stand still)
     shear_rate: float = 0.0
-    #: time at which the Lees-Edwards shear started (the image offset is 0 then)
+    #: time at which the images started sliding (their offset is 0 then)
     shear_start: float = 0.0
+    #: the images slide (the compiled loops are specialised on it)
+    lees_edwards = False
 
-    @property
-    def lees_edwards(self) -> bool:
-        return self.shear_rate != 0.0
+    def __post_init__(self):
+        if self.shear_rate != 0.0 and not self.lees_edwards:
+            raise ValueError("a box whose images slide is a LeesEdwardsBox")
 
     @property
     def boxsize(self):
@@ -157,13 +186,9 @@ class Box(Boundary):
     def skin_slide(self, elapsed: float) -> float:
         r"""Part of the neighbour-list skin used up by the images in ``elapsed`` time since a build.
 
-        Under Lees-Edwards a pair across the sheared boundary approaches by up to the sum of
-        the two displacements plus the slide of the images,
-        :math:`\tfrac12|\dot\gamma L_y (t - t_\mathrm{build})|` per particle; 0 otherwise.
+        0 for images that stand still (:meth:`LeesEdwardsBox.skin_slide` for sliding ones).
         """
-        if not self.lees_edwards:
-            return 0.0
-        return 0.5 * abs(self.shear_rate * self.size[1] * elapsed)
+        return 0.0
 
     def start_shear(self, rate: float, time: float, state=None) -> "Box":
         r"""Lees-Edwards from ``time`` on for a box periodic in both directions (else the walls shear: ``self``).
@@ -173,27 +198,34 @@ class Box(Boundary):
         """
         if not all(self.periodic):
             return self
-        box = Box(self.size, self.periodic, shear_rate=rate, shear_start=time)
+        box = (LeesEdwardsBox if rate != 0.0 else Box)(self.size, self.periodic, shear_rate=rate, shear_start=time)
         if state is not None:
             state.velocity[:, 0] += rate * (state.position[:, 1] - 0.5 * box.size[1])
         return box
 
     def image_offset(self, time: float) -> float:
-        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
-        return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
+        """The x shift of the image above: 0 for images that stand still."""
+        return 0.0
+
+    def sheared_layer(self, state, shear_start_time):
+        """The whole cell when periodic in x and y (Lees-Edwards shear), else None (walls shear)."""
+        if not all(self.periodic):
+            return None
+        strain = 0.0 if shear_start_time is None else self.shear_rate * (state.time - shear_start_time)
+        return ShearedLayer(0.0, self.size[1], self.shear_rate, strain, 0.0, "normal_stress", "shear_stress_virial",
+                            {"image_offset": self.image_offset(state.time)})
 
     def minimum_image(self, d_x, d_y, time=0.0):
         r"""Reduce separations (components, modified in place) to the minimum image.
 
-        Returns the y image index ``k`` (M,) under Lees-Edwards, else None: j was taken
-        from the image ``k`` cells above, so its velocity is shifted by
+        Returns the y image index ``k`` (M,) of sliding images (:class:`LeesEdwardsBox`), else
+        None: j was taken from the image ``k`` cells above, so its velocity is shifted by
         :math:`-k\dot\gamma L_y` relative to i. The same operations on the same coordinates
         give the same bits on every rank.
         """
         Lx, Ly = self.size
-        offset = self.image_offset(time) if self.lees_edwards else 0.0
         d_x[...], d_y[...], image_y = minimum_image(d_x, d_y, Lx, Ly, bool(self.periodic[0]), bool(self.periodic[1]),
-                                                    self.lees_edwards, offset)
+                                                    self.lees_edwards, self.image_offset(time))
         return image_y if self.lees_edwards else None
 
     def displacement(self, x_i, x_j, time=0.0):
@@ -207,22 +239,9 @@ class Box(Boundary):
     def wrap(self, position, velocity=None, time=0.0):
         r"""Map positions back into the box in place (periodic directions only).
 
-        Under Lees-Edwards a particle crossing the top (bottom) boundary is shifted back by
-        the image offset along x and its velocity changes by :math:`\mp\dot\gamma L_y`.
         Returns True if any particle was moved.
         """
         moved = False
-        if self.lees_edwards:
-            Lx, Ly = self.size
-            cross = np.floor(position[:, 1] / Ly)
-            hit = np.nonzero(cross)[0]
-            if hit.size:
-                k = cross[hit]
-                position[hit, 1] -= k * Ly
-                position[hit, 0] -= k * self.image_offset(time)
-                if velocity is not None:
-                    velocity[hit, 0] -= k * self.shear_rate * Ly
-                moved = True
         for axis in (0, 1):
             if not self.periodic[axis]:
                 continue
@@ -237,34 +256,12 @@ class Box(Boundary):
         return moved
 
     def pairs_within(self, position, cutoff: float, time: float = 0.0):
-        """Pairs (K, 2) of rows closer than ``cutoff`` through the images (each pair once, i < j under Lees-Edwards).
+        """Pairs (K, 2) of rows closer than ``cutoff`` through the images (each pair once).
 
-        Periodic directions use the tree's ``boxsize``; under Lees-Edwards the tree is periodic
-        in x only and the particles near the top are added again, shifted one period down
-        and back by the image offset along x.
+        Periodic directions use the tree's ``boxsize``.
         """
-        if not self.lees_edwards:
-            tree = cKDTree(position, boxsize=self.boxsize if any(self.periodic) else None)
-            return tree.query_pairs(cutoff, output_type="ndarray")
-        Lx, Ly = self.size
-        offset = self.image_offset(time)
-        n = len(position)
-        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
-        image = position[near_top].copy()
-        image[:, 1] -= Ly
-        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
-        points = np.vstack([position, image])
-        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
-        owner = np.concatenate([np.arange(n), near_top])
-        tree = cKDTree(points, boxsize=[Lx, 0.0])
-        pairs = tree.query_pairs(cutoff, output_type="ndarray")
-        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
-        keep = a != b
-        a, b = a[keep], b[keep]
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        key = np.unique(i.astype(np.int64) * np.int64(n) + j)
-        return np.column_stack([key // n, key % n])
-
+        tree = cKDTree(position, boxsize=self.boxsize if any(self.periodic) else None)
+        return tree.query_pairs(cutoff, output_type="ndarray")
     def image_copies(self, position, cutoff: float, offset: float = 0.0):
         """Positions wrapped into a doubly periodic cell plus their copies in the 8 neighbour
         cells within ``cutoff`` of it: (points (M, 2), row of each point (M,)), the cell's own
@@ -290,15 +287,82 @@ class Box(Boundary):
     def ghost_images(self, position, time: float, cutoff: float):
         r"""The x coordinates under which other slabs can see each particle: a list of (rows or None, x).
 
-        Every particle at its own x; under Lees-Edwards also the particles within ``cutoff``
-        of the top at :math:`x - \Delta x(t)` and of the bottom at :math:`x + \Delta x(t)`
-        (their images across the sheared boundary), ``rows`` a boolean mask.
+        Every particle at its own x (``rows`` None: all of them); images that stand still
+        add nothing.
         """
+        return [(None, position[:, 0])]
+
+
+@dataclass(frozen=True)
+class LeesEdwardsBox(Box):
+    r"""A box periodic in x and y whose images above slide along +x at the velocity
+    :math:`\dot\gamma L_y` (Lees-Edwards), from the time ``shear_start`` on.
+
+    The image offset is :math:`\Delta x(t) = \dot\gamma L_y (t - t_0)` reduced to
+    :math:`[0, L_x)`; a particle leaving through the top (bottom) comes back through the
+    bottom (top) shifted by :math:`\mp\Delta x` and with :math:`v_x \mp \dot\gamma L_y`;
+    the velocity of a partner taken from the image k cells above is shifted by
+    :math:`k\dot\gamma L_y` (:func:`sheared_velocity_x`).
+    """
+
+    lees_edwards = True
+
+    def skin_slide(self, elapsed: float) -> float:
+        r"""A pair across the sheared boundary approaches by up to the sum of the two
+        displacements plus the slide of the images,
+        :math:`\tfrac12|\dot\gamma L_y (t - t_\mathrm{build})|` per particle."""
+        return 0.5 * abs(self.shear_rate * self.size[1] * elapsed)
+
+    def image_offset(self, time: float) -> float:
+        r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
+        return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
+
+    def wrap(self, position, velocity=None, time=0.0):
+        """As :meth:`Box.wrap`, after moving the particles that crossed the top or the bottom
+        back by the image offset along x (and their velocity by the images' velocity)."""
+        moved = False
+        Lx, Ly = self.size
+        cross = np.floor(position[:, 1] / Ly)
+        hit = np.nonzero(cross)[0]
+        if hit.size:
+            k = cross[hit]
+            position[hit, 1] -= k * Ly
+            position[hit, 0] -= k * self.image_offset(time)
+            if velocity is not None:
+                velocity[hit, 0] -= k * self.shear_rate * Ly
+            moved = True
+        return Box.wrap(self, position, velocity, time) or moved
+
+    def pairs_within(self, position, cutoff: float, time: float = 0.0):
+        """Pairs (K, 2) of rows closer than ``cutoff`` through the images, each once with i < j.
+
+        The tree is periodic in x only; the particles near the top are added again, shifted
+        one period down and back by the image offset along x.
+        """
+        Lx, Ly = self.size
+        offset = self.image_offset(time)
+        n = len(position)
+        near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
+        image = position[near_top].copy()
+        image[:, 1] -= Ly
+        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
+        points = np.vstack([position, image])
+        points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
+        owner = np.concatenate([np.arange(n), near_top])
+        tree = cKDTree(points, boxsize=[Lx, 0.0])
+        pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        keep = a != b
+        a, b = a[keep], b[keep]
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        key = np.unique(i.astype(np.int64) * np.int64(n) + j)
+        return np.column_stack([key // n, key % n])
+
+    def ghost_images(self, position, time: float, cutoff: float):
+        r"""Every particle at its own x, and the particles within ``cutoff`` of the top at
+        :math:`x - \Delta x(t)` and of the bottom at :math:`x + \Delta x(t)` (their images
+        across the sheared boundary), ``rows`` a boolean mask."""
         x, y = position[:, 0], position[:, 1]
-        images = [(None, x)]
-        if self.lees_edwards:
-            Lx, Ly = self.size
-            offset = self.image_offset(time)
-            images.append((y > Ly - cutoff, np.mod(x - offset, Lx)))
-            images.append((y < cutoff, np.mod(x + offset, Lx)))
-        return images
+        Lx, Ly = self.size
+        offset = self.image_offset(time)
+        return [(None, x), (y > Ly - cutoff, np.mod(x - offset, Lx)), (y < cutoff, np.mod(x + offset, Lx))]

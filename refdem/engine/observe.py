@@ -132,38 +132,33 @@ def velocity_profile(y, vx, y_low, y_high, bins):
 
 #: number of slabs of the binned velocity profile written with every frame of a shear scene
 PROFILE_BINS = 32
-#: the bulk excludes this many mean diameters next to each wall
-BULK_MARGIN = 3.0
 
 
 def shear_observables(sim, contact=None) -> dict:
     r"""Observables of a shear scene (rough walls or Lees-Edwards), see ``docs/shear_cell.md``.
 
-    ``shear_stress_virial`` is :math:`-\sigma_{xy}` of the Love-Weber stress (compression
-    positive, so positive when resisting shear towards +x at the top); ``normal_stress`` is
-    :math:`\sigma_{yy}`. The kinetic part uses velocities relative to the binned mean profile.
-    ``inertial_number`` :math:`I = \dot\gamma \bar d/\sqrt{P/\rho}` uses the imposed shear rate
-    (walls: U/H) and the measured normal stress; ``savage_number`` is :math:`I^2`.
-    ``contact`` : the contact part of the stress over the same area, if already computed
-    (:func:`frame_observables` has it), so that it is not summed twice.
+    The boundary that drives the shear (the first of ``sim.boundaries`` with a
+    :meth:`~refdem.engine.boundary.Boundary.sheared_layer`) gives the layer, the imposed rate and
+    strain, and its own observables. ``shear_stress_virial`` is :math:`-\sigma_{xy}` of the
+    Love-Weber stress over the layer (compression positive, so positive when resisting shear
+    towards +x at the top); ``normal_stress`` is :math:`\sigma_{yy}`. The kinetic part uses
+    velocities relative to the binned mean profile. ``inertial_number``
+    :math:`I = \dot\gamma \bar d/\sqrt{P/\rho}` uses the imposed shear rate and the layer's
+    pressure; ``savage_number`` is :math:`I^2`; ``friction_coefficient`` is the layer's shear
+    stress over its pressure. ``contact`` : the contact part of the stress over the same area,
+    if already computed (:func:`frame_observables` has it), so that it is not summed twice.
     """
     from .walls import disk_area_in_slab
 
-    s, walls, table = sim.state, sim.walls, sim.contacts
+    s, table = sim.state, sim.contacts
+    start = None if sim.shear_start_step is None else sim.shear_start_step * sim.dt
+    layer = next(lay for lay in (b.sheared_layer(s, start) for b in sim.boundaries) if lay is not None)
     free = s.wall == 0
     d_mean = float(2.0 * s.radius[free].mean())
     rho = float(s.mass[free][0] / (np.pi * s.radius[free][0] ** 2))
     Lx = sim.box.size[0]
-    if walls is not None:
-        y_low, y_high = walls.y_bottom, walls.y_bottom + walls.gap
-        gap = walls.gap
-        rate = walls.speed / gap
-        strain = walls.strain
-    else:
-        y_low, y_high = 0.0, sim.box.size[1]
-        gap = sim.box.size[1]
-        rate = sim.box.shear_rate
-        strain = 0.0 if sim.shear_start_step is None else rate * (s.time - sim.shear_start_step * sim.dt)
+    y_low, y_high = layer.y_low, layer.y_high
+    gap = y_high - y_low
     centres, profile = velocity_profile(s.position[free, 1], s.velocity[free, 0], y_low, y_high, PROFILE_BINS)
     # per-particle mean flow from its slab (0 in empty slabs, which hold no particle anyway)
     index = np.clip(((s.position[:, 1] - y_low) / (y_high - y_low) * PROFILE_BINS).astype(int), 0, PROFILE_BINS - 1)
@@ -174,8 +169,8 @@ def shear_observables(sim, contact=None) -> dict:
         contact = contact_stress(table.force_vectors(), table.separation, area)
     stress = contact + kinetic_stress(s.mass, s.velocity, area, free, mean_flow)
     obs = {
-        "strain": strain,
-        "shear_rate": rate,
+        "strain": layer.strain,
+        "shear_rate": layer.rate,
         "gap": gap,
         "shear_stress_virial": -stress[0, 1],
         "normal_stress": stress[1, 1],
@@ -183,26 +178,19 @@ def shear_observables(sim, contact=None) -> dict:
         "velocity_profile": profile,
         "velocity_profile_y": centres,
     }
-    if walls is None:
-        obs["image_offset"] = sim.box.image_offset(s.time)
     z = contact_numbers(table.i, table.j, s.n)[free]
     obs["rattler_fraction"] = float(np.count_nonzero(z < 2)) / max(len(z), 1)
     obs["no_contact_fraction"] = float(np.count_nonzero(z == 0)) / max(len(z), 1)
-    if walls is not None:
-        obs.update(walls.stresses(s.force))
-        obs["shear_stress_wall"] = 0.5 * (obs["shear_stress_wall_top"] + obs["shear_stress_wall_bottom"])
-        low, high = y_low + BULK_MARGIN * d_mean, y_high - BULK_MARGIN * d_mean
-    else:
-        low, high = y_low, y_high
+    obs.update(layer.observables)
+    low, high = y_low + layer.bulk_margin * d_mean, y_high - layer.bulk_margin * d_mean
     if high > low:
         covered = disk_area_in_slab(s.position[free, 1], s.radius[free], low, high)
         obs["area_fraction_bulk"] = exact_sum(covered) / (Lx * (high - low))
     else:
         obs["area_fraction_bulk"] = float("nan")
-    pressure = obs["normal_stress"] if walls is None else obs["normal_stress_top"]
-    inertial = rate * d_mean / math.sqrt(pressure / rho) if pressure > 0 else float("nan")
+    pressure = obs[layer.pressure]
+    inertial = layer.rate * d_mean / math.sqrt(pressure / rho) if pressure > 0 else float("nan")
     obs["inertial_number"] = inertial
     obs["savage_number"] = inertial * inertial
-    obs["friction_coefficient"] = (obs["shear_stress_wall"] if walls is not None else obs["shear_stress_virial"]) / \
-        pressure if pressure > 0 else float("nan")
+    obs["friction_coefficient"] = obs[layer.shear_stress] / pressure if pressure > 0 else float("nan")
     return obs

@@ -93,7 +93,7 @@ class Simulation:
     """
 
     def __init__(self, scene, state: State | None = None, contacts: ContactTable | None = None,
-                 engine: str = "reference", restart: dict | None = None):
+                 engine: str = "reference", restart: dict | None = None, decomposition=None):
         self.scene = scene
         #: the engine in use: "reference" or "compiled" ("auto" resolved)
         self.engine = engine_name(engine)
@@ -134,6 +134,8 @@ class Simulation:
         else:
             self._seed_history(contacts)
             self.contacts = contacts
+        if decomposition is not None:
+            decomposition.distribute(self)
 
     def set_rows(self):
         """Per-row constants of the current rows: ``glued`` (wall disks), the kick factors
@@ -415,7 +417,7 @@ class Simulation:
         return data
 
     @classmethod
-    def from_restart(cls, scene, data: dict, engine: str = "reference") -> "Simulation":
+    def from_restart(cls, scene, data: dict, engine: str = "reference", decomposition=None) -> "Simulation":
         """Continue from :meth:`restart_data` (as read back by :meth:`Trajectory.restart_data`)
         with the engine ``engine`` (as in :class:`Simulation`; the bytes do not depend on it)."""
         s = scene.initial.copy()
@@ -434,4 +436,4 @@ class Simulation:
         s.time = s.step * scene.time.dt
         if "radius" in data:
             s.radius = np.array(data["radius"], dtype=float)
-        return cls(scene, state=s, contacts=table, engine=engine, restart=data)
+        return cls(scene, state=s, contacts=table, engine=engine, restart=data, decomposition=decomposition)

@@ -24,8 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .boundary import Boundary
+from .boundary import Boundary, ShearedLayer
 from .state import BOTTOM_WALL, TOP_WALL
+
+#: the bulk of a wall-bounded layer leaves out this many mean diameters next to each wall
+BULK_MARGIN = 3.0
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,14 @@ class Walls(Boundary):
             "normal_stress_top": self.load(force, total) / Lx,
             "normal_stress_bottom": -total(force[self.bottom_sum, 1].tolist()) / Lx,
         }
+
+    def sheared_layer(self, state, shear_start_time):
+        """The gap between the walls, sheared at U/H; the wall stresses are the boundary's
+        observables, ``shear_stress_wall`` their mean."""
+        obs = self.stresses(state.force)
+        obs["shear_stress_wall"] = 0.5 * (obs["shear_stress_wall_top"] + obs["shear_stress_wall_bottom"])
+        return ShearedLayer(self.y_bottom, self.y_bottom + self.gap, self.speed / self.gap, self.strain, BULK_MARGIN,
+                            "normal_stress_top", "shear_stress_wall", obs)
 
     def restart_data(self) -> dict:
         return {"wall_x_top": self.x_top, "wall_y_top": self.y_top, "wall_v_top": self.v_top,

@@ -114,9 +114,9 @@ def _twin_start(sim, twin_time: dict, wall_speed: float = 0.0, lees_edwards_rate
     box, velocity = sim.box, sim.state.velocity.copy()
     try:
         if lees_edwards_rate:
-            from refdem.engine.boundary import Box
+            from refdem.engine.boundary import LeesEdwardsBox
 
-            sim.box = Box(box.size, box.periodic, shear_rate=lees_edwards_rate, shear_start=sim.state.time)
+            sim.box = LeesEdwardsBox(box.size, box.periodic, shear_rate=lees_edwards_rate, shear_start=sim.state.time)
             sim.state.velocity[:, 0] += lees_edwards_rate * (sim.state.position[:, 1] - 0.5 * box.size[1])
         sim._compute_forces(initial=True)
     finally:
