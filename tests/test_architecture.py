@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import refdem
 from refdem.engine.boundary import Boundary, Box, LeesEdwardsBox
@@ -104,6 +105,56 @@ def test_start_shear_belongs_to_the_boundaries(tmp_path):
     assert walled.walls.speed == walled.scene.shear.shear_rate * walled.walls.gap
     snapshot = copy.copy(walled.walls)
     assert snapshot.restart_data()["wall_speed"] == walled.walls.speed
+
+
+def test_lees_edwards_is_its_own_box():
+    periodic = Box((4.0, 4.0), (True, True))
+    sheared = periodic.start_shear(0.1, 1.0)
+    assert type(sheared) is LeesEdwardsBox and type(periodic.start_shear(0.0, 1.0)) is Box
+    with pytest.raises(ValueError, match="LeesEdwardsBox"):
+        Box((4.0, 4.0), (True, True), shear_rate=0.1)
+    # a plain box: images still, nothing slides; the sheared one slides from its start time
+    assert periodic.image_offset(3.0) == 0.0 and periodic.skin_slide(2.0) == 0.0
+    assert sheared.image_offset(3.0) == pytest.approx(0.1 * 4.0 * 2.0)
+    assert sheared.skin_slide(2.0) == pytest.approx(0.5 * 0.1 * 4.0 * 2.0)
+    # a particle through the top comes back through the bottom, shifted and slowed by the images
+    x, v = np.array([[1.0, 4.25]]), np.array([[0.0, 1.0]])
+    assert sheared.wrap(x, v, time=3.0)
+    assert x[0, 1] == pytest.approx(0.25) and x[0, 0] == pytest.approx(1.0 - 0.8) and v[0, 0] == pytest.approx(-0.4)
+    assert len(periodic.ghost_images(x, 3.0, 0.5)) == 1 and len(sheared.ghost_images(x, 3.0, 0.5)) == 3
+
+
+def test_the_boundary_that_drives_the_shear_gives_the_layer(tmp_path):
+    walled = Simulation(refdem.load_scene(small_walls_scene(tmp_path)))
+    layers = [b.sheared_layer(walled.state, None) for b in walled.boundaries]
+    assert layers[1] is None and layers[0].pressure == "normal_stress_top" and layers[0].bulk_margin == 3.0
+    assert layers[0].y_high - layers[0].y_low == walled.walls.gap and "shear_stress_wall" in layers[0].observables
+    le = Simulation(refdem.load_scene(lees_edwards_scene(tmp_path)))
+    (layer,) = [b.sheared_layer(le.state, 0.0) for b in le.boundaries]
+    assert (layer.y_low, layer.y_high, layer.shear_stress) == (0.0, le.box.size[1], "shear_stress_virial")
+    assert set(layer.observables) == {"image_offset"}
+    observed = le.observables()
+    assert observed["image_offset"] == le.box.image_offset(le.state.time) and "shear_stress_wall" not in observed
+    assert "shear_stress_wall" in walled.observables() and "image_offset" not in walled.observables()
+
+
+def test_a_distributed_run_is_a_plain_simulation_with_another_decomposition(tmp_path):
+    MPI = pytest.importorskip("mpi4py.MPI")
+    from parallel import SlabDecomposition, distribute
+
+    scene = refdem.load_scene(small_walls_scene(tmp_path))
+    composed = Simulation(scene, decomposition=SlabDecomposition(MPI.COMM_SELF))
+    later = distribute(MPI.COMM_SELF, Simulation(scene))
+    serial = Simulation(scene)
+    assert type(composed) is Simulation and type(later) is Simulation
+    assert isinstance(composed.decomposition, SlabDecomposition) and serial.decomposition is SERIAL
+    for _ in range(30):
+        for sim in (composed, later, serial):
+            sim.step()
+    for sim in (composed, later):
+        view = sim.decomposition.gather(sim)
+        assert view.state.position.tobytes() == serial.state.position.tobytes()
+        assert sim.decomposition.stats(sim)["owned"] == scene.n
 
 
 # --- the layers of the package -------------------------------------------------------------
