@@ -222,3 +222,18 @@ def test_parallel_imports_only_public_names_of_refdem():
     private = [f"{path.name}:{line} {module}" for path in sorted(root.glob("*.py"))
                for line, module in refdem_imports(path) if module.rsplit(".", 1)[-1].startswith("_")]
     assert not private, "\n".join(private)
+
+
+def test_the_reference_engine_imports_neither_numba_nor_the_tree_until_it_needs_them():
+    import subprocess
+    import sys
+
+    code = ("import sys, refdem\n"
+            "loaded = lambda: ('numba' in sys.modules, 'scipy.spatial' in sys.modules)\n"
+            "print(loaded())\n"
+            "sim = refdem.Simulation(refdem.default_scene())\n"
+            "sim.step()\n"
+            "print(loaded())\n")
+    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           timeout=120).stdout.split()
+    assert lines == ["(False,", "False)", "(False,", "True)"]

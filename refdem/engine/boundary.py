@@ -28,7 +28,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 class Boundary:
@@ -260,6 +259,8 @@ class Box(Boundary):
 
         Periodic directions use the tree's ``boxsize``.
         """
+        from scipy.spatial import cKDTree
+
         tree = cKDTree(position, boxsize=self.boxsize if any(self.periodic) else None)
         return tree.query_pairs(cutoff, output_type="ndarray")
     def image_copies(self, position, cutoff: float, offset: float = 0.0):
@@ -339,6 +340,8 @@ class LeesEdwardsBox(Box):
         The tree is periodic in x only; the particles near the top are added again, shifted
         one period down and back by the image offset along x.
         """
+        from scipy.spatial import cKDTree
+
         Lx, Ly = self.size
         offset = self.image_offset(time)
         n = len(position)

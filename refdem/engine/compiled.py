@@ -73,6 +73,7 @@ except ImportError as _exc:  # pragma: no cover - exercised only without numba
     _NUMBA_ERROR = _exc
 else:
     _NUMBA_ERROR = None
+    kernels.register_with_numba()  # every equation marked jitable so far (the laws' included)
 
 __all__ = ["available", "evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation", "FUNCTIONS"]
 

@@ -6,8 +6,9 @@ reference (:mod:`refdem.engine.forces`) calls them with arrays over contacts; th
 both engines evaluate the same operations in the same order and give the same bits (no
 fast-math, no FMA: docs/compiled.md).
 
-:func:`jitable` is ``numba.extending.register_jitable`` when numba is installed and the
-identity otherwise (numba stays optional). Only arithmetic and numpy ufuncs that numba
+:func:`jitable` marks a function for ``numba.extending.register_jitable``; the compiled
+engine registers the marked functions when it is imported (:func:`register_with_numba`),
+so numba is neither needed nor imported by the reference engine. Only arithmetic and numpy ufuncs that numba
 supports on scalars are used (``np.sqrt``, ``np.abs``, ``np.copysign``, ``np.rint``).
 The three data-dependent choices, :func:`maximum`, :func:`minimum` and :func:`select`,
 are ``np.maximum``, ``np.minimum`` and ``np.where`` on arrays; on scalars numba runs an
@@ -25,31 +26,51 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # numba is optional
-    from numba.extending import overload as _overload
-    from numba.extending import register_jitable as _register_jitable
-except ImportError:  # pragma: no cover - exercised only without numba
-    _overload = _register_jitable = None
-
 #: jit options of the scalar implementations (the kernels that inline them use the same)
 JIT_OPTIONS = dict(fastmath=False, error_model="numpy")
 
+#: functions marked by :func:`jitable` / :func:`jitable_as` before numba was loaded: (function, scalar or None)
+_MARKED: list = []
+#: True once :func:`register_with_numba` ran (later marks register at once)
+_REGISTERED = False
+
 
 def jitable(function):
-    """Make ``function`` callable from compiled code (``register_jitable``); unchanged for Python."""
-    if _register_jitable is None:
-        return function
-    return _register_jitable(**JIT_OPTIONS)(function)
+    """Make ``function`` callable from compiled code (``register_jitable``); unchanged for Python.
+
+    numba is imported only by the compiled engine: until then the function is only marked,
+    and :func:`register_with_numba` registers every marked function."""
+    _MARKED.append((function, None))
+    if _REGISTERED:
+        register_with_numba()
+    return function
 
 
 def jitable_as(scalar):
     """Like :func:`jitable`, but compiled code runs ``scalar`` (the same results on scalars as
     the decorated numpy function on arrays)."""
     def register(function):
-        if _overload is not None:
-            _overload(function, strict=False, jit_options=JIT_OPTIONS)(lambda *args: scalar)
+        _MARKED.append((function, scalar))
+        if _REGISTERED:
+            register_with_numba()
         return function
     return register
+
+
+def register_with_numba():
+    """Register every marked function with numba (``register_jitable``, or an ``overload``
+    that runs its scalar implementation); called by :mod:`refdem.engine.compiled` on import.
+    Without numba: an ImportError."""
+    global _REGISTERED
+    from numba.extending import overload, register_jitable
+
+    while _MARKED:
+        function, scalar = _MARKED.pop(0)
+        if scalar is None:
+            register_jitable(**JIT_OPTIONS)(function)
+        else:
+            overload(function, strict=False, jit_options=JIT_OPTIONS)(lambda *args, _scalar=scalar: _scalar)
+    _REGISTERED = True
 
 
 # ----------------------------------------------------------------------------- choices
