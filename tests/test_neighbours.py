@@ -58,3 +58,60 @@ def test_pair_keys_sorted_and_unique():
     bi, bj = all_pairs_within(scene.box, scene.initial.position, scene.initial.radius, 0.3)
     np.testing.assert_array_equal(i, bi)
     np.testing.assert_array_equal(j, bj)
+
+
+# ---------------------------------------------------------------------- the compiled cell list
+def _keys(pairs, n):
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    assert np.all(pairs[:, 0] < pairs[:, 1])
+    return np.sort(pairs[:, 0] * n + pairs[:, 1])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(0, 300), kind=st.sampled_from(["periodic", "walls", "open", "lees-edwards"]),
+       cutoff_fraction=st.floats(0.01, 0.45), aspect=st.floats(0.3, 3.0), time=st.floats(0.0, 50.0))
+def test_cell_list_finds_the_pairs_the_tree_finds(seed, n, kind, cutoff_fraction, aspect, time):
+    """The compiled cell list against the box's cKDTree search, and both against the O(N^2)
+    pairs within the cutoff by the box's own minimum image: the same pairs, once each."""
+    import pytest
+
+    cells = pytest.importorskip("refdem.engine.cells")
+    if cells.numba is None:
+        pytest.skip("numba is not installed")
+    from refdem.engine.boundary import LeesEdwardsBox
+
+    rng = np.random.default_rng(seed)
+    size = (10.0 * aspect, 10.0)
+    periodic = {"periodic": (True, True), "walls": (True, False), "open": (False, False),
+                "lees-edwards": (True, True)}[kind]
+    box = LeesEdwardsBox(size, periodic, shear_rate=0.37, shear_start=1.0) if kind == "lees-edwards" else Box(size, periodic)
+    position = rng.uniform(0.0, 1.0, (n, 2)) * size
+    if kind == "open":
+        position = position * 3.0 - 5.0  # anywhere, beyond the box too
+    cutoff = cutoff_fraction * min(size)
+    tree = _keys(box.pairs_within(position, cutoff, time), max(n, 1))
+    found = _keys(cells.pairs_within(box, position, cutoff, time), max(n, 1))
+    i, j = np.triu_indices(n, 1)
+    d, _ = box.displacement(position[i], position[j], time)
+    near = np.einsum("ij,ij->i", d, d) < cutoff * cutoff
+    brute = np.sort(i[near] * max(n, 1) + j[near])
+    np.testing.assert_array_equal(found, tree)
+    np.testing.assert_array_equal(found, brute)
+
+
+def test_the_compiled_engine_searches_with_the_cell_list_and_builds_the_same_list():
+    import pytest
+
+    pytest.importorskip("numba")
+    from refdem.engine.cells import pairs_within
+
+    scene = packing_scene(n=200, area_fraction=0.5, friction=0.5, speed=2.0, extra={"neighbours": {"skin": 0.3}})
+    reference, compiled = refdem.Simulation(scene), refdem.Simulation(scene, engine="compiled")
+    assert reference.nlist.search is None and compiled.nlist.search is pairs_within
+    for _ in range(300):
+        reference.step()
+        compiled.step()
+    assert compiled.nlist.builds == reference.nlist.builds >= 2
+    np.testing.assert_array_equal(compiled.nlist.pair_i, reference.nlist.pair_i)
+    np.testing.assert_array_equal(compiled.nlist.pair_j, reference.nlist.pair_j)
+    assert compiled.state.position.tobytes() == reference.state.position.tobytes()

@@ -1,7 +1,9 @@
-r"""Verlet neighbour list on scipy's cKDTree.
+r"""Verlet neighbour list (candidate pairs from scipy's cKDTree, or a compiled cell list).
 
 Candidate pairs are all pairs with :math:`|\mathbf{x}_j - \mathbf{x}_i| < R_i + R_j + s`
-(skin :math:`s`), stored as two index arrays sorted by (i, j) with i < j. The list is
+(skin :math:`s`), stored as two index arrays sorted by (i, j) with i < j, whatever search
+found them (``search``: the box's :meth:`~refdem.engine.boundary.Box.pairs_within` or the
+compiled engine's :func:`refdem.engine.cells.pairs_within`). The list is
 rebuilt only when the largest displacement since the last build exceeds :math:`s/2`:
 then no pair can have come into contact unseen (two particles approach by at most
 :math:`s`). The box finds the pairs through its images (:meth:`refdem.engine.boundary.Box.pairs_within`)
@@ -34,10 +36,11 @@ class VerletList:
     """Candidate contact pairs with a skin, rebuilt on demand.
 
     Attributes after :meth:`build`: ``pair_i``, ``pair_j`` (M,) int64 sorted by (i, j);
-    ``builds`` counts rebuilds.
+    ``builds`` counts rebuilds. ``search(box, position, cutoff, time)``: the pairs (K, 2) closer
+    than ``cutoff`` (at least those; any order); None: ``box.pairs_within``.
     """
 
-    def __init__(self, box, radius, skin, glued=None):
+    def __init__(self, box, radius, skin, glued=None, search=None):
         if skin <= 0:
             raise ValueError("skin must be positive")
         self.box = box
@@ -46,6 +49,7 @@ class VerletList:
         self.radius = np.asarray(radius, dtype=float)
         self.skin = float(skin)
         self.builds = 0
+        self.search = search
         self.reference = None
         self.pair_i = self.pair_j = None
 
@@ -91,7 +95,10 @@ class VerletList:
             self.radius = np.array(radius, dtype=float)
         n = len(self.radius)
         cutoff = 2.0 * float(self.radius.max(initial=0.0)) + self.skin
-        pairs = self.box.pairs_within(position, cutoff, time)
+        if self.search is None:
+            pairs = self.box.pairs_within(position, cutoff, time)
+        else:
+            pairs = self.search(self.box, position, cutoff, time)
         i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
         d, _ = self.box.displacement(position[i], position[j], time)
         reach = self.radius[i] + self.radius[j] + self.skin

@@ -70,6 +70,18 @@ def force_functions(engine: str = "reference"):
     return compiled
 
 
+def pair_search(engine: str = "reference"):
+    """The candidate-pair search of an engine: None for the reference (the box's cKDTree,
+    :meth:`~refdem.engine.boundary.Box.pairs_within`), the compiled cell list
+    (:func:`refdem.engine.cells.pairs_within`) for the compiled engine. Both give the same
+    Verlet list (docs/compiled.md)."""
+    if engine_name(engine) == "reference":
+        return None
+    from .cells import pairs_within
+
+    return pairs_within
+
+
 class Simulation:
     """A running scene. ``state`` is the current :class:`~refdem.engine.state.State` (id order),
     ``contacts`` the :class:`~refdem.engine.forces.ContactTable` of the last force evaluation.
@@ -99,6 +111,8 @@ class Simulation:
         self.engine = engine_name(engine)
         #: the force functions: refdem.engine.forces (the reference) or refdem.engine.compiled (bit-identical)
         self.forces = force_functions(self.engine)
+        #: the candidate-pair search of the engine (None: the box's cKDTree search)
+        self.pair_search = pair_search(self.engine)
         self.law = scene.law
         self.dt = scene.time.dt
         self.decomposition = SERIAL
@@ -125,7 +139,7 @@ class Simulation:
             if scene.start is not None:
                 contacts = self.stages.from_packing(scene.start)
             self.stages.begin()
-        self.nlist = VerletList(self.box, self.state.radius, scene.skin, glued=self.glued)
+        self.nlist = VerletList(self.box, self.state.radius, scene.skin, glued=self.glued, search=self.pair_search)
         self.cache = None
         self.contacts = None
         self._rebuild()
