@@ -51,8 +51,12 @@ def register(sub):
             q.add_argument("--vs-lammps", action="store_true",
                            help="the same work in refdem and LAMMPS (lmp), whole-process times and their ratio "
                                 "(skipped without lmp)")
+            q.add_argument("--sweep", action="store_true",
+                           help="instead: M particle-steps/s, cost exponent over 1e4..1e6 and memory per particle "
+                                "against N on one periodic packing (default N 1e3..1e6)")
             q.add_argument("--sizes", type=sizes, metavar="N1,N2,...",
-                           help="--vs-lammps: disks of the jammed packings (default 1000,4000,16000; --quick 200)")
+                           help="--vs-lammps: disks of the jammed packings (default 1000,4000,16000; --quick 200); "
+                                "--sweep: its sizes (default 1000,10000,100000,1000000; --quick 100,400)")
             q.add_argument("--steps", type=int, metavar="S", help="--vs-lammps: steps of each run (default 3000)")
             q.add_argument("--pairs", type=int, metavar="K",
                            help="--vs-lammps: timed pairs of runs (refdem, LAMMPS) per case (default 3; --quick 1)")
@@ -86,6 +90,7 @@ def command_line(args, name) -> str:
                                    (f"--horizon {getattr(args, 'horizon', None)}", getattr(args, "horizon", None)),
                                    ("--oblique", getattr(args, "oblique", False)),
                                    ("--vs-lammps", getattr(args, "vs_lammps", False)),
+                                   ("--sweep", getattr(args, "sweep", False)),
                                    (f"--sizes {','.join(map(str, getattr(args, 'sizes', None) or ()))}",
                                     getattr(args, "sizes", None)),
                                    (f"--steps {getattr(args, 'steps', None)}", getattr(args, "steps", None)),

@@ -81,15 +81,18 @@ def rate_of(scene, spec, steps=None, step=None, patch=None, engine="reference"):
 
 def cmd_throughput(args):
     """The throughput benchmark of ``args`` (quick, cache, engine); ``passed``: every cost exponent <= 1.1.
-    With ``args.vs_lammps``: the comparison with LAMMPS instead (:func:`cmd_vs_lammps`)."""
+    With ``args.vs_lammps``: the comparison with LAMMPS instead (:func:`cmd_vs_lammps`); with
+    ``args.sweep``: the N sweep of one periodic packing (:func:`cmd_sweep`)."""
     if getattr(args, "vs_lammps", False):
         return cmd_vs_lammps(args)
+    if getattr(args, "sweep", False):
+        return cmd_sweep(args)
     given = [f"--{key.replace('_', '-')}" for key in ("sizes", "steps", "pairs", "refdem_scheme")
              if getattr(args, key, None) is not None]
     if given:
         from refdem.errors import InputError
 
-        raise InputError(f"{', '.join(given)}: only with --vs-lammps")
+        raise InputError(f"{', '.join(given)}: only with --vs-lammps (--sizes also with --sweep)")
     spec = THROUGHPUT["quick" if args.quick else "full"]
     engine = args.engine
     results = {"systems": {}, "skips": []}
@@ -172,6 +175,102 @@ def cmd_throughput(args):
                            f"{1e3 * s['fast_result']['cpu_s_per_step']:.3f}", f"{s['speedup']:.2f}x") for s in skips]))
     results["passed"] = all(r["exponent_ok"] for r in results["systems"].values())
     return results
+
+
+# =============================================================================== --sweep
+#: the N sweep (``--sweep``) and ``--sweep --quick``: sizes (``--sizes`` replaces them), the cached packing
+#: tiled to make them (``tile`` disks at ``area_fraction``), timed work per size (at most
+#: ``particle_steps``, at least ``min_steps`` steps, in 3 chunks) and warm-up steps (traced for memory)
+SWEEP = {
+    "full": dict(sizes=(1_000, 10_000, 100_000, 1_000_000), tile=1000, area_fraction=0.85, particle_steps=3e7,
+                 min_steps=15, warmup=5, fit=(1e4, 1e6)),
+    "quick": dict(sizes=(100, 400), tile=100, area_fraction=0.85, particle_steps=4e4, min_steps=6, warmup=3,
+                  fit=(100, 400)),
+}
+
+
+def sweep_scene(n, spec, cache, engine="reference"):
+    """About n disks: tiles of the cached jammed periodic packing of ``spec["tile"]`` disks (the
+    packing of ``--vs-lammps``: mu = 0.5, e = 0.7, dt = t_c/50, skin 0.3, speed 0.01, refdem's
+    default scheme), as close to square as the number of tiles allows."""
+    position, diameter, box, _ = dense_packing(spec["tile"], spec["area_fraction"], cache=cache, log=io.StringIO(),
+                                               engine=engine)
+    tiles = max(1, round(n / spec["tile"]))
+    nx = max(d for d in range(1, int(math.isqrt(tiles)) + 1) if tiles % d == 0)
+    position, diameter, box = tile_periodic(position, diameter, box, tiles // nx, nx)
+    return dense_scene(position, diameter, box, JAMMED["friction"], speed=JAMMED["speed"])
+
+
+def sweep_point(scene, spec, engine="reference"):
+    """One size of the sweep: memory while building the Simulation and its warm-up steps (tracemalloc
+    peak and what is held after, and the growth of the process's maxrss), then CPU seconds per step
+    (best of 3 equal chunks, tracemalloc off)."""
+    import resource
+    import tracemalloc
+
+    from refdem.simulate import Simulation
+
+    n = scene.initial.n
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    tracemalloc.start()
+    try:
+        sim = Simulation(scene, engine=engine)
+        sim.run(spec["warmup"])
+        held, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    rss_growth = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss_before
+    steps = max(spec["min_steps"], int(spec["particle_steps"] / n))
+    chunk, times = timed_chunks(sim, steps, 3, cpu)
+    per_step = min(times) / chunk
+    return {"n": n, "steps": 3 * chunk, "cpu_s_per_step": per_step, "particle_steps_per_s": n / per_step,
+            "ns_per_particle_step": 1e9 * per_step / n, "contacts_per_particle": len(sim.contacts) / n,
+            "rebuilds": sim.nlist.builds, "peak_bytes": peak, "held_bytes": held, "peak_bytes_per_particle": peak / n,
+            "held_bytes_per_particle": held / n, "maxrss_growth_bytes": rss_growth,
+            "maxrss_growth_bytes_per_particle": rss_growth / n}
+
+
+def cmd_sweep(args):
+    """``refdem bench throughput --sweep``: M particle-steps/s, cost per particle-step and memory per
+    particle against N on one periodic packing; the fitted exponent of the cost per step over
+    10^4..10^6 (``cost_exponent``; --quick: over its two sizes; ``passed`` is not set: the sweep
+    reports, it does not judge)."""
+    given = [f"--{key.replace('_', '-')}" for key in ("steps", "pairs", "refdem_scheme")
+             if getattr(args, key, None) is not None]
+    if given:
+        from refdem.errors import InputError
+
+        raise InputError(f"{', '.join(given)}: only with --vs-lammps")
+    spec = dict(SWEEP["quick" if args.quick else "full"])
+    if getattr(args, "sizes", None) is not None:
+        spec["sizes"] = tuple(sorted(args.sizes))
+    series = []
+    for n in spec["sizes"]:
+        scene = sweep_scene(n, spec, args.cache, engine=args.engine)
+        log(f"refdem bench throughput --sweep: {scene.initial.n} disks")
+        series.append(sweep_point(scene, spec, args.engine))
+        del scene
+    low, high = spec["fit"]
+    fitted = [r for r in series if low <= r["n"] <= high]
+    exponent = fit_slope([r["n"] for r in fitted], [r["cpu_s_per_step"] for r in fitted])
+    local = [fit_slope([a["n"], b["n"]], [a["cpu_s_per_step"], b["cpu_s_per_step"]])
+             for a, b in zip(series, series[1:])]
+    print(f"N sweep, {args.engine} engine, one core (CPU time, best of 3 chunks): tiles of the cached "
+          f"{spec['tile']}-disk jammed periodic packing (area fraction {spec['area_fraction']}, mu = "
+          f"{JAMMED['friction']}, e = 0.7, dt = t_c/50, refdem's default scheme); memory over building the "
+          f"Simulation and {spec['warmup']} steps: tracemalloc peak and held, and the growth of the process's maxrss")
+    print(markdown_table(("N", "steps timed", "ms/step", "M particle-steps/s", "ns/particle-step", "contacts/particle",
+                          "peak bytes/particle", "held bytes/particle", "maxrss growth bytes/particle"),
+                         [(r["n"], r["steps"], f"{1e3 * r['cpu_s_per_step']:.3f}",
+                           f"{r['particle_steps_per_s'] / 1e6:.2f}", f"{r['ns_per_particle_step']:.1f}",
+                           f"{r['contacts_per_particle']:.2f}", f"{r['peak_bytes_per_particle']:.0f}",
+                           f"{r['held_bytes_per_particle']:.0f}", f"{r['maxrss_growth_bytes_per_particle']:.0f}")
+                          for r in series]))
+    print(f"\nfitted exponent of the cost per step against N over {low:g}..{high:g} "
+          f"({len(fitted)} sizes): {exponent:.3f} (between neighbouring N: {', '.join(f'{x:.2f}' for x in local)})")
+    return {"sweep": series, "cost_exponent": exponent, "fit_range": [low, high],
+            "fitted_sizes": [r["n"] for r in fitted], "local_exponents": local, "tile": spec["tile"],
+            "area_fraction": spec["area_fraction"]}
 
 
 def skip_wall_code(sim):

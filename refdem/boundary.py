@@ -77,7 +77,7 @@ class Boundary:
     def restore(self, data: dict, moving: bool = True):
         """Take the boundary's state from restart data (``moving`` False: at rest, a prepared packing)."""
 
-from .kernels import jitable, jitable_as
+from .kernels import jitable, jitable_as, select
 
 
 def _image_count_scalar(d, size):
@@ -124,6 +124,21 @@ def sheared_velocity_x(dv_x, image_y, jump_rate):
     r"""x velocity of j's image relative to i: the image ``k`` cells above moves with
     :math:`-k\dot\gamma L_y` (``jump_rate`` = :math:`\dot\gamma L_y`)."""
     return dv_x - image_y * jump_rate
+
+
+@jitable
+def wrapped_coordinate(x, size):
+    r"""A coordinate outside :math:`[0, L)` mapped into it, :math:`x - L\lfloor x/L\rfloor`, less L
+    where that rounds up to exactly L (tiny negative x)."""
+    wrapped = x - size * np.floor(x / size)
+    return select(wrapped >= size, wrapped - size, wrapped)
+
+
+@jitable
+def lees_edwards_crossing(x, y, v_x, k, size_y, offset, shear_rate):
+    r"""A particle that left the Lees-Edwards box ``k`` = :math:`\lfloor y/L_y\rfloor` periods up:
+    :math:`(x - k\Delta x,\ y - k L_y,\ v_x - k\dot\gamma L_y)`."""
+    return x - k * offset, y - k * size_y, v_x - k * shear_rate * size_y
 
 
 @dataclass(frozen=True)
@@ -218,10 +233,12 @@ class Box(Boundary):
             hit = np.nonzero(cross)[0]
             if hit.size:
                 k = cross[hit]
-                position[hit, 1] -= k * Ly
-                position[hit, 0] -= k * self.image_offset(time)
+                v_x = velocity[hit, 0] if velocity is not None else k
+                x, y, v_x = lees_edwards_crossing(position[hit, 0], position[hit, 1], v_x, k, Ly,
+                                                  self.image_offset(time), self.shear_rate)
+                position[hit, 0], position[hit, 1] = x, y
                 if velocity is not None:
-                    velocity[hit, 0] -= k * self.shear_rate * Ly
+                    velocity[hit, 0] = v_x
                 moved = True
         for axis in (0, 1):
             if not self.periodic[axis]:
@@ -230,9 +247,7 @@ class Box(Boundary):
             column = position[:, axis]
             out = np.nonzero((column < 0.0) | (column >= L))[0]
             if out.size:
-                wrapped = column[out] - L * np.floor(column[out] / L)
-                # x - L*floor(x/L) can round up to exactly L for tiny negative x
-                column[out] = np.where(wrapped >= L, wrapped - L, wrapped)
+                column[out] = wrapped_coordinate(column[out], L)
                 moved = True
         return moved
 

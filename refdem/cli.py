@@ -43,7 +43,7 @@ def add_run_arguments(run):
     run.add_argument("--restart", metavar="TRAJ.h5", help="continue this trajectory (appends, or writes -o)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_force_argument(run)
-    add_engine_argument(run)
+    add_engine_argument(run, default="auto", help_default="auto (compiled where numba imports)")
 
 
 def add_engine_argument(parser, default="reference", help_default="reference"):

@@ -24,27 +24,43 @@ are incremented with the half-step slip velocity (midpoint rule). The dashpots s
 
 from __future__ import annotations
 
+from .kernels import jitable
+
+
+@jitable
+def kicked(velocity, force, half_dt_over_mass):
+    r"""A half kick, :math:`v + \tfrac{\Delta t}{2} F/m` (``half_dt_over_mass`` = dt/(2m)); scalars or
+    arrays: the one definition of :func:`kick`, :func:`kick_rotation`, the predicted velocities and
+    the compiled loops (:mod:`refdem.compiled_step`)."""
+    return velocity + half_dt_over_mass * force
+
+
+@jitable
+def drifted(position, velocity, dt):
+    r"""A drift, :math:`x + \Delta t\,v` (scalars or arrays)."""
+    return position + dt * velocity
+
 
 def kick(velocity, force, half_dt_over_mass):
     """v += (dt/2) F / m in place; ``half_dt_over_mass`` (N, 1) is dt/(2m), 0 for particles moved by their wall."""
-    velocity += half_dt_over_mass * force
+    velocity[...] = kicked(velocity, force, half_dt_over_mass)
 
 
 def kick_rotation(omega, torque, half_dt_over_inertia):
     """omega += (dt/2) tau / I in place (``half_dt_over_inertia`` (N,) = dt/(2I))."""
-    omega += half_dt_over_inertia * torque
+    omega[...] = kicked(omega, torque, half_dt_over_inertia)
 
 
 def drift(position, velocity, dt):
     """x += dt v in place."""
-    position += dt * velocity
+    position[...] = drifted(position, velocity, dt)
 
 
 def predicted_velocity(velocity, force, half_dt_over_mass):
     """Predicted full-step velocity v_{n+1/2} + (dt/2) F_n / m (a new array)."""
-    return velocity + half_dt_over_mass * force
+    return kicked(velocity, force, half_dt_over_mass)
 
 
 def predicted_omega(omega, torque, half_dt_over_inertia):
     """Predicted full-step angular velocity (a new array)."""
-    return omega + half_dt_over_inertia * torque
+    return kicked(omega, torque, half_dt_over_inertia)

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from .kernels import squared_length
+
 
 def pair_key(i, j, n):
     """Integer key of pair (i, j), i < j, that sorts like (i, j): i * n + j."""
@@ -49,11 +51,18 @@ class VerletList:
         self.reference = None
         self.pair_i = self.pair_j = None
 
-    def needs_rebuild(self, position, time=0.0, radius=None, maximum=None) -> bool:
+    def needs_rebuild(self, position, time=0.0, radius=None, maximum=None, displacement=None) -> bool:
         """True when some particle moved more than skin/2 since the last build (see :meth:`excess`)."""
-        return self.excess(position, time, radius, maximum) > 0.0
+        return self.excess(position, time, radius, maximum, displacement) > 0.0
 
-    def excess(self, position, time=0.0, radius=None, maximum=None) -> float:
+    def largest_squared_displacement(self, position, time=0.0) -> float:
+        r""":math:`\max_i |\Delta \mathbf{x}_i|^2` since the build, through the box's images (0.0 for no rows)."""
+        d_x = position[:, 0] - self.reference_x
+        d_y = position[:, 1] - self.reference_y
+        self.box.minimum_image(d_x, d_y, time)
+        return float(np.max(squared_length(d_x, d_y), initial=0.0))
+
+    def excess(self, position, time=0.0, radius=None, maximum=None, displacement=None) -> float:
         r"""How far the largest displacement since the build is beyond what the skin allows (> 0: rebuild).
 
         The list stays complete while any two particles approached by less than the skin
@@ -66,13 +75,12 @@ class VerletList:
         The test is on particles' own displacements, so ``maximum`` (the element-wise maximum
         over all ranks of a small array, :meth:`refdem.decomposition.SerialDecomposition.maximum`;
         None: this process holds every particle) decides a rebuild for all of them at once.
+        ``displacement(nlist, position, time)`` computes the largest squared displacement (None:
+        :meth:`largest_squared_displacement`; the compiled engine passes its loop, the same bits).
         """
         if self.reference is None:
             return np.inf
-        d_x = position[:, 0] - self.reference_x
-        d_y = position[:, 1] - self.reference_y
-        self.box.minimum_image(d_x, d_y, time)
-        d_sq = float(np.max(d_x * d_x + d_y * d_y, initial=0.0))
+        d_sq = (displacement or VerletList.largest_squared_displacement)(self, position, time)
         growing = radius is not None and radius is not self.radius
         grown = float(np.max(radius - self.radius, initial=0.0)) if growing else 0.0
         if maximum is not None:

@@ -70,6 +70,34 @@ def force_functions(engine: str = "reference"):
     return compiled
 
 
+class ReferenceLoops:
+    """The per-step loops outside the force pass, reference engine: :mod:`refdem.integrate`,
+    each boundary's own ``wrap`` and :meth:`VerletList.largest_squared_displacement`. The compiled
+    engine has :class:`refdem.compiled_step.CompiledLoops` with the same methods and bytes."""
+
+    engine = "reference"
+    kick = staticmethod(integrate.kick)
+    kick_rotation = staticmethod(integrate.kick_rotation)
+    drift = staticmethod(integrate.drift)
+    predicted_velocity = staticmethod(integrate.predicted_velocity)
+    predicted_omega = staticmethod(integrate.predicted_omega)
+    largest_squared_displacement = staticmethod(VerletList.largest_squared_displacement)
+
+    @staticmethod
+    def wrap(boundary, position, velocity=None, time=0.0):
+        return boundary.wrap(position, velocity, time)
+
+
+def step_loops(engine: str = "reference"):
+    """The per-step loops of an engine (:func:`engine_name`): :class:`ReferenceLoops` or a new
+    :class:`refdem.compiled_step.CompiledLoops` (it holds buffers: one per Simulation)."""
+    if engine_name(engine) == "reference":
+        return ReferenceLoops()
+    from .compiled_step import CompiledLoops
+
+    return CompiledLoops()
+
+
 class Simulation:
     """A running scene. ``state`` is the current :class:`~refdem.state.State` (id order),
     ``contacts`` the :class:`~refdem.forces.ContactTable` of the last force evaluation.
@@ -99,6 +127,8 @@ class Simulation:
         self.engine = engine_name(engine)
         #: the force functions: refdem.forces (the reference) or refdem.compiled (bit-identical)
         self.forces = force_functions(self.engine)
+        #: kicks, drift, the box's wrap and the rebuild test: ReferenceLoops or compiled_step.CompiledLoops
+        self.loops = step_loops(self.engine)
         self.law = scene.law
         self.dt = scene.time.dt
         self.decomposition = SERIAL
@@ -198,16 +228,16 @@ class Simulation:
         r"""Half kick :math:`\mathbf{v} \mathrel{+}= \tfrac{\Delta t}{2}\mathbf{F}/m`,
         :math:`\omega \mathrel{+}= \tfrac{\Delta t}{2}\tau/I`, then the boundaries' rigid bodies."""
         s = self.state
-        integrate.kick(s.velocity, force, self.half_dt_over_mass)
+        self.loops.kick(s.velocity, force, self.half_dt_over_mass)
         if self.frictional:
-            integrate.kick_rotation(s.omega, torque, self.half_dt_over_inertia)
+            self.loops.kick_rotation(s.omega, torque, self.half_dt_over_inertia)
         for boundary in self.boundaries:
             boundary.kick(force, 0.5 * self.dt, self.decomposition.total)
 
     def drift(self):
         r"""Drift :math:`\mathbf{x} \mathrel{+}= \Delta t\,\mathbf{v}`, the boundaries' bodies, the clock."""
         s, dt = self.state, self.dt
-        integrate.drift(s.position, s.velocity, dt)
+        self.loops.drift(s.position, s.velocity, dt)
         for boundary in self.boundaries:
             boundary.drift(dt)
         s.step += 1
@@ -218,7 +248,7 @@ class Simulation:
         s = self.state
         self.place()
         for boundary in self.boundaries:
-            boundary.wrap(s.position, s.velocity, s.time)
+            self.loops.wrap(boundary, s.position, s.velocity, s.time)
 
     def place(self):
         """Every boundary sets the rows it constrains (wall disks) from its bodies."""
@@ -239,7 +269,8 @@ class Simulation:
         """Whether the neighbour list must be rebuilt (the same answer on every process)."""
         s = self.state
         return self.nlist.needs_rebuild(s.position, s.time, s.radius if growing else None,
-                                        maximum=self.decomposition.maximum)
+                                        maximum=self.decomposition.maximum,
+                                        displacement=self.loops.largest_squared_displacement)
 
     # ------------------------------------------------------------------ machinery
     def _rebuild(self):
@@ -265,9 +296,9 @@ class Simulation:
         omega = s.omega if self.frictional else None
         dashpot_v = dashpot_w = None
         if self.scene.time.dashpot_velocity == "predicted":
-            dashpot_v = integrate.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
+            dashpot_v = self.loops.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
             if self.frictional:
-                dashpot_w = integrate.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
+                dashpot_w = self.loops.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
         return self.forces.evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law,
                                              self.dt, s.time, dashpot_v, dashpot_w,
                                              resolved=self.resolved and not initial)

@@ -161,3 +161,18 @@ def test_bench_engine_is_checked_before_the_work(monkeypatch, capsys):
     assert main(["bench", "throughput", "--quick", "--engine", "compiled"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("refdem: error: the compiled engine needs numba") and err.count("\n") == 1
+
+
+def test_throughput_sweep_quick(tmp_path, cache, capsys):
+    out = tmp_path / "sweep.json"
+    assert main(["bench", "throughput", "--sweep", "--quick", "--json", str(out), "--cache", str(cache)]) == 0
+    r = json.loads(out.read_text())
+    assert r["command"] == "refdem bench throughput --quick --sweep" and "systems" not in r
+    assert [p["n"] for p in r["sweep"]] == [100, 400] and r["fitted_sizes"] == [100, 400]
+    assert math.isfinite(r["cost_exponent"]) and len(r["local_exponents"]) == 1
+    for point in r["sweep"]:
+        assert point["particle_steps_per_s"] > 0 and point["ns_per_particle_step"] > 0
+        assert point["peak_bytes_per_particle"] >= point["held_bytes_per_particle"] > 0
+        assert point["steps"] >= 6 and point["maxrss_growth_bytes"] >= 0
+    assert "fitted exponent of the cost per step" in capsys.readouterr().out
+    assert main(["bench", "throughput", "--sweep", "--steps", "3"]) == 2  # --steps: only --vs-lammps

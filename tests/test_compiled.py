@@ -146,6 +146,19 @@ def test_simulation_selects_the_compiled_functions(monkeypatch):
         refdem.Simulation(scene, engine="numba")
 
 
+def test_command_lines_run_the_fast_engine_by_default():
+    """refdem run (and so every scene it runs) and python -m parallel run default to --engine auto;
+    the Python API and the benchmarks keep the reference unless asked (docs/api.md)."""
+    from parallel.__main__ import build_parser as parallel_parser
+    from refdem.cli import build_parser
+
+    assert build_parser().parse_args(["run"]).engine == "auto"
+    assert build_parser().parse_args(["run", "--engine", "reference"]).engine == "reference"
+    assert parallel_parser().parse_args(["run"]).engine == "auto"
+    assert build_parser().parse_args(["bench", "throughput"]).engine == "reference"
+    assert inspect.signature(refdem.Simulation).parameters["engine"].default == "reference"
+
+
 def test_compiled_engine_without_numba_is_one_error(monkeypatch):
     scene = packing_scene(n=20, area_fraction=0.5)
     monkeypatch.setattr(compiled, "available", lambda: False)

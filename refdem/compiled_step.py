@@ -1,0 +1,234 @@
+r"""The compiled engine's per-step loops outside the force pass (numba), bit-identical to the reference.
+
+``Simulation(scene, engine="compiled")`` holds a :class:`CompiledLoops` as ``sim.loops``
+(the reference engine a :class:`refdem.simulate.ReferenceLoops`); the step calls it for
+
+==================================  ==================================================  ========================================
+``kick(velocity, force, h)``        :func:`refdem.integrate.kicked` per row             :func:`refdem.integrate.kick`
+``kick_rotation(omega, torque, h)`` :func:`refdem.integrate.kicked`                     :func:`refdem.integrate.kick_rotation`
+``drift(position, velocity, dt)``   :func:`refdem.integrate.drifted`                    :func:`refdem.integrate.drift`
+``predicted_velocity``, ``_omega``  :func:`refdem.integrate.kicked`, into a buffer      :func:`refdem.integrate.predicted_velocity`
+``wrap(boundary, x, v, time)``      :func:`refdem.boundary.wrapped_coordinate`,         :meth:`refdem.boundary.Box.wrap`
+                                    :func:`refdem.boundary.lees_edwards_crossing`
+``largest_squared_displacement``    :func:`refdem.boundary.minimum_image`,              :meth:`refdem.neighbours.VerletList.largest_squared_displacement`
+                                    :func:`refdem.kernels.squared_length`,
+                                    :func:`refdem.kernels.maximum`
+==================================  ==================================================  ========================================
+
+(right column: the reference it reproduces byte for byte). As in :mod:`refdem.compiled`,
+there is one copy of every equation: the functions named in the middle column are
+``refdem.kernels.jitable`` (numba's ``register_jitable``), called here with scalars and by
+the reference with arrays; this module holds only the loops. The kernels are
+``numba.njit(cache=True, fastmath=False, error_model="numpy")``, serial: IEEE double
+arithmetic without reassociation or FMA contraction, so ``v + h * f`` rounds twice here as in
+numpy. Per row the loops do what the reference does to that row, in the same order
+(the Lees-Edwards crossing, then x, then y); rows do not depend on each other, so the order
+of rows does not matter, and the rebuild test's maximum is exact in any order.
+
+Nothing is allocated per step: the kicks, the drift and the wrap work in place, the
+predicted velocities go into buffers kept by the :class:`CompiledLoops` object (re-made
+when the number of rows changes, as in a parallel rebuild; they are read only by the force
+evaluation of the same step). Boundaries other than a :class:`refdem.boundary.Box` (the
+walls, a test's recorder) are called as in the reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import compiled
+from .boundary import Box, lees_edwards_crossing, minimum_image, wrapped_coordinate
+from .integrate import drifted, kicked
+from .kernels import maximum, squared_length
+
+numba = compiled.numba
+
+__all__ = ["CompiledLoops", "available"]
+
+
+def available() -> bool:
+    """True if numba can be imported."""
+    return compiled.available()
+
+
+def _sources_digest() -> str:
+    """SHA-256 of the modules whose equations these loops inline (the cache key, as in refdem.compiled)."""
+    import hashlib
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for name in ("compiled_step.py", "integrate.py", "kernels.py", "boundary.py"):
+        digest.update(name.encode() + b"\0" + (package / name).read_bytes())
+    return digest.hexdigest()
+
+
+def _loop(function):
+    """``numba.njit(cache=True)`` with refdem.compiled's IEEE settings, its on-disk cache keyed by
+    the function's bytecode and the digest of the sources it inlines (a changed equation in
+    integrate.py or boundary.py makes a new key; numba's own key sees only this file)."""
+    dispatcher = compiled._kernel(function)
+    if numba is not None:
+        dispatcher._cache = _Cache(function)
+    return dispatcher
+
+
+if numba is not None:
+    class _Cache(compiled._SourceKeyedCache):
+        """numba's function cache keyed by (qualified name, bytecode, :func:`_sources_digest`)."""
+
+        _step_digest = None
+
+        def _index_key(self, sig, codegen):
+            import hashlib
+
+            if _Cache._step_digest is None:
+                _Cache._step_digest = _sources_digest()
+            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+            return sig, codegen.magic_tuple(), (self._py_func.__qualname__, code, _Cache._step_digest)
+
+
+# =============================================================================== the loops
+@_loop
+def _kick(velocity, force, half_dt_over_mass):
+    """velocity[i] = kicked(velocity[i], force[i], h[i, 0]) (in place; ``h`` (N, 1))."""
+    for i in range(velocity.shape[0]):
+        h = half_dt_over_mass[i, 0]
+        velocity[i, 0] = kicked(velocity[i, 0], force[i, 0], h)
+        velocity[i, 1] = kicked(velocity[i, 1], force[i, 1], h)
+
+
+@_loop
+def _kick_rotation(omega, torque, half_dt_over_inertia):
+    """omega[i] = kicked(omega[i], torque[i], h[i]) (in place)."""
+    for i in range(omega.shape[0]):
+        omega[i] = kicked(omega[i], torque[i], half_dt_over_inertia[i])
+
+
+@_loop
+def _predicted_velocity(out, velocity, force, half_dt_over_mass):
+    """out[i] = kicked(velocity[i], force[i], h[i, 0])."""
+    for i in range(velocity.shape[0]):
+        h = half_dt_over_mass[i, 0]
+        out[i, 0] = kicked(velocity[i, 0], force[i, 0], h)
+        out[i, 1] = kicked(velocity[i, 1], force[i, 1], h)
+
+
+@_loop
+def _predicted_omega(out, omega, torque, half_dt_over_inertia):
+    for i in range(omega.shape[0]):
+        out[i] = kicked(omega[i], torque[i], half_dt_over_inertia[i])
+
+
+@_loop
+def _drift(position, velocity, dt):
+    """position[i] = drifted(position[i], velocity[i], dt) (in place)."""
+    for i in range(position.shape[0]):
+        position[i, 0] = drifted(position[i, 0], velocity[i, 0], dt)
+        position[i, 1] = drifted(position[i, 1], velocity[i, 1], dt)
+
+
+@_loop
+def _wrap(position, velocity, with_velocity, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset,
+          shear_rate):
+    """Box.wrap row by row: the Lees-Edwards crossing, then each periodic axis; True if a row moved."""
+    moved = False
+    for i in range(position.shape[0]):
+        if lees_edwards:
+            k = np.floor(position[i, 1] / size_y)
+            if k != 0.0:  # as np.nonzero: NaN counts, -0.0 does not
+                v_x = velocity[i, 0] if with_velocity else 0.0
+                x, y, v_x = lees_edwards_crossing(position[i, 0], position[i, 1], v_x, k, size_y, offset, shear_rate)
+                position[i, 0] = x
+                position[i, 1] = y
+                if with_velocity:
+                    velocity[i, 0] = v_x
+                moved = True
+        if periodic_x:
+            x = position[i, 0]
+            if x < 0.0 or x >= size_x:
+                position[i, 0] = wrapped_coordinate(x, size_x)
+                moved = True
+        if periodic_y:
+            y = position[i, 1]
+            if y < 0.0 or y >= size_y:
+                position[i, 1] = wrapped_coordinate(y, size_y)
+                moved = True
+    return moved
+
+
+@_loop
+def _largest_squared_displacement(position, reference_x, reference_y, size_x, size_y, periodic_x, periodic_y,
+                                  lees_edwards, offset):
+    """max over rows of |minimum image of (x - x_build)|^2, starting from 0.0 (np.max(..., initial=0.0))."""
+    largest = 0.0
+    for i in range(position.shape[0]):
+        d_x, d_y, _ = minimum_image(position[i, 0] - reference_x[i], position[i, 1] - reference_y[i], size_x, size_y,
+                                    periodic_x, periodic_y, lees_edwards, offset)
+        largest = maximum(squared_length(d_x, d_y), largest)
+    return largest
+
+
+# =============================================================================== the object the step calls
+def _box_arguments(box, time):
+    """(size_x, size_y, periodic_x, periodic_y, lees_edwards, offset) of a Box at ``time``."""
+    size_x, size_y = (float(v) for v in box.size)
+    lees_edwards = bool(box.lees_edwards)
+    offset = float(box.image_offset(time)) if lees_edwards else 0.0
+    return size_x, size_y, bool(box.periodic[0]), bool(box.periodic[1]), lees_edwards, offset
+
+
+_NO_VELOCITY = np.zeros((0, 2))
+
+
+class CompiledLoops:
+    """The compiled engine's kicks, drift, predicted velocities, box wrap and rebuild test
+    (the methods of :class:`refdem.simulate.ReferenceLoops`, the same bytes); holds the
+    buffers of the predicted velocities."""
+
+    engine = "compiled"
+
+    def __init__(self):
+        compiled._require()
+        self._velocity = self._omega = None
+
+    def kick(self, velocity, force, half_dt_over_mass):
+        _kick(velocity, force, half_dt_over_mass)
+
+    def kick_rotation(self, omega, torque, half_dt_over_inertia):
+        _kick_rotation(omega, torque, half_dt_over_inertia)
+
+    def drift(self, position, velocity, dt):
+        _drift(position, velocity, float(dt))
+
+    def predicted_velocity(self, velocity, force, half_dt_over_mass):
+        """The predicted velocities in this object's buffer (valid until the next call)."""
+        out = self._velocity
+        if out is None or out.shape != velocity.shape:
+            out = self._velocity = np.empty_like(velocity)
+        _predicted_velocity(out, velocity, force, half_dt_over_mass)
+        return out
+
+    def predicted_omega(self, omega, torque, half_dt_over_inertia):
+        out = self._omega
+        if out is None or out.shape != omega.shape:
+            out = self._omega = np.empty_like(omega)
+        _predicted_omega(out, omega, torque, half_dt_over_inertia)
+        return out
+
+    def wrap(self, boundary, position, velocity=None, time=0.0):
+        """``boundary.wrap(position, velocity, time)``, compiled for a :class:`Box` (exactly that
+        class: a subclass may wrap otherwise)."""
+        if type(boundary) is not Box:
+            return boundary.wrap(position, velocity, time)
+        if not any(boundary.periodic):
+            return False
+        with_velocity = velocity is not None
+        return bool(_wrap(position, velocity if with_velocity else _NO_VELOCITY, with_velocity,
+                          *_box_arguments(boundary, time), float(boundary.shear_rate)))
+
+    @staticmethod
+    def largest_squared_displacement(nlist, position, time=0.0):
+        """:meth:`refdem.neighbours.VerletList.largest_squared_displacement`, compiled."""
+        return float(_largest_squared_displacement(position, nlist.reference_x, nlist.reference_y,
+                                                   *_box_arguments(nlist.box, time)))

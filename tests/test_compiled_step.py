@@ -1,0 +1,143 @@
+"""The compiled per-step loops (refdem/compiled_step.py) give the reference's bytes (docs/compiled.md).
+
+Each loop against the numpy function it replaces, on arrays with the awkward values
+(signed zeros, rows of glued disks with a zero kick factor, coordinates that round to L,
+Lees-Edwards crossings of several periods, NaN); then whole trajectories with the compiled
+engine and with the compiled force functions but the reference loops.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+import refdem  # noqa: E402
+from refdem import compiled_step, integrate  # noqa: E402
+from refdem.boundary import Box  # noqa: E402
+from refdem.neighbours import VerletList  # noqa: E402
+from refdem.simulate import ReferenceLoops  # noqa: E402
+
+from conftest import packing_scene  # noqa: E402
+
+
+def same(a, b):
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.fixture
+def arrays():
+    rng = np.random.default_rng(7)
+    n = 257
+    v = rng.normal(size=(n, 2)) * 10.0 ** rng.integers(-8, 3, size=(n, 1))
+    f = rng.normal(size=(n, 2)) * 1e3
+    v[:3] = [[0.0, -0.0], [-0.0, 0.0], [1e-300, -1e-300]]
+    f[3] = [-0.0, np.inf]
+    h = np.where(rng.random(n) < 0.1, 0.0, rng.random(n) * 1e-3)  # 0: glued rows
+    return v, f, h
+
+
+def test_kicks_drift_and_predicted_velocities_are_the_reference(arrays):
+    v, f, h = arrays
+    loops = compiled_step.CompiledLoops()
+    for name in ("kick", "drift"):
+        ref, ours = v.copy(), v.copy()
+        args = (f, h[:, None]) if name == "kick" else (f, 3.7e-3)
+        getattr(integrate, name)(ref, *args)
+        getattr(loops, name)(ours, *args)
+        assert same(ref, ours), name
+    w, t = v[:, 0].copy(), f[:, 1].copy()
+    ref, ours = w.copy(), w.copy()
+    integrate.kick_rotation(ref, t, h)
+    loops.kick_rotation(ours, t, h)
+    assert same(ref, ours)
+    first = loops.predicted_velocity(v, f, h[:, None])
+    assert same(first, integrate.predicted_velocity(v, f, h[:, None]))
+    assert loops.predicted_velocity(v, f, h[:, None]) is first  # a buffer, not an allocation per step
+    assert same(loops.predicted_omega(w, t, h), integrate.predicted_omega(w, t, h))
+
+
+BOXES = [Box((7.0, 5.0), (True, True)), Box((7.0, 5.0), (True, False)), Box((7.0, 5.0), (False, True)),
+         Box((7.0, 5.0), (False, False)), Box((7.0, 5.0), (True, True), shear_rate=0.31, shear_start=0.4)]
+
+
+@pytest.mark.parametrize("box", BOXES, ids=["periodic", "x", "y", "open", "lees-edwards"])
+@pytest.mark.parametrize("with_velocity", [True, False])
+def test_wrap_is_box_wrap(box, with_velocity):
+    rng = np.random.default_rng(3)
+    n = 400
+    x = rng.uniform(-3, 3, size=(n, 2)) * [7.0, 5.0] * 2 - 1.0
+    x[:6] = [[-1e-17, -1e-17], [7.0, 5.0], [-0.0, 0.0], [0.0, -0.0], [np.nan, 1.0], [1.0, np.nan]]
+    x[6:20] = rng.uniform(0, 1, size=(14, 2)) * [7.0, 5.0]  # inside
+    v = rng.normal(size=(n, 2))
+    loops = compiled_step.CompiledLoops()
+    for time in (0.0, 2.9, 1e3):
+        ref_x, our_x = x.copy(), x.copy()
+        ref_v, our_v = (v.copy(), v.copy()) if with_velocity else (None, None)
+        moved = box.wrap(ref_x, ref_v, time)
+        assert loops.wrap(box, our_x, our_v, time) == moved
+        assert same(ref_x, our_x)
+        if with_velocity:
+            assert same(ref_v, our_v)
+    inside = x[6:20].copy()
+    assert loops.wrap(box, inside, None, 1.0) is False and same(inside, x[6:20])
+
+
+@pytest.mark.parametrize("box", BOXES, ids=["periodic", "x", "y", "open", "lees-edwards"])
+def test_rebuild_test_is_the_reference(box):
+    rng = np.random.default_rng(5)
+    n = 300
+    position = rng.uniform(0, 1, size=(n, 2)) * [7.0, 5.0]
+    nlist = VerletList(box, np.full(n, 0.2), 0.3)
+    nlist.build(position, 0.5)
+    moved = position + rng.normal(scale=0.1, size=position.shape)
+    moved[:5] += [7.0, 0.0]  # whole periods away: the minimum image
+    for time in (0.5, 3.3):
+        ref = nlist.largest_squared_displacement(moved, time)
+        ours = compiled_step.CompiledLoops.largest_squared_displacement(nlist, moved, time)
+        assert ref.hex() == ours.hex() and ref > 0.0
+        assert nlist.excess(moved, time) == nlist.excess(moved, time, displacement=ours_of())
+    moved[7, 1] = np.nan
+    assert math.isnan(compiled_step.CompiledLoops.largest_squared_displacement(nlist, moved, 0.5))
+    assert math.isnan(nlist.largest_squared_displacement(moved, 0.5))
+    empty = VerletList(box, np.zeros(0), 0.3)
+    empty.build(np.zeros((0, 2)), 0.0)
+    assert compiled_step.CompiledLoops.largest_squared_displacement(empty, np.zeros((0, 2))) == 0.0
+
+
+def ours_of():
+    return compiled_step.CompiledLoops.largest_squared_displacement
+
+
+def test_the_engines_hold_their_loops():
+    scene = packing_scene(n=20, area_fraction=0.5)
+    assert isinstance(refdem.Simulation(scene, engine="compiled").loops, compiled_step.CompiledLoops)
+    assert isinstance(refdem.Simulation(scene, engine="reference").loops, ReferenceLoops)
+
+
+@pytest.mark.parametrize("case", ["periodic", "lees-edwards", "walls"])
+def test_trajectories_with_compiled_loops_are_the_reference(case, tmp_path):
+    """500 steps: the reference engine, the compiled engine, and the compiled force functions with the
+    reference loops, byte for byte (the wrap, the rebuild test and the kicks inside a real run)."""
+    from tools_scenes import lees_edwards_scene, small_walls_scene
+
+    if case == "periodic":
+        scene = packing_scene(n=150, area_fraction=0.5, speed=3.0, friction=0.5)
+    elif case == "lees-edwards":
+        scene = refdem.load_scene(lees_edwards_scene(tmp_path))
+    else:
+        scene = refdem.load_scene(small_walls_scene(tmp_path))
+    sims = [refdem.Simulation(scene, engine="reference"), refdem.Simulation(scene, engine="compiled"),
+            refdem.Simulation(scene, engine="compiled")]
+    sims[2].loops = ReferenceLoops()
+    for sim in sims:
+        sim.run(500)
+    if case == "periodic":
+        assert sims[0].nlist.builds > 1
+    for other in sims[1:]:
+        for name in ("position", "velocity", "omega", "force", "torque", "dissipated"):
+            assert same(getattr(sims[0].state, name), getattr(other.state, name)), name
+        for name in ("i", "j", "overlap", "force_n", "force_t", "spring_t", "loss"):
+            assert same(getattr(sims[0].contacts, name), getattr(other.contacts, name)), name
+        assert other.nlist.builds == sims[0].nlist.builds
