@@ -1,6 +1,6 @@
 """Wall time per step of ``parallel`` on 1 and 2 ranks (or any list of K), same scene.
 
-    python bench/bench_parallel.py [--n 20000] [--steps 300] [--ranks 1 2] [--repeat 2] [--json FILE]
+    python bench/bench_parallel.py [--n 20000] [--steps 300] [--ranks 1 2] [--repeat 2] [--engine E] [--json FILE]
 
 The scene is a Lees-Edwards shear cell of ``--n`` bidisperse disks
 (``refdem scene shear-cell --boundary lees-edwards``), prepared once: the disks are grown
@@ -9,6 +9,8 @@ to area fraction 0.80 over ``--prepare-steps`` steps by ``mpirun -n 2 python -m 
 --worker PREPARED.h5``: rank 0 reads the restart state, every rank builds its slab,
 10 warm-up steps, then ``--steps`` steps timed between barriers. The ranks are run back
 to back (1, 2, 1, 2, ...) because the machine may be loaded by others; every run is reported.
+``--engine``: the engine of the timed runs (default reference; the preparation runs
+``python -m parallel run``'s default, auto; the bytes do not depend on it).
 Per rank: owned particles, ghosts, halo messages and bytes per step, rebuilds.
 """
 
@@ -107,7 +109,7 @@ def worker(args):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         scene = scene_from_text(text)
-        sim = ParallelSimulation.from_restart(comm, scene, data)
+        sim = ParallelSimulation.from_restart(comm, scene, data, engine=args.engine)
         for _ in range(10):
             sim.step()
         rebuilds = sim.rebuilds
@@ -126,10 +128,11 @@ def worker(args):
                           "per_rank": stats}))
 
 
-def launch(k, prepared, steps, mpirun):
+def launch(k, prepared, steps, mpirun, engine="reference"):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     out = subprocess.run([mpirun, "-n", str(k), sys.executable, __file__, "--worker", str(prepared),
-                          "--steps", str(steps)], capture_output=True, text=True, env=env, check=True)
+                          "--steps", str(steps), "--engine", engine], capture_output=True, text=True, env=env,
+                         check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -142,6 +145,8 @@ def main():
     p.add_argument("--repeat", type=int, default=2)
     p.add_argument("--work", default="/tmp/refdem_bench_parallel")
     p.add_argument("--json", metavar="FILE")
+    p.add_argument("--engine", choices=("reference", "compiled", "auto"), default="reference",
+                   help="engine of the timed runs (default reference)")
     p.add_argument("--model", action="store_true", help="print the modelled efficiency table (slabs vs 2D blocks)")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -172,7 +177,7 @@ def main():
     runs = []
     for r in range(args.repeat):
         for k in args.ranks:
-            result = launch(k, prepared, args.steps, mpirun)
+            result = launch(k, prepared, args.steps, mpirun, args.engine)
             runs.append(result)
             ghosts = [s["ghosts"] for s in result["per_rank"]]
             print(f"K={k}: {1e3 * result['seconds_per_step']:.2f} ms/step, ghosts per rank {ghosts}, "
@@ -181,7 +186,7 @@ def main():
                   f"load {os.getloadavg()[0]:.2f}", file=sys.stderr)
     best = {k: min(r["seconds_per_step"] for r in runs if r["ranks"] == k) for k in args.ranks}
     base = best[min(args.ranks)]
-    summary = {"n": args.n, "steps": args.steps, "machine_cpus": os.cpu_count(), "runs": runs,
+    summary = {"n": args.n, "steps": args.steps, "engine": args.engine, "machine_cpus": os.cpu_count(), "runs": runs,
                "best_seconds_per_step": best,
                "speedup_vs_%d" % min(args.ranks): {k: base / v for k, v in best.items()},
                "load_average": os.getloadavg()}

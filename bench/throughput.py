@@ -244,6 +244,10 @@ def cmd_sweep(args):
     spec = dict(SWEEP["quick" if args.quick else "full"])
     if getattr(args, "sizes", None) is not None:
         spec["sizes"] = tuple(sorted(args.sizes))
+    from refdem.simulate import Simulation
+
+    # the kernels compiled or loaded before the first size (not its memory or time)
+    Simulation(sweep_scene(spec["tile"], spec, args.cache, engine=args.engine), engine=args.engine).run(2)
     series = []
     for n in spec["sizes"]:
         scene = sweep_scene(n, spec, args.cache, engine=args.engine)
