@@ -10,6 +10,9 @@ r"""The compiled engine's per-step loops outside the force pass (numba), bit-ide
 ``predicted_velocity``, ``_omega``  :func:`refdem.integrate.kicked`, into a buffer      :func:`refdem.integrate.predicted_velocity`
 ``wrap(boundary, x, v, time)``      :func:`refdem.boundary.wrapped_coordinate`,         :meth:`refdem.boundary.Box.wrap`
                                     :func:`refdem.boundary.lees_edwards_crossing`
+``place(boundary, x, v)``           :func:`refdem.walls.wall_x`                         :meth:`refdem.walls.Walls.place`
+``drag(state, glued, factor)``      :func:`refdem.integrate.kinetic_energy`,            :func:`refdem.integrate.drag`
+                                    ``damped``, ``drag_loss``
 ``largest_squared_displacement``    :func:`refdem.boundary.minimum_image`,              :meth:`refdem.neighbours.VerletList.largest_squared_displacement`
                                     :func:`refdem.kernels.squared_length`,
                                     :func:`refdem.kernels.maximum`
@@ -28,8 +31,8 @@ of rows does not matter, and the rebuild test's maximum is exact in any order.
 Nothing is allocated per step: the kicks, the drift and the wrap work in place, the
 predicted velocities go into buffers kept by the :class:`CompiledLoops` object (re-made
 when the number of rows changes, as in a parallel rebuild; they are read only by the force
-evaluation of the same step). Boundaries other than a :class:`refdem.boundary.Box` (the
-walls, a test's recorder) are called as in the reference.
+evaluation of the same step). Boundaries other than a :class:`refdem.boundary.Box` and
+:class:`refdem.walls.Walls` (a test's recorder) are called as in the reference.
 """
 
 from __future__ import annotations
@@ -38,8 +41,9 @@ import numpy as np
 
 from . import compiled
 from .boundary import Box, lees_edwards_crossing, minimum_image, wrapped_coordinate
-from .integrate import drifted, kicked
+from .integrate import damped, drag_loss, drifted, kicked, kinetic_energy
 from .kernels import maximum, squared_length
+from .walls import Walls, wall_x
 
 numba = compiled.numba
 
@@ -58,7 +62,7 @@ def _sources_digest() -> str:
 
     package = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for name in ("compiled_step.py", "integrate.py", "kernels.py", "boundary.py"):
+    for name in ("compiled_step.py", "integrate.py", "kernels.py", "boundary.py", "walls.py"):
         digest.update(name.encode() + b"\0" + (package / name).read_bytes())
     return digest.hexdigest()
 
@@ -169,6 +173,42 @@ def _largest_squared_displacement(position, reference_x, reference_y, size_x, si
     return largest
 
 
+@_loop
+def _drag(velocity, omega, dissipated, mass, inertia, glued, factor):
+    """integrate.drag row by row: the free rows' kinetic energy, their velocities damped, the loss booked."""
+    for i in range(velocity.shape[0]):
+        if glued[i]:
+            continue
+        before = kinetic_energy(mass[i], velocity[i, 0], velocity[i, 1], inertia[i], omega[i])
+        velocity[i, 0] = damped(velocity[i, 0], factor)
+        velocity[i, 1] = damped(velocity[i, 1], factor)
+        omega[i] = damped(omega[i], factor)
+        dissipated[i] += drag_loss(factor, before)
+
+
+@_loop
+def _place_walls(position, velocity, top, base_top, shift_x, length_x, y_top, speed, v_top, bottom):
+    """Walls.place row by row: the top-wall disks at their base plus the wall's displacement, moving
+    with it; the bottom-wall disks at rest."""
+    for k in range(top.shape[0]):
+        i = top[k]
+        position[i, 0] = wall_x(base_top[k, 0] + shift_x, length_x)
+        position[i, 1] = base_top[k, 1] + y_top
+        velocity[i, 0] = speed
+        velocity[i, 1] = v_top
+    for k in range(bottom.shape[0]):
+        i = bottom[k]
+        velocity[i, 0] = 0.0
+        velocity[i, 1] = 0.0
+
+
+def _rows(index, n):
+    """The rows of a slice or an index array, as int64."""
+    if isinstance(index, slice):
+        return np.arange(n, dtype=np.int64)[index]
+    return np.asarray(index, dtype=np.int64)
+
+
 # =============================================================================== the object the step calls
 def _box_arguments(box, time):
     """(size_x, size_y, periodic_x, periodic_y, lees_edwards, offset) of a Box at ``time``."""
@@ -191,6 +231,7 @@ class CompiledLoops:
     def __init__(self):
         compiled._require()
         self._velocity = self._omega = None
+        self._walls = None  # (walls, its top and bottom as attached, their rows as int64 arrays)
 
     def kick(self, velocity, force, half_dt_over_mass):
         _kick(velocity, force, half_dt_over_mass)
@@ -219,13 +260,32 @@ class CompiledLoops:
     def wrap(self, boundary, position, velocity=None, time=0.0):
         """``boundary.wrap(position, velocity, time)``, compiled for a :class:`Box` (exactly that
         class: a subclass may wrap otherwise)."""
-        if type(boundary) is not Box:
+        if type(boundary) is not Box or "wrap" in vars(boundary):
             return boundary.wrap(position, velocity, time)
         if not any(boundary.periodic):
             return False
         with_velocity = velocity is not None
         return bool(_wrap(position, velocity if with_velocity else _NO_VELOCITY, with_velocity,
                           *_box_arguments(boundary, time), float(boundary.shear_rate)))
+
+    def place(self, boundary, position, velocity):
+        """``boundary.place(position, velocity)``, compiled for :class:`refdem.walls.Walls` (exactly
+        that class); the rows of its walls are kept until it attaches to other rows."""
+        if type(boundary) is not Walls or "place" in vars(boundary):  # (a benchmark may replace it)
+            boundary.place(position, velocity)
+            return
+        w = boundary
+        held = self._walls
+        if held is None or held[0] is not w or held[1] is not w.top or held[2] is not w.bottom:
+            n = position.shape[0]
+            held = self._walls = (w, w.top, w.bottom, _rows(w.top, n), _rows(w.bottom, n))
+        _place_walls(position, velocity, held[3], w.base_top, float(np.mod(w.x_top, w.length_x)), float(w.length_x),
+                     float(w.y_top), float(w.speed), float(w.v_top), held[4])
+
+    @staticmethod
+    def drag(state, glued, factor):
+        """:func:`refdem.integrate.drag`, compiled."""
+        _drag(state.velocity, state.omega, state.dissipated, state.mass, state.inertia, glued, float(factor))
 
     @staticmethod
     def largest_squared_displacement(nlist, position, time=0.0):

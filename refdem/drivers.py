@@ -99,12 +99,8 @@ class StageDriver:
         """Preparation damping: v *= exp(-drag dt) on free particles (and the wall bodies); the lost
         kinetic energy is counted as dissipated."""
         sim = self.sim
-        s, free = sim.state, ~sim.glued
         factor = math.exp(-sim.scene.prepare.drag * sim.dt)
-        before = 0.5 * s.mass * (s.velocity[:, 0] ** 2 + s.velocity[:, 1] ** 2) + 0.5 * s.inertia * s.omega**2
-        s.velocity[free] *= factor
-        s.omega[free] *= factor
-        s.dissipated[free] += (1.0 - factor * factor) * before[free]
+        sim.loops.drag(sim.state, sim.glued, factor)  # refdem.integrate.drag, or its compiled loop
         for boundary in sim.boundaries:
             boundary.damp(factor)
         sim.place()

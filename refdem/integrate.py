@@ -64,3 +64,31 @@ def predicted_velocity(velocity, force, half_dt_over_mass):
 def predicted_omega(omega, torque, half_dt_over_inertia):
     """Predicted full-step angular velocity (a new array)."""
     return kicked(omega, torque, half_dt_over_inertia)
+
+
+@jitable
+def kinetic_energy(mass, v_x, v_y, inertia, omega):
+    r"""Kinetic energy of a disk, :math:`\tfrac12 m (v_x^2 + v_y^2) + \tfrac12 I\omega^2` (scalars or arrays)."""
+    return 0.5 * mass * (v_x * v_x + v_y * v_y) + 0.5 * inertia * (omega * omega)
+
+
+@jitable
+def damped(value, factor):
+    r"""A velocity under the preparation drag, :math:`v\,e^{-c\,\Delta t}` (``factor``)."""
+    return value * factor
+
+
+@jitable
+def drag_loss(factor, kinetic):
+    r"""Kinetic energy a drag step takes, :math:`(1 - f^2) E_k` (``factor`` f)."""
+    return (1.0 - factor * factor) * kinetic
+
+
+def drag(state, glued, factor):
+    """The preparation drag on the free rows of ``state`` in place (velocities and angular
+    velocities times ``factor``), the kinetic energy it takes added to ``state.dissipated``."""
+    s, free = state, ~glued
+    before = kinetic_energy(s.mass, s.velocity[:, 0], s.velocity[:, 1], s.inertia, s.omega)
+    s.velocity[free] = damped(s.velocity[free], factor)
+    s.omega[free] = damped(s.omega[free], factor)
+    s.dissipated[free] += drag_loss(factor, before[free])

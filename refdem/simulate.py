@@ -71,8 +71,9 @@ def force_functions(engine: str = "reference"):
 
 
 class ReferenceLoops:
-    """The per-step loops outside the force pass, reference engine: :mod:`refdem.integrate`,
-    each boundary's own ``wrap`` and :meth:`VerletList.largest_squared_displacement`. The compiled
+    """The per-step loops outside the force pass, reference engine: :mod:`refdem.integrate`
+    (kicks, drift, predicted velocities, the preparation drag), each boundary's own ``wrap`` and
+    ``place`` and :meth:`VerletList.largest_squared_displacement`. The compiled
     engine has :class:`refdem.compiled_step.CompiledLoops` with the same methods and bytes."""
 
     engine = "reference"
@@ -82,10 +83,15 @@ class ReferenceLoops:
     predicted_velocity = staticmethod(integrate.predicted_velocity)
     predicted_omega = staticmethod(integrate.predicted_omega)
     largest_squared_displacement = staticmethod(VerletList.largest_squared_displacement)
+    drag = staticmethod(integrate.drag)
 
     @staticmethod
     def wrap(boundary, position, velocity=None, time=0.0):
         return boundary.wrap(position, velocity, time)
+
+    @staticmethod
+    def place(boundary, position, velocity):
+        boundary.place(position, velocity)
 
 
 def step_loops(engine: str = "reference"):
@@ -127,7 +133,7 @@ class Simulation:
         self.engine = engine_name(engine)
         #: the force functions: refdem.forces (the reference) or refdem.compiled (bit-identical)
         self.forces = force_functions(self.engine)
-        #: kicks, drift, the box's wrap and the rebuild test: ReferenceLoops or compiled_step.CompiledLoops
+        #: kicks, drift, drag, wrap, wall placing, rebuild test: ReferenceLoops or compiled_step.CompiledLoops
         self.loops = step_loops(self.engine)
         self.law = scene.law
         self.dt = scene.time.dt
@@ -254,7 +260,7 @@ class Simulation:
         """Every boundary sets the rows it constrains (wall disks) from its bodies."""
         s = self.state
         for boundary in self.boundaries:
-            boundary.place(s.position, s.velocity)
+            self.loops.place(boundary, s.position, s.velocity)
 
     def update_neighbours(self):
         """Growth of the disks (preparation), then the Verlet-list rebuild if the skin is used up."""

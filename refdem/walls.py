@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .boundary import Boundary
+from .kernels import jitable, select
 from .state import BOTTOM_WALL, TOP_WALL
 
 
@@ -56,6 +57,13 @@ def wall_rows(spec: WallSpec, length_x: float, y_bottom: float, y_top: float):
     position = np.vstack([bottom, top])
     label = np.concatenate([np.full(count, BOTTOM_WALL), np.full(count, TOP_WALL)]).astype(np.int8)
     return position, label
+
+
+@jitable
+def wall_x(x, length_x):
+    r"""x of a top-wall disk, its base x plus the wall's shift reduced to :math:`[0, L_x)`, less
+    :math:`L_x` where the sum reaches it."""
+    return select(x >= length_x, x - length_x, x)
 
 
 class Walls(Boundary):
@@ -128,8 +136,7 @@ class Walls(Boundary):
 
     def place(self, position, velocity):
         """Set the wall disks' positions and velocities from the wall state (in place)."""
-        x = self.base_top[:, 0] + np.mod(self.x_top, self.length_x)
-        position[self.top, 0] = np.where(x >= self.length_x, x - self.length_x, x)
+        position[self.top, 0] = wall_x(self.base_top[:, 0] + np.mod(self.x_top, self.length_x), self.length_x)
         position[self.top, 1] = self.base_top[:, 1] + self.y_top
         velocity[self.top, 0] = self.speed
         velocity[self.top, 1] = self.v_top

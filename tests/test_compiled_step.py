@@ -141,3 +141,39 @@ def test_trajectories_with_compiled_loops_are_the_reference(case, tmp_path):
         for name in ("i", "j", "overlap", "force_n", "force_t", "spring_t", "loss"):
             assert same(getattr(sims[0].contacts, name), getattr(other.contacts, name)), name
         assert other.nlist.builds == sims[0].nlist.builds
+
+
+def test_drag_and_wall_placing_are_the_reference(tmp_path):
+    from tools_scenes import small_walls_scene
+
+    sim = refdem.Simulation(refdem.load_scene(small_walls_scene(tmp_path)), engine="reference")
+    sim.run(50)
+    loops = compiled_step.CompiledLoops()
+    s = sim.state
+    s.omega[:] = np.random.default_rng(2).normal(size=s.n)
+    for factor in (0.999, 0.5):
+        ref, ours = s.copy(), s.copy()
+        integrate.drag(ref, sim.glued, factor)
+        loops.drag(ours, sim.glued, factor)
+        for name in ("velocity", "omega", "dissipated"):
+            assert same(getattr(ref, name), getattr(ours, name)), name
+    walls = sim.walls
+    for x_top in (0.3, -2.1, 7 * walls.length_x - 1e-15, 1e3):
+        walls.x_top, walls.y_top, walls.v_top, walls.speed = x_top, 0.01, -0.2, 0.7
+        ref_x, ref_v, our_x, our_v = s.position.copy(), s.velocity.copy(), s.position.copy(), s.velocity.copy()
+        walls.place(ref_x, ref_v)
+        loops.place(walls, our_x, our_v)
+        assert same(ref_x, our_x) and same(ref_v, our_v)
+
+
+def test_the_default_scene_preparation_is_the_reference():
+    """The built-in demo's first steps (filling with the drag, the walls moving under the pressure)."""
+    from refdem.cli import default_scene_path
+
+    scene = refdem.load_scene(default_scene_path())
+    ref, fast = refdem.Simulation(scene, engine="reference"), refdem.Simulation(scene, engine="compiled")
+    ref.run(300)
+    fast.run(300)
+    assert ref.stage == "prepare" and ref.walls.v_top != 0.0
+    for name in ("position", "velocity", "omega", "force", "dissipated"):
+        assert same(getattr(ref.state, name), getattr(fast.state, name)), name
