@@ -50,10 +50,11 @@ contact-law combination); and one pass each for the per-particle sums, the dashp
 one more array argument read at the candidate row ``k``, a per-contact output one more
 array written at the contact row ``c``.
 
-Not compiled here: the neighbour list, the kicks and drift, the wrap, the rebuild test (those four:
-:mod:`refdem.compiled_step`), the sums and work of the event table (``refdem.simulate`` uses the reference functions there; the compiled
-``particle_sums`` and ``particle_dissipation`` give the same bytes on it), and everything
-else outside the force pass.
+Not compiled here: the neighbour list, the kicks and drift, the wrap, the rebuild test
+(those four: :mod:`refdem.compiled_step`), the sums and work of the event table
+(``refdem.simulate`` uses the reference functions there; the compiled ``particle_sums`` and
+``particle_dissipation`` give the same bytes on it), and everything else outside the force
+pass.
 """
 
 from __future__ import annotations

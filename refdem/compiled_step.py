@@ -3,23 +3,22 @@ r"""The compiled engine's per-step loops outside the force pass (numba), bit-ide
 ``Simulation(scene, engine="compiled")`` holds a :class:`CompiledLoops` as ``sim.loops``
 (the reference engine a :class:`refdem.simulate.ReferenceLoops`); the step calls it for
 
-==================================  ==================================================  ========================================
-``kick(velocity, force, h)``        :func:`refdem.integrate.kicked` per row             :func:`refdem.integrate.kick`
-``kick_rotation(omega, torque, h)`` :func:`refdem.integrate.kicked`                     :func:`refdem.integrate.kick_rotation`
-``drift(position, velocity, dt)``   :func:`refdem.integrate.drifted`                    :func:`refdem.integrate.drift`
-``predicted_velocity``, ``_omega``  :func:`refdem.integrate.kicked`, into a buffer      :func:`refdem.integrate.predicted_velocity`
-``wrap(boundary, x, v, time)``      :func:`refdem.boundary.wrapped_coordinate`,         :meth:`refdem.boundary.Box.wrap`
-                                    :func:`refdem.boundary.lees_edwards_crossing`
-``place(boundary, x, v)``           :func:`refdem.walls.wall_x`                         :meth:`refdem.walls.Walls.place`
-``drag(state, glued, factor)``      :func:`refdem.integrate.kinetic_energy`,            :func:`refdem.integrate.drag`
-                                    ``damped``, ``drag_loss``
-``largest_squared_displacement``    :func:`refdem.boundary.minimum_image`,              :meth:`refdem.neighbours.VerletList.largest_squared_displacement`
-                                    :func:`refdem.kernels.squared_length`,
-                                    :func:`refdem.kernels.maximum`
-==================================  ==================================================  ========================================
+* ``kick``, ``kick_rotation``: :func:`refdem.integrate.kicked` per row, in place
+  (reference :func:`refdem.integrate.kick`, :func:`refdem.integrate.kick_rotation`);
+* ``drift``: :func:`refdem.integrate.drifted` (:func:`refdem.integrate.drift`);
+* ``predicted_velocity``, ``predicted_omega``: :func:`refdem.integrate.kicked` into buffers
+  (:func:`refdem.integrate.predicted_velocity`, :func:`refdem.integrate.predicted_omega`);
+* ``wrap(boundary, position, velocity, time)``: :func:`refdem.boundary.lees_edwards_crossing`,
+  then :func:`refdem.boundary.wrapped_coordinate` per periodic axis (:meth:`refdem.boundary.Box.wrap`);
+* ``place(boundary, position, velocity)``: :func:`refdem.walls.wall_x` (:meth:`refdem.walls.Walls.place`);
+* ``drag(state, glued, factor)``: :func:`refdem.integrate.kinetic_energy`, ``damped``,
+  ``drag_loss`` (:func:`refdem.integrate.drag`, the preparation);
+* ``largest_squared_displacement(nlist, position, time)``: :func:`refdem.boundary.minimum_image`,
+  :func:`refdem.kernels.squared_length`, :func:`refdem.kernels.maximum`
+  (:meth:`refdem.neighbours.VerletList.largest_squared_displacement`)
 
-(right column: the reference it reproduces byte for byte). As in :mod:`refdem.compiled`,
-there is one copy of every equation: the functions named in the middle column are
+(in brackets: the reference each reproduces byte for byte). As in :mod:`refdem.compiled`,
+there is one copy of every equation: the functions named before the brackets are
 ``refdem.kernels.jitable`` (numba's ``register_jitable``), called here with scalars and by
 the reference with arrays; this module holds only the loops. The kernels are
 ``numba.njit(cache=True, fastmath=False, error_model="numpy")``, serial: IEEE double
