@@ -177,3 +177,31 @@ def test_the_default_scene_preparation_is_the_reference():
     assert ref.stage == "prepare" and ref.walls.v_top != 0.0
     for name in ("position", "velocity", "omega", "force", "dissipated"):
         assert same(getattr(ref.state, name), getattr(fast.state, name)), name
+
+
+@pytest.mark.slow
+def test_no_fused_multiply_add_in_the_loops():
+    """As tests/test_compiled.py checks the force kernels: the loops recompiled with their options
+    (the cached code cannot be inspected) hold no FMA and no fast-math flags, so ``v + h * f``
+    and the drag's products round as numpy's do."""
+    import re
+
+    import numba
+
+    options = dict(fastmath=False, error_model="numpy", boundscheck=False)
+    a1, a2, b1 = numba.float64[::1], numba.float64[:, ::1], numba.boolean[::1]
+    f, b, i1 = numba.float64, numba.boolean, numba.int64[::1]
+    loops = [(compiled_step._kick, (a2, a2, a2)), (compiled_step._kick_rotation, (a1, a1, a1)),
+             (compiled_step._predicted_velocity, (a2, a2, a2, a2)), (compiled_step._drift, (a2, a2, f)),
+             (compiled_step._wrap, (a2, a2, b, f, f, b, b, b, f, f)),
+             (compiled_step._largest_squared_displacement, (a2, a1, a1, f, f, b, b, b, f)),
+             (compiled_step._drag, (a2, a1, a1, a1, a1, b1, f)),
+             (compiled_step._place_walls, (a2, a2, i1, a2, f, f, f, f, f, i1))]
+    for loop, signature in loops:
+        fresh = numba.njit(signature, **options)(loop.py_func)
+        for ir in fresh.inspect_llvm().values():
+            body = "\n".join(line for line in ir.splitlines() if re.search(r"\bf(mul|add|sub|div)\b", line))
+            assert not re.search(r"\b(contract|fast|reassoc)\b", body), loop.__name__
+            assert "fmuladd" not in ir and ".fma." not in ir, loop.__name__
+        for asm in fresh.inspect_asm().values():
+            assert not re.search(r"vf(n?)m(add|sub)", asm), loop.__name__
