@@ -5,10 +5,14 @@
 With the compiled engine and its kernels in the numba cache, the second number is the cost
 of importing numba and loading the cached kernels (docs/performance.md, "The default demo").
 """
-import sys, time
+
+import sys
+import time
+
 t0 = time.perf_counter()
-import refdem
-from refdem.cli import default_scene_path
+import refdem  # noqa: E402
+from refdem.cli import default_scene_path  # noqa: E402
+
 scene = refdem.load_scene(default_scene_path())
 t1 = time.perf_counter()
 sim = refdem.Simulation(scene, engine=sys.argv[1]); sim.run(2)
