@@ -146,6 +146,19 @@ def test_simulation_selects_the_compiled_functions(monkeypatch):
         refdem.Simulation(scene, engine="numba")
 
 
+def test_command_lines_run_the_fast_engine_by_default():
+    """refdem run (and so every scene it runs) and python -m parallel run default to --engine auto;
+    the Python API and the benchmarks keep the reference unless asked (docs/api.md)."""
+    from parallel.__main__ import build_parser as parallel_parser
+    from refdem.cli.main import build_parser
+
+    assert build_parser().parse_args(["run"]).engine == "auto"
+    assert build_parser().parse_args(["run", "--engine", "reference"]).engine == "reference"
+    assert parallel_parser().parse_args(["run"]).engine == "auto"
+    assert build_parser().parse_args(["bench", "throughput"]).engine == "reference"
+    assert inspect.signature(refdem.Simulation).parameters["engine"].default == "reference"
+
+
 def test_compiled_engine_without_numba_is_one_error(monkeypatch):
     scene = packing_scene(n=20, area_fraction=0.5)
     monkeypatch.setattr(compiled, "available", lambda: False)
@@ -482,7 +495,7 @@ def test_lees_edwards_with_a_shear_offset(scheme):
 def shear_cell_scene(scheme="resolved", n=60, stiffness=100.0):
     """The generator's rough-wall shear cell, small and soft (kn/P = 100) so that the
     compression reaches a contact network within a few hundred steps."""
-    from refdem.cli.scene import DEFAULTS, shear_cell_toml
+    from refdem.cli.main.scene import DEFAULTS, shear_cell_toml
     import argparse
 
     args = dict(DEFAULTS, inertial_number=None, savage_number=None, width=None, from_packing=None, prepare_only=False,
