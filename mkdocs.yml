@@ -50,6 +50,7 @@ nav:
   - Physics: physics.md
   - Contact laws: contact_laws.md
   - Architecture: architecture.md
+  - Extending (a law, a boundary): extending.md
   - Scenes: scenes.md
   - Trajectories: trajectory.md
   - Reliability: reliability.md
