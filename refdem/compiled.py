@@ -346,6 +346,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             eta_n = dashpot_n(delta, eta_n_of[k])
             started = False
             theta = 0.0
+            previous_n = 0.0
             if resolved:
                 was = was_touching[k]
                 previous_n = old_force_n[k] if was else 0.0
@@ -369,9 +370,15 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 increment = kernels.spring_increment(v_t, dt)
                 if started:
                     increment = kernels.after_onset(increment, theta)
-                spring_trial = spring_old + increment
                 kt = stiffness_t(delta, parameters)
                 eta_t = dashpot_t(delta, eta_t_of[k])
+                if resolved:
+                    # stick-slip event at the cone's vertex (F_n changed sign inside the step)
+                    vertex = kernels.vertex_fraction(previous_n, f_n)
+                    spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
+                        vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+                else:
+                    spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
                 f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                 limit = kernels.coulomb_limit(friction, f_n)
                 xi = spring_trial
@@ -382,8 +389,11 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 force_t[c] = f_t
                 spring_t[c] = xi
                 sliding[c] = slides
-                # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0)
-                loss[c] = 0.0 + kernels.slip_work(kt, spring_old, xi, spring_trial)
+                # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
+                work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
+                if resolved:
+                    work = work + vertex_work
+                loss[c] = work
                 spring[k] = xi
             if remember:
                 was_touching[k] = True
@@ -398,7 +408,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                        overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
                        position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
                        velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
-                       friction, clip_tension):
+                       friction, clip_tension, dt):
         r"""The rows of ``refdem.forces.contact_events``: the contacts that started (in table
         order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
         ``ended[:n_end]``, in the order of the pair cache's ``contacts``; their separation
@@ -406,17 +416,18 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         evaluation found them).
 
         Returns (index, real): the rows i, j (2, K) and the other columns of ContactEvents
-        (12, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
-        friction, image without Lees-Edwards; force_t and damping_t 0 without friction).
+        (13, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
+        friction, image without Lees-Edwards; force_t, damping_t and loss 0 without friction).
         """
         rows = n_start + n_end
-        # one block per dtype (rows i, j; 12 real columns): two arrays to return instead of 14
+        # one block per dtype (rows i, j; 13 real columns): two arrays to return instead of 15
         ev_index = np.empty((2, rows), pair_i.dtype)
-        ev_real = np.zeros((12, rows))
+        ev_real = np.zeros((13, rows))
         ev_i, ev_j = ev_index[0], ev_index[1]
         ev_n_x, ev_n_y, ev_force_n, ev_force_t = ev_real[0], ev_real[1], ev_real[2], ev_real[3]
         ev_arm_i, ev_arm_j, ev_v_n, ev_v_t = ev_real[4], ev_real[5], ev_real[6], ev_real[7]
         ev_theta, ev_image, ev_damping_n, ev_damping_t = ev_real[8], ev_real[9], ev_real[10], ev_real[11]
+        ev_loss = ev_real[12]
         for s in range(n_start):
             c = _row(start_c[s])
             k = _row(touching[c])
@@ -483,11 +494,25 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             ev_damping_n[r] = kernels.ended_correction(
                 theta, dashpot, kernels.damping_part_n(previous_n, elastic_force_n(before, parameters)))
             if frictional:
+                # the spring at the end (through the cone's vertex if F_n changed sign) and the
+                # capped spring + dashpot force there, as forces.contact_events
+                kt = stiffness_t(before, parameters)
+                kt_end = stiffness_t(0.0, parameters)
+                eta_t_end = dashpot_t(0.0, eta_t_of[k])
+                spring_old = spring[k]
+                increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
+                _, spring_end, vertex_work = kernels.spring_through_vertex(
+                    kernels.vertex_fraction(previous_n, dashpot), spring_old, increment,
+                    dashpot_t(before, eta_t_of[k]), v_t, kt)
+                at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
+                                                kernels.coulomb_limit(friction, dashpot))
                 previous_t = old_force_t[k]
-                ev_force_t[r] = kernels.ended_correction(theta, dashpot_tangential, previous_t)
-                ev_damping_t[r] = kernels.ended_correction(
-                    theta, dashpot_tangential,
-                    kernels.damping_part_t(previous_t, stiffness_t(before, parameters), spring[k]))
+                ev_force_t[r] = kernels.ended_correction(theta, at_end, previous_t)
+                ev_damping_t[r] = kernels.ended_correction(theta, kernels.damping_part_t(at_end, kt_end, spring_end),
+                                                           kernels.damping_part_t(previous_t, kt, spring_old))
+                ev_loss[r] = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, spring_old),
+                                                                     kernels.spring_force_t(kt_end, spring_end),
+                                                                     increment)
         return ev_index, ev_real
 
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
@@ -540,7 +565,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
             force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
             eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
-            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension)
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt)
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
         released_i = np.empty(n_gone, pair_i.dtype)
         released_j = np.empty(n_gone, pair_j.dtype)
@@ -775,7 +800,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
 
 #: the real columns of ContactEvents in the rows of the block :func:`_contact_events` returns
 _EVENT_COLUMNS = ("normal_x", "normal_y", "force_n", "force_t", "arm_i", "arm_j", "v_n", "v_t", "theta", "image",
-                  "damping_n", "damping_t")
+                  "damping_n", "damping_t", "loss")
 #: columns that are None without friction / without Lees-Edwards
 _EVENT_FRICTION = ("arm_i", "arm_j", "v_t")
 
@@ -788,7 +813,7 @@ def _event_table(events, frictional, lees_edwards):
     if index.shape[1] == 0:
         empty, maybe = np.zeros(0), (np.zeros(0) if frictional else None)
         return ContactEvents(np.zeros(0, np.int64), np.zeros(0, np.int64), empty, empty, empty, empty, maybe, maybe,
-                             empty, maybe, empty, np.zeros(0) if lees_edwards else None, empty, empty)
+                             empty, maybe, empty, np.zeros(0) if lees_edwards else None, empty, empty, empty)
     columns = dict(zip(_EVENT_COLUMNS, real))
     if not frictional:
         for name in _EVENT_FRICTION:

@@ -97,7 +97,9 @@ class ContactEvents:
     (None without friction); v_n, v_t (K,) the half-step relative velocities (for the
     work of the correction); theta (K,) the fraction of the step at which the contact
     started or ended; image (K,) Lees-Edwards image of j or None; damping_n, damping_t
-    (K,) the dashpot parts of the correction (the rest corrects the spring impulse).
+    (K,) the dashpot parts of the correction (the rest corrects the spring impulse); loss (K,)
+    the energy an ended contact's spring took from the slip before the end (and a reset onto
+    the cone's vertex), booked as dissipated with the dashpot work (0 for started contacts).
     """
 
     i: np.ndarray
@@ -114,6 +116,7 @@ class ContactEvents:
     image: np.ndarray = None
     damping_n: np.ndarray = None
     damping_t: np.ndarray = None
+    loss: np.ndarray = None
 
     def __len__(self):
         return len(self.i)
@@ -296,12 +299,21 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
-        spring_trial = spring_old + increment
         eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
         kt = laws.stiffness_t(overlap, parameters)
+        if resolved:
+            # stick-slip event: where F_n changed sign inside the step the contact slid onto the
+            # cone's vertex there (kernels.spring_through_vertex)
+            vertex = kernels.vertex_fraction(previous_n, force_n)
+            spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
+                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+        else:
+            spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
-        loss += kernels.slip_work(kt, spring_old, spring_t, spring_trial)
+        loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
+        if resolved:
+            loss += vertex_work
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0
@@ -321,7 +333,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     if resolved:
         table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
-                                      ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law)
+                                      ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
+                                      dt)
     cache.remember(touching, overlap, force_n, force_t)
     return table
 
@@ -377,7 +390,7 @@ def event_fraction(outside, inside):
 
 
 def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
-                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law) -> ContactEvents:
+                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt) -> ContactEvents:
     r"""The sub-step corrections of the contacts that started or ended inside the step.
 
     Velocity Verlet applies a force over a step as the trapezoid
@@ -421,7 +434,8 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
         else:
             delta_t = damping_t = np.zeros(len(started))
         parts.append((table.i[started], table.j[started], sub.n_x, sub.n_y, delta_n, delta_t, sub.arm_i, sub.arm_j,
-                      v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t))
+                      v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t,
+                      np.zeros(len(started))))
     # --- contacts that ended: theta from the overlap at t_n (history) and the gap now
     if ended is not None and len(ended):
         e_i, e_j = take(cache.pair_i, ended), take(cache.pair_j, ended)
@@ -441,20 +455,33 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
         damping_n = kernels.ended_correction(
             theta, dashpot_n, kernels.damping_part_n(previous_n, laws.elastic_force_n(before, parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(e_vt, laws.dashpot_t(0.0, take(cache.eta_t, ended)), dashpot_n, law.friction)
-            previous_t = take(cache.force_t, ended)
-            delta_t = kernels.ended_correction(theta, dashpot_t, previous_t)
+            pair_eta_t = take(cache.eta_t, ended)
             kt = laws.stiffness_t(before, parameters)
-            damping_t = kernels.ended_correction(theta, dashpot_t, kernels.damping_part_t(previous_t, kt, ended_spring))
+            kt_end, eta_t_end = laws.stiffness_t(0.0, parameters), laws.dashpot_t(0.0, pair_eta_t)
+            # the spring at the end: the slip before it, through the cone's vertex if F_n changed sign
+            increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
+            _, spring_end, vertex_work = kernels.spring_through_vertex(
+                kernels.vertex_fraction(previous_n, dashpot_n), ended_spring, increment,
+                laws.dashpot_t(before, pair_eta_t), e_vt, kt)
+            # the force at the end: spring and dashpot, capped at mu |F_theta,n|
+            at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
+                                            kernels.coulomb_limit(law.friction, dashpot_n))
+            previous_t = take(cache.force_t, ended)
+            delta_t = kernels.ended_correction(theta, at_end, previous_t)
+            damping_t = kernels.ended_correction(theta, kernels.damping_part_t(at_end, kt_end, spring_end),
+                                                 kernels.damping_part_t(previous_t, kt, ended_spring))
+            loss = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, ended_spring),
+                                                           kernels.spring_force_t(kt_end, spring_end), increment)
         else:
             delta_t = damping_t = np.zeros(len(ended))
+            loss = np.zeros(len(ended))
         parts.append((e_i, e_j, n_x, n_y, delta_n, delta_t, arm_i, arm_j, e_vn, e_vt, theta, image, damping_n,
-                      damping_t))
+                      damping_t, loss))
     if not parts:
         empty, maybe = np.zeros(0), (np.zeros(0) if frictional else None)
         return ContactEvents(np.zeros(0, np.int64), np.zeros(0, np.int64), empty, empty, empty, empty, maybe, maybe,
-                             empty, maybe, empty, None if all_image is None else np.zeros(0), empty, empty)
-    columns = [None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(14)]
+                             empty, maybe, empty, None if all_image is None else np.zeros(0), empty, empty, empty)
+    columns = [None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(15)]
     return ContactEvents(*columns)
 
 
@@ -505,7 +532,10 @@ def event_work(events: ContactEvents, box, velocity, omega, dt):
     work = events.damping_n * (events.v_n + v_n)
     if omega is not None:
         work += events.damping_t * (events.v_t + v_t)
-    return EventLoss(events.i, -0.25 * dt * work)
+    loss = -0.25 * dt * work
+    if events.loss is not None:
+        loss += events.loss
+    return EventLoss(events.i, loss)
 
 
 @dataclass

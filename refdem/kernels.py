@@ -155,9 +155,15 @@ def after_onset(increment, theta):
 
 
 @jitable
+def spring_force_t(kt, spring_t):
+    r"""Spring force :math:`F^s_t = -k_t\xi`."""
+    return -kt * spring_t
+
+
+@jitable
 def trial_force_t(kt, spring_t, eta_t, v_t):
     r"""Trial tangential force :math:`F_t^* = -k_t\xi - \eta_t v_t` (damping inside the Coulomb test)."""
-    return -kt * spring_t - eta_t * v_t
+    return spring_force_t(kt, spring_t) - eta_t * v_t
 
 
 @jitable
@@ -222,6 +228,55 @@ def event_fraction(outside, inside):
     total = outside + inside
     positive = total > 0.0
     return select(positive, outside / select(positive, total, 1.0), 0.0)
+
+
+@jitable
+def vertex_fraction(previous_n, force_n):
+    r"""Fraction :math:`\theta = F_n^\mathrm{old}/(F_n^\mathrm{old} - F_n)` of the step at which the normal
+    force changes sign (linear in time across the step), the vertex of the Coulomb cone
+    :math:`\mu|F_n| = 0`; 1 where it does not change sign (no event)."""
+    crosses = previous_n * force_n < 0.0
+    return select(crosses, previous_n / select(crosses, previous_n - force_n, 1.0), 1.0)
+
+
+@jitable
+def velocity_at(theta, v_half, v_end):
+    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the half-step value
+    (at 1/2) and the full-step estimate (at 1): :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
+    return v_half + (2.0 * theta - 1.0) * (v_end - v_half)
+
+
+@jitable
+def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
+    r"""Stick-slip event at the cone's vertex: where :math:`F_n` changes sign at :math:`\theta < 1` the cap
+    :math:`\mu|F_n|` is 0 there, so the contact slides and its spring is reset onto the vertex,
+    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it increments it.
+
+    Returns (spring the rest of the step starts from, trial spring at the end of the step, slip
+    work of the reset at the vertex, :func:`slip_work`); without an event (:math:`\theta = 1`)
+    (:math:`\xi_\mathrm{old}`, :math:`\xi_\mathrm{old} + v_t\Delta t`, 0)."""
+    crosses = theta < 1.0
+    vertex = spring_after_slip(0.0, eta_t, v_vertex, kt)
+    base = select(crosses, vertex, spring_old)
+    trial = select(crosses, vertex + (1.0 - theta) * increment, spring_old + increment)
+    work = select(crosses, slip_work(kt, spring_old, vertex, spring_old + theta * increment), 0.0)
+    return base, trial, work
+
+
+@jitable
+def before_end(increment, theta):
+    r"""The part :math:`\theta` of a step's slip before a contact ended at :math:`\theta`."""
+    return increment * theta
+
+
+@jitable
+def event_spring_work(spring_force_old, spring_force_event, increment):
+    r"""Work of the slip :math:`\theta v_t\Delta t` (``increment``) on the spring of a contact that ended at
+    :math:`\theta`, :math:`-\tfrac12(F^s_n + F^s_\theta)\,\theta v_t\Delta t` with the spring forces
+    :math:`F^s = -k_t\xi` at the start of the step and at the end of the contact (the kicks apply
+    their trapezoid): the spring energy the contact held at its end beyond the
+    :math:`\tfrac12 k_t\xi_n^2` released, booked as dissipated."""
+    return -0.5 * (spring_force_old + spring_force_event) * increment
 
 
 @jitable
