@@ -372,11 +372,20 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     increment = kernels.after_onset(increment, theta)
                 kt = stiffness_t(delta, parameters)
                 eta_t = dashpot_t(delta, eta_t_of[k])
+                onset_work = 0.0
+                if started:
+                    # the spring of a new contact that starts sliding: on the cone (forces.evaluate_contacts)
+                    limit = kernels.coulomb_limit(friction, normal_force_of(
+                        elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), v_n, clip_tension))
+                    spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of[k]), v_t, limit, kt)
+                    onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
                 if resolved:
                     # stick-slip event at the cone's vertex (F_n changed sign inside the step)
                     vertex = kernels.vertex_fraction(previous_n, f_n)
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
                         vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+                    if started:
+                        vertex_work = onset_work
                 else:
                     spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
                 f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)

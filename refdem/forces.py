@@ -302,11 +302,23 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
         kt = laws.stiffness_t(overlap, parameters)
         if resolved:
+            onset_work = None
+            if start_fraction is not None:
+                # a new contact whose dashpot alone exceeds the cap starts sliding: its spring
+                # starts on the cone (the half-step velocities: free flight before the onset)
+                limit = kernels.coulomb_limit(law.friction, force_at_zero_overlap(
+                    law, v_n[started], take(cache.eta_n, touching[started])))
+                start_spring = kernels.onset_spring(laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                                    v_t[started], limit, kt if np.ndim(kt) == 0 else kt[started])
+                spring_old[started] = start_spring
+                onset_work = kernels.slip_work(kt if np.ndim(kt) == 0 else kt[started], 0.0, start_spring, 0.0)
             # stick-slip event: where F_n changed sign inside the step the contact slid onto the
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
                 vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+            if onset_work is not None:
+                vertex_work[started] = onset_work
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)

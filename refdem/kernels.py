@@ -270,6 +270,15 @@ def before_end(increment, theta):
 
 
 @jitable
+def onset_spring(eta_t, v_t, limit, kt):
+    r"""Spring of a contact at its start: 0, unless the dashpot alone exceeds the cap there
+    (:math:`\eta_t|v_t| > \mu|F_{\theta,n}|`, ``limit``): then the contact starts sliding and the spring is
+    reset onto the cone, :math:`\xi = -(F_\theta + \eta_t v_t)/k_t` with the capped
+    :math:`F_\theta = \mathrm{clip}(-\eta_t v_t, \pm\mu|F_{\theta,n}|)` (``eta_t``, ``v_t`` at the start)."""
+    return spring_after_slip(capped_dashpot(dashpot_force_t(eta_t, v_t), limit), eta_t, v_t, kt)
+
+
+@jitable
 def event_spring_work(spring_force_old, spring_force_event, increment):
     r"""Work of the slip :math:`\theta v_t\Delta t` (``increment``) on the spring of a contact that ended at
     :math:`\theta`, :math:`-\tfrac12(F^s_n + F^s_\theta)\,\theta v_t\Delta t` with the spring forces
