@@ -161,9 +161,14 @@ def oblique_collide(restitution, friction, angle, ratio, phase, scheme="predicte
     return Oblique(e_n, e_t, omega, sliding / in_contact, in_contact, dt, seconds)
 
 
-def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14):
+def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14, vertex=True):
     """(e_n, e_t, omega') of an oblique impact that sticks throughout, from the equations refdem
     discretises, integrated by ``scipy.integrate.solve_ivp`` (DOP853) to ``rtol``.
+
+    ``vertex``: the Coulomb cap mu |F_n| of any finite mu vanishes where F_n passes through zero
+    (the dashpot's tension near the end of the contact), so there the tangential force is 0: the
+    spring is reset onto the cone's vertex, xi = -eta_t v_t / kt, and the contact sticks again at
+    once (the cap then grows at mu |dF_n/dt|). ``vertex=False``: no cap at all (mu infinite).
 
     Two unit disks (m = pi/4, I = m R^2/2), relative coordinate d = x_1 - x_0, touching at
     t = 0 with d = (cos a, sin a), dv = (-1, 0), no spin, spring xi = 0. While in contact
@@ -203,18 +208,35 @@ def sticking_reference(restitution, angle, kn=1e4, rtol=1e-12, atol=1e-14):
     def separated(_, y):
         return math.hypot(y[0], y[1]) - 2 * radius
 
+    def normal_force(_, y):
+        r = math.hypot(y[0], y[1])
+        return kn * (2 * radius - r) - eta_n * (y[2] * y[0] + y[3] * y[1]) / r
+
+    def slip(y):
+        r = math.hypot(y[0], y[1])
+        n_x, n_y = y[0] / r, y[1] / r
+        return y[3] * n_x - y[2] * n_y - (radius - 0.5 * (2 * radius - r)) * (y[4] + y[5])
+
     separated.terminal, separated.direction = True, 1.0
+    normal_force.terminal, normal_force.direction = True, -1.0
     a = math.radians(angle)
     y0 = [2 * radius * math.cos(a), 2 * radius * math.sin(a), -1.0, 0.0, 0.0, 0.0, 0.0]
     tc = math.pi / math.sqrt(kn / m_eff - (eta_n / (2 * m_eff)) ** 2)
-    sol = solve_ivp(rhs, (0.0, 3 * tc), y0, method="DOP853", rtol=rtol, atol=atol, events=separated)
-    if sol.status != 1:
+    events = [separated, normal_force] if vertex else [separated]
+    sol = solve_ivp(rhs, (0.0, 3 * tc), y0, method="DOP853", rtol=rtol, atol=atol, events=events)
+    if vertex and sol.status == 1 and len(sol.t_events[1]):
+        # F_n = 0: the spring onto the vertex of the cone, then on to the separation
+        y = np.array(sol.y_events[1][0])
+        y[6] = -eta_t * slip(y) / kt
+        start = sol.t_events[1][0]
+        sol = solve_ivp(rhs, (start, start + 3 * tc), y, method="DOP853", rtol=rtol, atol=atol, events=separated)
+    if sol.status != 1 or not len(sol.t_events[0]):
         raise RuntimeError(f"the sticking reference (e={restitution}, angle={angle}) did not separate")
     y = sol.y_events[0][0]
     return rebound(y[0:2], y[2:4], y[4:6], angle)
 
 
-def frozen_arm_rebound(restitution, angle, kn=1e4):
+def frozen_arm_rebound(restitution, angle, kn=1e4, vertex=True):
     """(e_n, e_t, omega') of a no-slip impact with the lever arms frozen at R and the normal
     frozen at its first-touch direction: the limit of :func:`sticking_reference` for
     delta/R -> 0 (kn -> infinity).
@@ -223,7 +245,11 @@ def frozen_arm_rebound(restitution, angle, kn=1e4):
     t_c). A tangential force F changes the contact-point slip at the rate F (1/m_eff + R^2/I_0
     + R^2/I_1) = F/m_t, m_t = m/6 for two equal solid disks, so the spring obeys m_t xi'' +
     eta_t xi' + kt xi = 0 from xi = 0, xi' = v_t = sin a, for the time t_c: e_t = -xi'(t_c)/xi'(0),
-    and the tangential impulse m_t (v_t' - v_t) gives omega' = (1 + e_t) sin(a) / (3R)."""
+    and the tangential impulse m_t (v_t' - v_t) gives omega' = (1 + e_t) sin(a) / (3R).
+
+    ``vertex`` (as :func:`sticking_reference`): at t_0, where F_n = kn delta + eta_n delta' passes
+    zero, tan(w t_0) = -eta_n w / (kn - eta_n beta_n) with t_0 in (t_c/2, t_c), the spring is reset
+    to xi = -eta_t xi'(t_0) / kt and the oscillator goes on from there to t_c."""
     from refdem.laws.linear import binary_contact_time, normal_damping_coefficient
 
     radius = 0.5
@@ -233,6 +259,23 @@ def frozen_arm_rebound(restitution, angle, kn=1e4):
     tc = float(binary_contact_time(kn, m_eff, eta_n))
     beta = OBLIQUE_CONTACT["tangential_damping"] * eta_n / (2 * m_t)
     omega = math.sqrt(OBLIQUE_CONTACT["kt_over_kn"] * kn / m_t - beta**2)
-    # xi(t) = v0 exp(-beta t) sin(omega t) / omega, so xi'(t)/v0 = exp(-beta t) (cos - (beta/omega) sin)
-    e_t = -math.exp(-beta * tc) * (math.cos(omega * tc) - beta / omega * math.sin(omega * tc))
+    eta_t, kt = OBLIQUE_CONTACT["tangential_damping"] * eta_n, OBLIQUE_CONTACT["kt_over_kn"] * kn
+
+    def flow(x0, u0, t):
+        """(xi, xi') after t of m_t xi'' + eta_t xi' + kt xi = 0 from (x0, u0)."""
+        c, s_ = math.cos(omega * t), math.sin(omega * t)
+        x = math.exp(-beta * t) * (x0 * (c + beta / omega * s_) + u0 * s_ / omega)
+        u = math.exp(-beta * t) * (u0 * (c - beta / omega * s_) - x0 * (omega + beta**2 / omega) * s_)
+        return x, u
+
+    v0 = math.sin(math.radians(angle))
+    if vertex:
+        beta_n = eta_n / (2 * m_eff)
+        w_n = math.pi / tc
+        t0 = (math.pi - math.atan(eta_n * w_n / (kn - eta_n * beta_n))) / w_n
+        _, u = flow(0.0, v0, t0)
+        _, u = flow(-eta_t * u / kt, u, tc - t0)
+    else:
+        _, u = flow(0.0, v0, tc)
+    e_t = -u / v0
     return restitution, e_t, (1 + e_t) * math.sin(math.radians(angle)) / (3 * radius)
