@@ -276,7 +276,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-                    old_force_t, start_c, start_theta, start_v_n, start_v_t):
+                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -347,6 +347,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             started = False
             theta = 0.0
             previous_n = 0.0
+            predicted_n = vd_n
             if resolved:
                 was = was_touching[k]
                 previous_n = old_force_n[k] if was else 0.0
@@ -391,10 +392,22 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                 limit = kernels.coulomb_limit(friction, f_n)
                 xi = spring_trial
-                slides = kernels.is_sliding(f_t, limit)
-                if slides:
-                    f_t = kernels.coulomb_capped_force(limit, f_t)
-                    xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
+                if started:
+                    # a new contact: tested against the cone of its onset-consistent normal force
+                    onset_limit = kernels.coulomb_limit(friction, normal_force_of(
+                        elastic, eta_n, kernels.onset_contact_velocity(
+                            predicted_n, normal_force_of(elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]),
+                                                         v_n, clip_tension), elastic, eta_n, half_dt * inv_mass[k],
+                            theta), clip_tension))
+                    _, at_onset = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                                                  clip_tension)
+                    f_t, xi, slides = kernels.onset_tangential_force(spring_trial, vd_t, at_onset, limit, onset_limit,
+                                                                     eta_t, kt, half_dt * inv_mass_t[k], theta)
+                else:
+                    slides = kernels.is_sliding(f_t, limit)
+                    if slides:
+                        f_t = kernels.coulomb_capped_force(limit, f_t)
+                        xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
                 force_t[c] = f_t
                 spring_t[c] = xi
                 sliding[c] = slides
@@ -527,7 +540,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
-                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now):
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
         False at the old ``contacts`` that no longer touch, True at the new ones), the events of
@@ -550,7 +563,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t)
+            start_theta, start_v_n, start_v_t, inv_mass_t)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -786,7 +799,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 7, size, np.float64),
-        _WORK.get("now", 0, size, np.bool_))
+        _WORK.get("now", 0, size, np.bool_),
+        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
     if frictional:
         released = (released_i, released_j, energy)
     else:

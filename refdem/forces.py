@@ -130,7 +130,8 @@ class PairCache:
     r"""Per candidate pair constants, computed at each neighbour-list build.
 
     reach (M,) = R_i + R_j; eta_n, eta_t (M,) dashpot coefficients; inv_mass (M,)
-    :math:`1/m_\mathrm{eff}`; spring (M,) tangential spring of the pair (0 where not in
+    :math:`1/m_\mathrm{eff}`; inv_mass_t (M,) :math:`1/m_t = 1/m_\mathrm{eff} + R_i^2/I_i + R_j^2/I_j`, the
+    inverse mass of the contact point's slip (lever arms at zero overlap, solid disks :math:`I = mR^2/2`); spring (M,) tangential spring of the pair (0 where not in
     contact). The contact history of the last force evaluation: touching (M,) bool, and
     where touching, its overlap, force_n and force_t; ``contacts`` the candidate rows that
     were touching (sorted). Springs and history are carried between builds by the pair key.
@@ -148,6 +149,7 @@ class PairCache:
     force_n: np.ndarray = None
     force_t: np.ndarray = None
     contacts: np.ndarray = None
+    inv_mass_t: np.ndarray = None
 
     def remember(self, touching, overlap, force_n, force_t):
         """Record the contacts of this evaluation (candidate rows ``touching``) as the history."""
@@ -188,6 +190,9 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, history=None, ids=None)
     cache = PairCache(pair_i, pair_j, radius[pair_i] + radius[pair_j], np.broadcast_to(eta_n, m),
                       np.broadcast_to(eta_t, m), np.zeros(m), 1.0 / m_eff, np.zeros(m, dtype=bool), np.zeros(m),
                       np.zeros(m), np.zeros(m))
+    with np.errstate(divide="ignore"):
+        # R^2 / I = 2 / m for a solid disk; 0 for a glued (wall) particle
+        cache.inv_mass_t = 1.0 / m_eff + np.where(np.isinf(m_i), 0.0, 2.0 / m_i) + np.where(np.isinf(m_j), 0.0, 2.0 / m_j)
     if history is not None and len(history[0]) and m:
         id_i, id_j, values = (np.asarray(a) for a in history)
         row_ids = np.arange(len(radius), dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
@@ -274,14 +279,26 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         v_n, v_t = rel(velocity, omega) if (frictional or resolved) else (None, None)
     elastic = laws.elastic_force_n(overlap, parameters)
     eta_n = laws.dashpot_n(overlap, take(cache.eta_n, touching))
-    started = None
+    started = start_fraction = None
     if resolved:
         was = take(cache.touching, touching)
         started = np.nonzero(~was)[0]
         previous_n = np.where(was, take(cache.force_n, touching), 0.0)
-        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n,
-                                            0.5 * dt * take(cache.inv_mass, touching))
+        half_dt_over_mass = 0.5 * dt * take(cache.inv_mass, touching)
+        predicted_n = vd_n
+        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
+        if len(started):
+            start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
+                                            take(reach, take(touching, started)), dt)
     force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
+    onset_limit = None
+    if frictional and start_fraction is not None:
+        # the Coulomb cap that decides a new contact's spring: its normal force with the velocity its
+        # own force gives after the onset (kernels.onset_contact_velocity)
+        onset_limit = kernels.coulomb_limit(law.friction, law_normal_force(
+            elastic[started], eta_n[started], kernels.onset_contact_velocity(
+                predicted_n[started], force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                elastic[started], eta_n[started], half_dt_over_mass[started], start_fraction), law.clip_tension))
     loss = np.zeros(len(touching))
     ended = None
     if resolved and cache.contacts is not None:
@@ -289,10 +306,6 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         now[touching] = True
         ended = cache.contacts[~now[cache.contacts]]
     ended_spring = take(cache.spring, ended) if (ended is not None and frictional) else None
-    start_fraction = None
-    if started is not None and len(started):
-        start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
-                                        take(reach, take(touching, started)), dt)
     if frictional:
         spring_old = take(cache.spring, touching)
         increment = kernels.spring_increment(v_t, dt)
@@ -322,6 +335,18 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
+        if onset_limit is not None:
+            if spring_t is spring_trial:
+                spring_t = spring_trial.copy()
+            kt_started = kt if np.ndim(kt) == 0 else kt[started]
+            eta_started = eta_t if np.ndim(eta_t) == 0 else eta_t[started]
+            at_onset = capped_dashpot(v_t[started], laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                      force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                                      law.friction)
+            force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
+                spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
+                onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
+                start_fraction)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:

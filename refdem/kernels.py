@@ -136,6 +136,16 @@ def own_contact_velocity(v_predicted, elastic, previous_force_n, eta, half_dt_ov
 
 
 @jitable
+def onset_contact_velocity(v_predicted, at_onset, elastic, eta, half_dt_over_mass, theta):
+    r"""The own-contact implicit normal velocity of a contact that started at :math:`\theta`: its force acts
+    only over :math:`[\theta\Delta t, \Delta t]`, rising from :math:`F_\theta` (``at_onset``) to
+    :math:`F_{n+1} = F^e_n - \eta_n v` (the closing kick with the onset correction), so
+    :math:`v = (\tilde v + h'(F_\theta + F^e_n))/(1 + h'\eta_n)`, :math:`h' = (1-\theta)\Delta t/(2m_\mathrm{eff})`."""
+    h = half_dt_over_mass * (1.0 - theta)
+    return (v_predicted + h * (at_onset + elastic)) / (1.0 + h * eta)
+
+
+@jitable
 def damping_part_n(force_n, elastic):
     r"""Dashpot part of the normal force, :math:`F_n - F^e_n`."""
     return force_n - elastic
@@ -188,6 +198,29 @@ def coulomb_capped_force(limit, trial):
 def spring_after_slip(capped, eta_t, v_t, kt):
     r"""Spring reset so that the trial formula gives the capped force, :math:`\xi = -(F_t + \eta_t v_t)/k_t`."""
     return -(capped + eta_t * v_t) / kt
+
+
+@jitable
+def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_limit, eta_t, kt, half_dt_over_mass,
+                           theta):
+    r"""Tangential force and spring of a contact in the step it started at :math:`\theta`.
+
+    Its own force acted only over :math:`[\theta\Delta t, \Delta t]`, from :math:`F_\theta` (``at_onset``)
+    to :math:`F_t`, so the slip velocity at the end of the step is
+    :math:`v = \tilde v + h'(F_\theta + F_t)`, :math:`h' = (1-\theta)\Delta t/(2m_t)` with
+    :math:`1/m_t = 1/m_\mathrm{eff} + a_i^2/I_i + a_j^2/I_j` (``half_dt_over_mass`` :math:`= \Delta t/2m_t`):
+    implicit while sticking, :math:`F_t = -k_t\xi^* - \eta_t v`; with the capped force while sliding.
+    The test and the reset use the cone of the onset-consistent normal force (``onset_limit``,
+    :func:`onset_contact_velocity`); the force is capped at the table's :math:`\mu|F_n|` (``limit``),
+    so :math:`|F_t| \le \mu|F_n|` holds. Returns (force, spring, sliding)."""
+    h = half_dt_over_mass * (1.0 - theta)
+    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, spring_trial))) / (1.0 + h * eta_t)
+    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
+    sliding = is_sliding(trial, onset_limit)
+    capped = coulomb_capped_force(onset_limit, trial)
+    v_slide = v_predicted + h * (at_onset + capped)
+    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_trial)
+    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding
 
 
 @jitable
