@@ -276,7 +276,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t):
+                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -310,6 +310,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         arm_i = np.empty(n_friction)
         arm_j = np.empty(n_friction)
         s = 0
+        n_vertex = 0
+        last = len(start_c) - 1
         half_dt = 0.5 * dt
         for c in range(count):
             k = _row(rows[c])
@@ -364,6 +366,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
             force_n[c] = f_n
             f_t = 0.0
+            vertex = 1.0
             if frictional:
                 # spring increment with the half-step slip (of a new contact: the part of the step
                 # after it started), Coulomb test with the dashpot slip
@@ -411,6 +414,19 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 force_t[c] = f_t
                 spring_t[c] = xi
                 sliding[c] = slides
+                if resolved and vertex < 1.0:
+                    # the impulse of a step that held the vertex: an event row (stored from the back of the
+                    # work arrays, in table order when read backwards)
+                    previous_t = old_force_t[k]
+                    weight_a, weight_b = kernels.vertex_weights(vertex, previous_t,
+                                                                kernels.coulomb_limit(friction, previous_n))
+                    slot = _row(last - n_vertex)
+                    start_c[slot] = c
+                    start_theta[slot] = vertex
+                    start_v_n[slot] = v_n
+                    start_v_t[slot] = v_t
+                    vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
+                    n_vertex += 1
                 # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
                 work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
                 if resolved:
@@ -423,14 +439,14 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 old_force_n[k] = f_n
                 old_force_t[k] = f_t
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding,
-                loss, image, arm_i, arm_j, s)
+                loss, image, arm_i, arm_j, s, n_vertex)
 
     @jitable
     def contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
                        overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
                        position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
                        velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
-                       friction, clip_tension, dt):
+                       friction, clip_tension, dt, n_vertex, vertex_delta):
         r"""The rows of ``refdem.forces.contact_events``: the contacts that started (in table
         order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
         ``ended[:n_end]``, in the order of the pair cache's ``contacts``; their separation
@@ -441,7 +457,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         (13, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
         friction, image without Lees-Edwards; force_t, damping_t and loss 0 without friction).
         """
-        rows = n_start + n_end
+        rows = n_start + n_vertex + n_end
+        last = len(start_c) - 1
         # one block per dtype (rows i, j; 13 real columns): two arrays to return instead of 15
         ev_index = np.empty((2, rows), pair_i.dtype)
         ev_real = np.zeros((13, rows))
@@ -479,8 +496,26 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 ev_arm_i[s] = arm_i[c]
                 ev_arm_j[s] = arm_j[c]
                 ev_v_t[s] = v_t
+        for v in range(n_vertex):
+            # the contacts whose F_n changed sign inside the step (the back of the work arrays)
+            r = n_start + v
+            slot = _row(last - v)
+            c = _row(start_c[slot])
+            ev_i[r] = ci[c]
+            ev_j[r] = cj[c]
+            ev_n_x[r] = normal_x[c]
+            ev_n_y[r] = normal_y[c]
+            ev_force_t[r] = vertex_delta[slot]
+            ev_damping_t[r] = vertex_delta[slot]
+            ev_arm_i[r] = arm_i[c]
+            ev_arm_j[r] = arm_j[c]
+            ev_v_n[r] = start_v_n[slot]
+            ev_v_t[r] = start_v_t[slot]
+            ev_theta[r] = start_theta[slot]
+            if lees_edwards:
+                ev_image[r] = image[c]
         for e in range(n_end):
-            r = n_start + e
+            r = n_start + n_vertex + e
             k = _row(ended[e])
             p_row = pair_i[k]
             q_row = pair_j[k]
@@ -523,15 +558,18 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 eta_t_end = dashpot_t(0.0, eta_t_of[k])
                 spring_old = spring[k]
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
+                vertex = kernels.vertex_fraction(previous_n, dashpot)
                 _, spring_end, vertex_work = kernels.spring_through_vertex(
-                    kernels.vertex_fraction(previous_n, dashpot), spring_old, increment,
-                    dashpot_t(before, eta_t_of[k]), v_t, kt)
+                    vertex, spring_old, increment, dashpot_t(before, eta_t_of[k]), v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
                 previous_t = old_force_t[k]
-                ev_force_t[r] = kernels.ended_correction(theta, at_end, previous_t)
-                ev_damping_t[r] = kernels.ended_correction(theta, kernels.damping_part_t(at_end, kt_end, spring_end),
-                                                           kernels.damping_part_t(previous_t, kt, spring_old))
+                weight_a, weight_b = kernels.vertex_weights(vertex, previous_t,
+                                                            kernels.coulomb_limit(friction, previous_n))
+                ev_force_t[r] = kernels.ended_vertex_correction(theta, weight_a, weight_b, previous_t, at_end)
+                ev_damping_t[r] = kernels.ended_vertex_correction(
+                    theta, weight_a, weight_b, kernels.damping_part_t(previous_t, kt, spring_old),
+                    kernels.damping_part_t(at_end, kt_end, spring_end))
                 ev_loss[r] = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, spring_old),
                                                                      kernels.spring_force_t(kt_end, spring_end),
                                                                      increment)
@@ -559,11 +597,11 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                                         periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work, sep_y_work,
                                         image_work, gone, now)
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-         arm_i, arm_j, n_start) = contact_law(
+         arm_i, arm_j, n_start, n_vertex) = contact_law(
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t)
+            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3])
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -582,12 +620,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     n_end += 1
         if not resolved:
             n_start = 0
+            n_vertex = 0
             n_end = 0
         events = contact_events(
             n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
             force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
             eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
-            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt)
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, work_real[3])
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
         released_i = np.empty(n_gone, pair_i.dtype)
         released_j = np.empty(n_gone, pair_j.dtype)

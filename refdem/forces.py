@@ -91,7 +91,8 @@ class ContactEvents:
     (``[time] scheme = "resolved"``, docs/physics.md section 4).
 
     They act in the closing half kick of the step only. Rows: the contacts that started
-    (in table order), then those that ended (in candidate-list order); i, j (K,) rows with
+    (in table order), those whose normal force changed sign inside the step (the cone's vertex,
+    in table order: a tangential correction only), then those that ended (in candidate-list order); i, j (K,) rows with
     i < j; normal_x, normal_y (K,) the unit normal at the end of the step; force_n, force_t
     (K,) the correction :math:`\Delta F` on j along n and t; arm_i, arm_j (K,) lever arms
     (None without friction); v_n, v_t (K,) the half-step relative velocities (for the
@@ -279,7 +280,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         v_n, v_t = rel(velocity, omega) if (frictional or resolved) else (None, None)
     elastic = laws.elastic_force_n(overlap, parameters)
     eta_n = laws.dashpot_n(overlap, take(cache.eta_n, touching))
-    started = start_fraction = None
+    started = start_fraction = vertex_events = None
     if resolved:
         was = take(cache.touching, touching)
         started = np.nonzero(~was)[0]
@@ -351,6 +352,14 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:
             loss += vertex_work
+            # the impulse of a step that held the vertex: its correction (an event row)
+            vertices = np.nonzero(vertex < 1.0)[0]
+            if len(vertices):
+                previous_t = take(cache.force_t, take(touching, vertices))
+                weight_a, weight_b = kernels.vertex_weights(
+                    vertex[vertices], previous_t, kernels.coulomb_limit(law.friction, previous_n[vertices]))
+                vertex_events = (vertices, vertex[vertices], kernels.vertex_correction(
+                    weight_a, weight_b, previous_t, force_t[vertices]))
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0
@@ -371,7 +380,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
                                       ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
-                                      dt)
+                                      dt, vertex_events)
     cache.remember(touching, overlap, force_n, force_t)
     return table
 
@@ -427,7 +436,8 @@ def event_fraction(outside, inside):
 
 
 def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
-                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt) -> ContactEvents:
+                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt,
+                   vertex_events=None) -> ContactEvents:
     r"""The sub-step corrections of the contacts that started or ended inside the step.
 
     Velocity Verlet applies a force over a step as the trapezoid
@@ -473,6 +483,12 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
         parts.append((table.i[started], table.j[started], sub.n_x, sub.n_y, delta_n, delta_t, sub.arm_i, sub.arm_j,
                       v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t,
                       np.zeros(len(started))))
+    # --- contacts whose F_n changed sign inside the step (the cone's vertex), in table order
+    if vertex_events is not None:
+        rows, theta, delta_t = vertex_events
+        sub, zeros = rel.pick(rows), np.zeros(len(rows))
+        parts.append((table.i[rows], table.j[rows], sub.n_x, sub.n_y, zeros, delta_t, sub.arm_i, sub.arm_j, v_n[rows],
+                      v_t[rows], theta, sub.image, zeros, delta_t, zeros))
     # --- contacts that ended: theta from the overlap at t_n (history) and the gap now
     if ended is not None and len(ended):
         e_i, e_j = take(cache.pair_i, ended), take(cache.pair_j, ended)
@@ -497,16 +513,19 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
             kt_end, eta_t_end = laws.stiffness_t(0.0, parameters), laws.dashpot_t(0.0, pair_eta_t)
             # the spring at the end: the slip before it, through the cone's vertex if F_n changed sign
             increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
+            vertex = kernels.vertex_fraction(previous_n, dashpot_n)
             _, spring_end, vertex_work = kernels.spring_through_vertex(
-                kernels.vertex_fraction(previous_n, dashpot_n), ended_spring, increment,
-                laws.dashpot_t(before, pair_eta_t), e_vt, kt)
+                vertex, ended_spring, increment, laws.dashpot_t(before, pair_eta_t), e_vt, kt)
             # the force at the end: spring and dashpot, capped at mu |F_theta,n|
             at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
                                             kernels.coulomb_limit(law.friction, dashpot_n))
             previous_t = take(cache.force_t, ended)
-            delta_t = kernels.ended_correction(theta, at_end, previous_t)
-            damping_t = kernels.ended_correction(theta, kernels.damping_part_t(at_end, kt_end, spring_end),
-                                                 kernels.damping_part_t(previous_t, kt, ended_spring))
+            weight_a, weight_b = kernels.vertex_weights(vertex, previous_t,
+                                                        kernels.coulomb_limit(law.friction, previous_n))
+            delta_t = kernels.ended_vertex_correction(theta, weight_a, weight_b, previous_t, at_end)
+            damping_t = kernels.ended_vertex_correction(theta, weight_a, weight_b,
+                                                        kernels.damping_part_t(previous_t, kt, ended_spring),
+                                                        kernels.damping_part_t(at_end, kt_end, spring_end))
             loss = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, ended_spring),
                                                            kernels.spring_force_t(kt_end, spring_end), increment)
         else:

@@ -297,6 +297,36 @@ def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
 
 
 @jitable
+def vertex_weights(theta_v, previous_t, previous_limit):
+    r"""Weights (a, b) of the tangential force at the start and at the end of a piece of a step that holds the
+    cone's vertex at :math:`\theta_v` (:func:`vertex_fraction`; the piece's impulse is
+    :math:`\tfrac12(aF_a + bF_b)` times its length, (1, 1) without an event: the trapezoid).
+
+    The force goes from :math:`F_a` (sticking, :math:`|F_a| = r\mu|F_n|`, ``previous_limit`` the cap there)
+    until it meets the shrinking cone at :math:`\theta_1 = \theta_v(1 - r)`, down the cone to 0 at the
+    vertex, then linearly to :math:`F_b`: :math:`a = \theta_v(2 - r)`, :math:`b = 1 - \theta_v`. With
+    :math:`r = 1` (sliding) the force falls linearly to the vertex; for :math:`\mu \to \infty` it jumps there."""
+    crosses = theta_v < 1.0
+    positive = previous_limit > 0.0
+    ratio = select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+    return select(crosses, theta_v * (2.0 - ratio), 1.0), select(crosses, 1.0 - theta_v, 1.0)
+
+
+@jitable
+def vertex_correction(weight_a, weight_b, previous, force):
+    r"""Closing-kick correction of a step that held the cone's vertex:
+    :math:`aF_n + bF_{n+1} - (F_n + F_{n+1})` (:func:`vertex_weights`; 0 without an event)."""
+    return (weight_a * previous + weight_b * force) - (previous + force)
+
+
+@jitable
+def ended_vertex_correction(theta, weight_a, weight_b, previous, at_event):
+    r"""Tangential correction of a contact that ended at :math:`\theta`, the vertex possibly inside
+    :math:`[0, \theta]`: :math:`\theta(aF_n + bF_\theta) - F_n` (:func:`ended_correction` for a = b = 1)."""
+    return theta * (weight_a * previous + weight_b * at_event) - previous
+
+
+@jitable
 def before_end(increment, theta):
     r"""The part :math:`\theta` of a step's slip before a contact ended at :math:`\theta`."""
     return increment * theta
