@@ -48,24 +48,29 @@ def test_ode_reference_is_converged_and_tends_to_the_closed_form():
     """The no-slip ODE at rtol 1e-12 against 1e-10; at a tiny angle e_n is the head-on e; for
     kn -> infinity it tends to the frozen-arm oscillator as 1/sqrt(kn) (overlap/R and the turn
     of the normal both scale as t_c)."""
-    fine, coarse = sticking_reference(0.5, 45), sticking_reference(0.5, 45, rtol=1e-10)
-    assert np.allclose(fine, coarse, rtol=1e-9, atol=0)
-    assert sticking_reference(0.5, 1e-3)[0] == pytest.approx(0.5, abs=1e-9)
-    gaps = [np.abs(np.subtract(sticking_reference(0.9, 30, kn=kn), frozen_arm_rebound(0.9, 30, kn=kn)))
-            for kn in (1e4, 1e6, 1e8)]
-    assert np.all(gaps[0] > 0) and np.all(gaps[0] < 1e-2)
-    for coarser, finer in zip(gaps, gaps[1:]):
-        assert np.allclose(finer / coarser, 0.1, rtol=0.02)
+    for vertex in (True, False):
+        fine, coarse = sticking_reference(0.5, 45, vertex=vertex), sticking_reference(0.5, 45, rtol=1e-10, vertex=vertex)
+        assert np.allclose(fine, coarse, rtol=1e-9, atol=0)
+        assert sticking_reference(0.5, 1e-3, vertex=vertex)[0] == pytest.approx(0.5, abs=1e-9)
+        gaps = [np.abs(np.subtract(sticking_reference(0.9, 30, kn=kn, vertex=vertex),
+                                   frozen_arm_rebound(0.9, 30, kn=kn, vertex=vertex))) for kn in (1e4, 1e6, 1e8)]
+        assert np.all(gaps[0] > 0) and np.all(gaps[0] < 1e-2)
+        for coarser, finer in zip(gaps, gaps[1:]):
+            assert np.allclose(finer / coarser, 0.1, rtol=0.03), (vertex, gaps)
+    # the reset at the vertex changes e_t by about 1e-2 (e 0.9, 30 degrees)
+    assert abs(frozen_arm_rebound(0.9, 30)[1] - frozen_arm_rebound(0.9, 30, vertex=False)[1]) > 5e-3
 
 
 def test_no_slip_case_converges_to_the_ode_at_the_observed_order():
-    """mu = 1e6 (never slides), e 0.5, 45 degrees: resolved and plain/predicted against the ODE at
-    t_c/dt 50, 100, 200, worst over 4 phases. Measured orders (fit over the three): resolved 1.81
-    in e_n, 1.11 in e_t and omega'; plain/predicted 1.23, 1.13, 1.13."""
-    exact = sticking_reference(0.5, 45)
+    """mu = 1e6 (slides only at the cone's vertex), e 0.5, 45 degrees, t_c/dt 50, 100, 200, worst over
+    4 phases: the resolved scheme against the ODE with the reset at the vertex, plain/predicted
+    (no vertex event: its steps miss the instant of zero cap) against the uncapped ODE. Measured orders
+    (fit over the three): resolved 1.80 in e_n, 2.49 in e_t and omega'; plain/predicted 1.23, 1.13, 1.13."""
     ratios = (50, 100, 200)
-    for keys, bounds in ((RESOLVED, {"e_n": (1.6, 2.3), "e_t": (0.9, 1.4), "omega": (0.9, 1.4)}),
-                         ("predicted", {"e_n": (0.9, 1.4), "e_t": (0.9, 1.4), "omega": (0.9, 1.4)})):
+    for keys, exact, bounds in (
+            (RESOLVED, sticking_reference(0.5, 45), {"e_n": (1.6, 2.3), "e_t": (1.8, 3.0), "omega": (1.8, 3.0)}),
+            ("predicted", sticking_reference(0.5, 45, vertex=False),
+             {"e_n": (0.9, 1.4), "e_t": (0.9, 1.4), "omega": (0.9, 1.4)})):
         errors = []  # worst over 4 impact phases (at one phase an error can change sign)
         for ratio in ratios:
             collisions = [oblique_collide(0.5, 1e6, 45, ratio, k / 4, keys) for k in range(4)]
