@@ -384,14 +384,16 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of[k]), v_t, limit, kt)
                     onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
                 if resolved:
-                    # stick-slip event at the cone's vertex (F_n changed sign inside the step)
+                    # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
+                    # of spring_through_vertex's select (the plain increment) inline: the rare event branched
                     vertex = kernels.vertex_fraction(previous_n, f_n)
+                if resolved and vertex < 1.0:
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
                         vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
-                    if started:
-                        vertex_work = onset_work
                 else:
                     spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
+                    if started:
+                        vertex_work = onset_work
                 f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                 limit = kernels.coulomb_limit(friction, f_n)
                 xi = spring_trial
