@@ -643,17 +643,21 @@ def test_trajectories_are_byte_identical(case, scheme, reference_runs, monkeypat
 
 def test_pair_collision_has_both_events():
     """The oblique pair of the trajectories touches, slides and separates: the resolved scheme
-    sees its start and its end, with friction (compared byte for byte above)."""
+    sees its start, the sign change of F_n before the end (the cone's vertex: a tangential
+    correction only) and its end, with friction (compared byte for byte above)."""
     scene = TRAJECTORIES["oblique pair, sliding"]("resolved")
     sim = refdem.Simulation(scene, engine="compiled")
-    kinds = []
+    kinds, touched = [], False
     for _ in range(400):
         sim.step()
         events = sim.contacts.events
         if len(events):
-            kinds.append("start" if len(sim.contacts) else "end")
+            kinds.append(("vertex" if touched else "start") if len(sim.contacts) else "end")
             assert events.arm_i is not None and 0.0 <= events.theta[0] <= 1.0
-    assert kinds == ["start", "end"]
+            if kinds[-1] == "vertex":
+                assert events.force_n[0] == 0.0 and events.force_t[0] != 0.0
+        touched = bool(len(sim.contacts))
+    assert kinds == ["start", "vertex", "end"]
 
 
 @pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("lees-edwards", "resolved"),
