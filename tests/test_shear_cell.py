@@ -142,7 +142,9 @@ def test_pressure_control_static_packing(prepared):
         _, _, gap = traj.observable("gap")
         _, _, kinetic = traj.observable("kinetic_energy")
     assert load[-1] == pytest.approx(1.0, rel=0.01)
-    assert virial_yy[-1] == pytest.approx(1.0, rel=0.02)
+    # the virial of one frame fluctuates by 2-3 % with the packing's residual vibration (kinetic
+    # energy ~1e-5 of its peak): its mean over the last 60 frames
+    assert np.mean(virial_yy[-60:]) == pytest.approx(1.0, rel=0.02)
     assert gap[-1] < gap[0]  # the packing was compressed
     assert kinetic[-1] < 1e-3 * kinetic.max()
     # hold it a while longer without shear: the wall stays put and the load stays at P
