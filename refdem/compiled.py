@@ -456,19 +456,18 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         evaluation found them).
 
         Returns (index, real): the rows i, j (2, K) and the other columns of ContactEvents
-        (13, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
-        friction, image without Lees-Edwards; force_t, damping_t and loss 0 without friction).
+        (12, K) in the order of :data:`_EVENT_COLUMNS` (arm_i, arm_j, v_t unused without
+        friction, image without Lees-Edwards; force_t and damping_t 0 without friction).
         """
         rows = n_start + n_vertex + n_end
         last = len(start_c) - 1
-        # one block per dtype (rows i, j; 13 real columns): two arrays to return instead of 15
+        # one block per dtype (rows i, j; 12 real columns): two arrays to return instead of 14
         ev_index = np.empty((2, rows), pair_i.dtype)
-        ev_real = np.zeros((13, rows))
+        ev_real = np.zeros((12, rows))
         ev_i, ev_j = ev_index[0], ev_index[1]
         ev_n_x, ev_n_y, ev_force_n, ev_force_t = ev_real[0], ev_real[1], ev_real[2], ev_real[3]
         ev_arm_i, ev_arm_j, ev_v_n, ev_v_t = ev_real[4], ev_real[5], ev_real[6], ev_real[7]
         ev_theta, ev_image, ev_damping_n, ev_damping_t = ev_real[8], ev_real[9], ev_real[10], ev_real[11]
-        ev_loss = ev_real[12]
         for s in range(n_start):
             c = _row(start_c[s])
             k = _row(touching[c])
@@ -561,7 +560,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 spring_old = spring[k]
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
                 vertex = kernels.vertex_fraction(previous_n, dashpot)
-                _, spring_end, vertex_work = kernels.spring_through_vertex(
+                _, spring_end, _ = kernels.spring_through_vertex(
                     vertex, spring_old, increment, dashpot_t(before, eta_t_of[k]), v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
@@ -572,9 +571,6 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 ev_damping_t[r] = kernels.ended_vertex_correction(
                     theta, weight_a, weight_b, kernels.damping_part_t(previous_t, kt, spring_old),
                     kernels.damping_part_t(at_end, kt_end, spring_end))
-                ev_loss[r] = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, spring_old),
-                                                                     kernels.spring_force_t(kt_end, spring_end),
-                                                                     increment)
         return ev_index, ev_real
 
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
@@ -864,7 +860,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
 
 #: the real columns of ContactEvents in the rows of the block :func:`_contact_events` returns
 _EVENT_COLUMNS = ("normal_x", "normal_y", "force_n", "force_t", "arm_i", "arm_j", "v_n", "v_t", "theta", "image",
-                  "damping_n", "damping_t", "loss")
+                  "damping_n", "damping_t")
 #: columns that are None without friction / without Lees-Edwards
 _EVENT_FRICTION = ("arm_i", "arm_j", "v_t")
 
@@ -877,7 +873,7 @@ def _event_table(events, frictional, lees_edwards):
     if index.shape[1] == 0:
         empty, maybe = np.zeros(0), (np.zeros(0) if frictional else None)
         return ContactEvents(np.zeros(0, np.int64), np.zeros(0, np.int64), empty, empty, empty, empty, maybe, maybe,
-                             empty, maybe, empty, np.zeros(0) if lees_edwards else None, empty, empty, empty)
+                             empty, maybe, empty, np.zeros(0) if lees_edwards else None, empty, empty)
     columns = dict(zip(_EVENT_COLUMNS, real))
     if not frictional:
         for name in _EVENT_FRICTION:

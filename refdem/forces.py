@@ -98,9 +98,7 @@ class ContactEvents:
     (None without friction); v_n, v_t (K,) the half-step relative velocities (for the
     work of the correction); theta (K,) the fraction of the step at which the contact
     started or ended; image (K,) Lees-Edwards image of j or None; damping_n, damping_t
-    (K,) the dashpot parts of the correction (the rest corrects the spring impulse); loss (K,)
-    the energy an ended contact's spring took from the slip before the end (and a reset onto
-    the cone's vertex), booked as dissipated with the dashpot work (0 for started contacts).
+    (K,) the dashpot parts of the correction (the rest corrects the spring impulse).
     """
 
     i: np.ndarray
@@ -117,7 +115,6 @@ class ContactEvents:
     image: np.ndarray = None
     damping_n: np.ndarray = None
     damping_t: np.ndarray = None
-    loss: np.ndarray = None
 
     def __len__(self):
         return len(self.i)
@@ -481,14 +478,13 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
         else:
             delta_t = damping_t = np.zeros(len(started))
         parts.append((table.i[started], table.j[started], sub.n_x, sub.n_y, delta_n, delta_t, sub.arm_i, sub.arm_j,
-                      v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t,
-                      np.zeros(len(started))))
+                      v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t))
     # --- contacts whose F_n changed sign inside the step (the cone's vertex), in table order
     if vertex_events is not None:
         rows, theta, delta_t = vertex_events
         sub, zeros = rel.pick(rows), np.zeros(len(rows))
         parts.append((table.i[rows], table.j[rows], sub.n_x, sub.n_y, zeros, delta_t, sub.arm_i, sub.arm_j, v_n[rows],
-                      v_t[rows], theta, sub.image, zeros, delta_t, zeros))
+                      v_t[rows], theta, sub.image, zeros, delta_t))
     # --- contacts that ended: theta from the overlap at t_n (history) and the gap now
     if ended is not None and len(ended):
         e_i, e_j = take(cache.pair_i, ended), take(cache.pair_j, ended)
@@ -514,7 +510,7 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
             # the spring at the end: the slip before it, through the cone's vertex if F_n changed sign
             increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
             vertex = kernels.vertex_fraction(previous_n, dashpot_n)
-            _, spring_end, vertex_work = kernels.spring_through_vertex(
+            _, spring_end, _ = kernels.spring_through_vertex(
                 vertex, ended_spring, increment, laws.dashpot_t(before, pair_eta_t), e_vt, kt)
             # the force at the end: spring and dashpot, capped at mu |F_theta,n|
             at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
@@ -526,18 +522,15 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
             damping_t = kernels.ended_vertex_correction(theta, weight_a, weight_b,
                                                         kernels.damping_part_t(previous_t, kt, ended_spring),
                                                         kernels.damping_part_t(at_end, kt_end, spring_end))
-            loss = vertex_work + kernels.event_spring_work(kernels.spring_force_t(kt, ended_spring),
-                                                           kernels.spring_force_t(kt_end, spring_end), increment)
         else:
             delta_t = damping_t = np.zeros(len(ended))
-            loss = np.zeros(len(ended))
         parts.append((e_i, e_j, n_x, n_y, delta_n, delta_t, arm_i, arm_j, e_vn, e_vt, theta, image, damping_n,
-                      damping_t, loss))
+                      damping_t))
     if not parts:
         empty, maybe = np.zeros(0), (np.zeros(0) if frictional else None)
         return ContactEvents(np.zeros(0, np.int64), np.zeros(0, np.int64), empty, empty, empty, empty, maybe, maybe,
-                             empty, maybe, empty, None if all_image is None else np.zeros(0), empty, empty, empty)
-    columns = [None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(15)]
+                             empty, maybe, empty, None if all_image is None else np.zeros(0), empty, empty)
+    columns = [None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(14)]
     return ContactEvents(*columns)
 
 
@@ -588,10 +581,7 @@ def event_work(events: ContactEvents, box, velocity, omega, dt):
     work = events.damping_n * (events.v_n + v_n)
     if omega is not None:
         work += events.damping_t * (events.v_t + v_t)
-    loss = -0.25 * dt * work
-    if events.loss is not None:
-        loss += events.loss
-    return EventLoss(events.i, loss)
+    return EventLoss(events.i, -0.25 * dt * work)
 
 
 @dataclass

@@ -342,16 +342,6 @@ def onset_spring(eta_t, v_t, limit, kt):
 
 
 @jitable
-def event_spring_work(spring_force_old, spring_force_event, increment):
-    r"""Work of the slip :math:`\theta v_t\Delta t` (``increment``) on the spring of a contact that ended at
-    :math:`\theta`, :math:`-\tfrac12(F^s_n + F^s_\theta)\,\theta v_t\Delta t` with the spring forces
-    :math:`F^s = -k_t\xi` at the start of the step and at the end of the contact (the kicks apply
-    their trapezoid): the spring energy the contact held at its end beyond the
-    :math:`\tfrac12 k_t\xi_n^2` released, booked as dissipated."""
-    return -0.5 * (spring_force_old + spring_force_event) * increment
-
-
-@jitable
 def dashpot_force_t(eta_t, v_t):
     r"""Tangential dashpot force :math:`-\eta_t v_t`."""
     return -eta_t * v_t
