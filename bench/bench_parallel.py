@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def scene_text(n, prepare_steps):
-    from refdem.cli.main.scene import DEFAULTS, shear_cell_toml
+    from refdem.cli.scene import DEFAULTS, shear_cell_toml
 
     args = dict(DEFAULTS, inertial_number=0.01, savage_number=None, width=None, from_packing=None,
                 prepare_only=False, n=n, strain=1.0, boundary="lees-edwards")

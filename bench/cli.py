@@ -1,4 +1,4 @@
-"""The ``refdem bench accuracy | stability | throughput`` command line (registered by :mod:`refdem.cli.main.bench`).
+"""The ``refdem bench accuracy | stability | throughput`` command line (registered by :mod:`refdem.cli.bench`).
 
 Each subcommand prints Markdown tables on stdout (progress on stderr) and, with ``--json
 FILE``, writes every number with the machine, the git state, the engine and the command;

@@ -367,7 +367,7 @@ def vs_lammps_scenes(spec, cache, folder, engine):
     (:func:`bench.scenes.dense_packing`, made once and cached in ``cache``; frictional, e = 0.7,
     dt = t_c/50, skin 0.3, no dissipation bookkeeping), then the rough-wall shear cell of
     ``refdem scene shear-cell --n N`` started from its cached prepared packing."""
-    from refdem.cli.main.scene import shear_cell_toml
+    from refdem.cli.scene import shear_cell_toml
 
     from .scenes import cell_arguments, dense_packing, dense_scene_dict, prepared_cell, quiet_scene
 

@@ -91,7 +91,8 @@ class ContactEvents:
     (``[time] scheme = "resolved"``, docs/physics.md section 4).
 
     They act in the closing half kick of the step only. Rows: the contacts that started
-    (in table order), then those that ended (in candidate-list order); i, j (K,) rows with
+    (in table order), those whose normal force changed sign inside the step (the cone's vertex,
+    in table order: a tangential correction only), then those that ended (in candidate-list order); i, j (K,) rows with
     i < j; normal_x, normal_y (K,) the unit normal at the end of the step; force_n, force_t
     (K,) the correction :math:`\Delta F` on j along n and t; arm_i, arm_j (K,) lever arms
     (None without friction); v_n, v_t (K,) the half-step relative velocities (for the
@@ -127,7 +128,8 @@ class PairCache:
     r"""Per candidate pair constants, computed at each neighbour-list build.
 
     reach (M,) = R_i + R_j; eta_n, eta_t (M,) dashpot coefficients; inv_mass (M,)
-    :math:`1/m_\mathrm{eff}`; spring (M,) tangential spring of the pair (0 where not in
+    :math:`1/m_\mathrm{eff}`; inv_mass_t (M,) :math:`1/m_t = 1/m_\mathrm{eff} + R_i^2/I_i + R_j^2/I_j`, the
+    inverse mass of the contact point's slip (lever arms at zero overlap, solid disks :math:`I = mR^2/2`); spring (M,) tangential spring of the pair (0 where not in
     contact). The contact history of the last force evaluation: touching (M,) bool, and
     where touching, its overlap, force_n and force_t; ``contacts`` the candidate rows that
     were touching (sorted). Springs and history are carried between builds by the pair key.
@@ -145,6 +147,7 @@ class PairCache:
     force_n: np.ndarray = None
     force_t: np.ndarray = None
     contacts: np.ndarray = None
+    inv_mass_t: np.ndarray = None
 
     def remember(self, touching, overlap, force_n, force_t):
         """Record the contacts of this evaluation (candidate rows ``touching``) as the history."""
@@ -185,6 +188,9 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, history=None, ids=None)
     cache = PairCache(pair_i, pair_j, radius[pair_i] + radius[pair_j], np.broadcast_to(eta_n, m),
                       np.broadcast_to(eta_t, m), np.zeros(m), 1.0 / m_eff, np.zeros(m, dtype=bool), np.zeros(m),
                       np.zeros(m), np.zeros(m))
+    with np.errstate(divide="ignore"):
+        # R^2 / I = 2 / m for a solid disk; 0 for a glued (wall) particle
+        cache.inv_mass_t = 1.0 / m_eff + np.where(np.isinf(m_i), 0.0, 2.0 / m_i) + np.where(np.isinf(m_j), 0.0, 2.0 / m_j)
     if history is not None and len(history[0]) and m:
         id_i, id_j, values = (np.asarray(a) for a in history)
         row_ids = np.arange(len(radius), dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
@@ -271,14 +277,26 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         v_n, v_t = rel(velocity, omega) if (frictional or resolved) else (None, None)
     elastic = laws.elastic_force_n(overlap, parameters)
     eta_n = laws.dashpot_n(overlap, take(cache.eta_n, touching))
-    started = None
+    started = start_fraction = vertex_events = None
     if resolved:
         was = take(cache.touching, touching)
         started = np.nonzero(~was)[0]
         previous_n = np.where(was, take(cache.force_n, touching), 0.0)
-        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n,
-                                            0.5 * dt * take(cache.inv_mass, touching))
+        half_dt_over_mass = 0.5 * dt * take(cache.inv_mass, touching)
+        predicted_n = vd_n
+        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
+        if len(started):
+            start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
+                                            take(reach, take(touching, started)), dt)
     force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
+    onset_limit = None
+    if frictional and start_fraction is not None:
+        # the Coulomb cap that decides a new contact's spring: its normal force with the velocity its
+        # own force gives after the onset (kernels.onset_contact_velocity)
+        onset_limit = kernels.coulomb_limit(law.friction, law_normal_force(
+            elastic[started], eta_n[started], kernels.onset_contact_velocity(
+                predicted_n[started], force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                elastic[started], eta_n[started], half_dt_over_mass[started], start_fraction), law.clip_tension))
     loss = np.zeros(len(touching))
     ended = None
     if resolved and cache.contacts is not None:
@@ -286,22 +304,59 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         now[touching] = True
         ended = cache.contacts[~now[cache.contacts]]
     ended_spring = take(cache.spring, ended) if (ended is not None and frictional) else None
-    start_fraction = None
-    if started is not None and len(started):
-        start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
-                                        take(reach, take(touching, started)), dt)
     if frictional:
         spring_old = take(cache.spring, touching)
         increment = kernels.spring_increment(v_t, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
-        spring_trial = spring_old + increment
         eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
         kt = laws.stiffness_t(overlap, parameters)
+        if resolved:
+            onset_work = None
+            if start_fraction is not None:
+                # a new contact whose dashpot alone exceeds the cap starts sliding: its spring
+                # starts on the cone (the half-step velocities: free flight before the onset)
+                limit = kernels.coulomb_limit(law.friction, force_at_zero_overlap(
+                    law, v_n[started], take(cache.eta_n, touching[started])))
+                start_spring = kernels.onset_spring(laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                                    v_t[started], limit, kt if np.ndim(kt) == 0 else kt[started])
+                spring_old[started] = start_spring
+                onset_work = kernels.slip_work(kt if np.ndim(kt) == 0 else kt[started], 0.0, start_spring, 0.0)
+            # stick-slip event: where F_n changed sign inside the step the contact slid onto the
+            # cone's vertex there (kernels.spring_through_vertex)
+            vertex = kernels.vertex_fraction(previous_n, force_n)
+            spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
+                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+            if onset_work is not None:
+                vertex_work[started] = onset_work
+        else:
+            spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
+        if onset_limit is not None:
+            if spring_t is spring_trial:
+                spring_t = spring_trial.copy()
+            kt_started = kt if np.ndim(kt) == 0 else kt[started]
+            eta_started = eta_t if np.ndim(eta_t) == 0 else eta_t[started]
+            at_onset = capped_dashpot(v_t[started], laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                      force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                                      law.friction)
+            force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
+                spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
+                onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
+                start_fraction)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
-        loss += kernels.slip_work(kt, spring_old, spring_t, spring_trial)
+        loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
+        if resolved:
+            loss += vertex_work
+            # the impulse of a step that held the vertex: its correction (an event row)
+            vertices = np.nonzero(vertex < 1.0)[0]
+            if len(vertices):
+                previous_t = take(cache.force_t, take(touching, vertices))
+                weight_a, weight_b = kernels.vertex_weights(
+                    vertex[vertices], previous_t, kernels.coulomb_limit(law.friction, previous_n[vertices]))
+                vertex_events = (vertices, vertex[vertices], kernels.vertex_correction(
+                    weight_a, weight_b, previous_t, force_t[vertices]))
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0
@@ -321,7 +376,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     if resolved:
         table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
-                                      ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law)
+                                      ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
+                                      dt, vertex_events)
     cache.remember(touching, overlap, force_n, force_t)
     return table
 
@@ -377,7 +433,8 @@ def event_fraction(outside, inside):
 
 
 def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
-                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law) -> ContactEvents:
+                   all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt,
+                   vertex_events=None) -> ContactEvents:
     r"""The sub-step corrections of the contacts that started or ended inside the step.
 
     Velocity Verlet applies a force over a step as the trapezoid
@@ -422,6 +479,12 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
             delta_t = damping_t = np.zeros(len(started))
         parts.append((table.i[started], table.j[started], sub.n_x, sub.n_y, delta_n, delta_t, sub.arm_i, sub.arm_j,
                       v_n[started], None if v_t is None else v_t[started], theta, sub.image, damping_n, damping_t))
+    # --- contacts whose F_n changed sign inside the step (the cone's vertex), in table order
+    if vertex_events is not None:
+        rows, theta, delta_t = vertex_events
+        sub, zeros = rel.pick(rows), np.zeros(len(rows))
+        parts.append((table.i[rows], table.j[rows], sub.n_x, sub.n_y, zeros, delta_t, sub.arm_i, sub.arm_j, v_n[rows],
+                      v_t[rows], theta, sub.image, zeros, delta_t))
     # --- contacts that ended: theta from the overlap at t_n (history) and the gap now
     if ended is not None and len(ended):
         e_i, e_j = take(cache.pair_i, ended), take(cache.pair_j, ended)
@@ -441,11 +504,24 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
         damping_n = kernels.ended_correction(
             theta, dashpot_n, kernels.damping_part_n(previous_n, laws.elastic_force_n(before, parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(e_vt, laws.dashpot_t(0.0, take(cache.eta_t, ended)), dashpot_n, law.friction)
-            previous_t = take(cache.force_t, ended)
-            delta_t = kernels.ended_correction(theta, dashpot_t, previous_t)
+            pair_eta_t = take(cache.eta_t, ended)
             kt = laws.stiffness_t(before, parameters)
-            damping_t = kernels.ended_correction(theta, dashpot_t, kernels.damping_part_t(previous_t, kt, ended_spring))
+            kt_end, eta_t_end = laws.stiffness_t(0.0, parameters), laws.dashpot_t(0.0, pair_eta_t)
+            # the spring at the end: the slip before it, through the cone's vertex if F_n changed sign
+            increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
+            vertex = kernels.vertex_fraction(previous_n, dashpot_n)
+            _, spring_end, _ = kernels.spring_through_vertex(
+                vertex, ended_spring, increment, laws.dashpot_t(before, pair_eta_t), e_vt, kt)
+            # the force at the end: spring and dashpot, capped at mu |F_theta,n|
+            at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
+                                            kernels.coulomb_limit(law.friction, dashpot_n))
+            previous_t = take(cache.force_t, ended)
+            weight_a, weight_b = kernels.vertex_weights(vertex, previous_t,
+                                                        kernels.coulomb_limit(law.friction, previous_n))
+            delta_t = kernels.ended_vertex_correction(theta, weight_a, weight_b, previous_t, at_end)
+            damping_t = kernels.ended_vertex_correction(theta, weight_a, weight_b,
+                                                        kernels.damping_part_t(previous_t, kt, ended_spring),
+                                                        kernels.damping_part_t(at_end, kt_end, spring_end))
         else:
             delta_t = damping_t = np.zeros(len(ended))
         parts.append((e_i, e_j, n_x, n_y, delta_n, delta_t, arm_i, arm_j, e_vn, e_vt, theta, image, damping_n,

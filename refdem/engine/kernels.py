@@ -157,6 +157,16 @@ def own_contact_velocity(v_predicted, elastic, previous_force_n, eta, half_dt_ov
 
 
 @jitable
+def onset_contact_velocity(v_predicted, at_onset, elastic, eta, half_dt_over_mass, theta):
+    r"""The own-contact implicit normal velocity of a contact that started at :math:`\theta`: its force acts
+    only over :math:`[\theta\Delta t, \Delta t]`, rising from :math:`F_\theta` (``at_onset``) to
+    :math:`F_{n+1} = F^e_n - \eta_n v` (the closing kick with the onset correction), so
+    :math:`v = (\tilde v + h'(F_\theta + F^e_n))/(1 + h'\eta_n)`, :math:`h' = (1-\theta)\Delta t/(2m_\mathrm{eff})`."""
+    h = half_dt_over_mass * (1.0 - theta)
+    return (v_predicted + h * (at_onset + elastic)) / (1.0 + h * eta)
+
+
+@jitable
 def damping_part_n(force_n, elastic):
     r"""Dashpot part of the normal force, :math:`F_n - F^e_n`."""
     return force_n - elastic
@@ -176,9 +186,15 @@ def after_onset(increment, theta):
 
 
 @jitable
+def spring_force_t(kt, spring_t):
+    r"""Spring force :math:`F^s_t = -k_t\xi`."""
+    return -kt * spring_t
+
+
+@jitable
 def trial_force_t(kt, spring_t, eta_t, v_t):
     r"""Trial tangential force :math:`F_t^* = -k_t\xi - \eta_t v_t` (damping inside the Coulomb test)."""
-    return -kt * spring_t - eta_t * v_t
+    return spring_force_t(kt, spring_t) - eta_t * v_t
 
 
 @jitable
@@ -203,6 +219,29 @@ def coulomb_capped_force(limit, trial):
 def spring_after_slip(capped, eta_t, v_t, kt):
     r"""Spring reset so that the trial formula gives the capped force, :math:`\xi = -(F_t + \eta_t v_t)/k_t`."""
     return -(capped + eta_t * v_t) / kt
+
+
+@jitable
+def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_limit, eta_t, kt, half_dt_over_mass,
+                           theta):
+    r"""Tangential force and spring of a contact in the step it started at :math:`\theta`.
+
+    Its own force acted only over :math:`[\theta\Delta t, \Delta t]`, from :math:`F_\theta` (``at_onset``)
+    to :math:`F_t`, so the slip velocity at the end of the step is
+    :math:`v = \tilde v + h'(F_\theta + F_t)`, :math:`h' = (1-\theta)\Delta t/(2m_t)` with
+    :math:`1/m_t = 1/m_\mathrm{eff} + a_i^2/I_i + a_j^2/I_j` (``half_dt_over_mass`` :math:`= \Delta t/2m_t`):
+    implicit while sticking, :math:`F_t = -k_t\xi^* - \eta_t v`; with the capped force while sliding.
+    The test and the reset use the cone of the onset-consistent normal force (``onset_limit``,
+    :func:`onset_contact_velocity`); the force is capped at the table's :math:`\mu|F_n|` (``limit``),
+    so :math:`|F_t| \le \mu|F_n|` holds. Returns (force, spring, sliding)."""
+    h = half_dt_over_mass * (1.0 - theta)
+    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, spring_trial))) / (1.0 + h * eta_t)
+    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
+    sliding = is_sliding(trial, onset_limit)
+    capped = coulomb_capped_force(onset_limit, trial)
+    v_slide = v_predicted + h * (at_onset + capped)
+    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_trial)
+    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding
 
 
 @jitable
@@ -243,6 +282,84 @@ def event_fraction(outside, inside):
     total = outside + inside
     positive = total > 0.0
     return select(positive, outside / select(positive, total, 1.0), 0.0)
+
+
+@jitable
+def vertex_fraction(previous_n, force_n):
+    r"""Fraction :math:`\theta = F_n^\mathrm{old}/(F_n^\mathrm{old} - F_n)` of the step at which the normal
+    force changes sign (linear in time across the step), the vertex of the Coulomb cone
+    :math:`\mu|F_n| = 0`; 1 where it does not change sign (no event)."""
+    crosses = previous_n * force_n < 0.0
+    return select(crosses, previous_n / select(crosses, previous_n - force_n, 1.0), 1.0)
+
+
+@jitable
+def velocity_at(theta, v_half, v_end):
+    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the half-step value
+    (at 1/2) and the full-step estimate (at 1): :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
+    return v_half + (2.0 * theta - 1.0) * (v_end - v_half)
+
+
+@jitable
+def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
+    r"""Stick-slip event at the cone's vertex: where :math:`F_n` changes sign at :math:`\theta < 1` the cap
+    :math:`\mu|F_n|` is 0 there, so the contact slides and its spring is reset onto the vertex,
+    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it increments it.
+
+    Returns (spring the rest of the step starts from, trial spring at the end of the step, slip
+    work of the reset at the vertex, :func:`slip_work`); without an event (:math:`\theta = 1`)
+    (:math:`\xi_\mathrm{old}`, :math:`\xi_\mathrm{old} + v_t\Delta t`, 0)."""
+    crosses = theta < 1.0
+    vertex = spring_after_slip(0.0, eta_t, v_vertex, kt)
+    base = select(crosses, vertex, spring_old)
+    trial = select(crosses, vertex + (1.0 - theta) * increment, spring_old + increment)
+    work = select(crosses, slip_work(kt, spring_old, vertex, spring_old + theta * increment), 0.0)
+    return base, trial, work
+
+
+@jitable
+def vertex_weights(theta_v, previous_t, previous_limit):
+    r"""Weights (a, b) of the tangential force at the start and at the end of a piece of a step that holds the
+    cone's vertex at :math:`\theta_v` (:func:`vertex_fraction`; the piece's impulse is
+    :math:`\tfrac12(aF_a + bF_b)` times its length, (1, 1) without an event: the trapezoid).
+
+    The force goes from :math:`F_a` (sticking, :math:`|F_a| = r\mu|F_n|`, ``previous_limit`` the cap there)
+    until it meets the shrinking cone at :math:`\theta_1 = \theta_v(1 - r)`, down the cone to 0 at the
+    vertex, then linearly to :math:`F_b`: :math:`a = \theta_v(2 - r)`, :math:`b = 1 - \theta_v`. With
+    :math:`r = 1` (sliding) the force falls linearly to the vertex; for :math:`\mu \to \infty` it jumps there."""
+    crosses = theta_v < 1.0
+    positive = previous_limit > 0.0
+    ratio = select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+    return select(crosses, theta_v * (2.0 - ratio), 1.0), select(crosses, 1.0 - theta_v, 1.0)
+
+
+@jitable
+def vertex_correction(weight_a, weight_b, previous, force):
+    r"""Closing-kick correction of a step that held the cone's vertex:
+    :math:`aF_n + bF_{n+1} - (F_n + F_{n+1})` (:func:`vertex_weights`; 0 without an event)."""
+    return (weight_a * previous + weight_b * force) - (previous + force)
+
+
+@jitable
+def ended_vertex_correction(theta, weight_a, weight_b, previous, at_event):
+    r"""Tangential correction of a contact that ended at :math:`\theta`, the vertex possibly inside
+    :math:`[0, \theta]`: :math:`\theta(aF_n + bF_\theta) - F_n` (:func:`ended_correction` for a = b = 1)."""
+    return theta * (weight_a * previous + weight_b * at_event) - previous
+
+
+@jitable
+def before_end(increment, theta):
+    r"""The part :math:`\theta` of a step's slip before a contact ended at :math:`\theta`."""
+    return increment * theta
+
+
+@jitable
+def onset_spring(eta_t, v_t, limit, kt):
+    r"""Spring of a contact at its start: 0, unless the dashpot alone exceeds the cap there
+    (:math:`\eta_t|v_t| > \mu|F_{\theta,n}|`, ``limit``): then the contact starts sliding and the spring is
+    reset onto the cone, :math:`\xi = -(F_\theta + \eta_t v_t)/k_t` with the capped
+    :math:`F_\theta = \mathrm{clip}(-\eta_t v_t, \pm\mu|F_{\theta,n}|)` (``eta_t``, ``v_t`` at the start)."""
+    return spring_after_slip(capped_dashpot(dashpot_force_t(eta_t, v_t), limit), eta_t, v_t, kt)
 
 
 @jitable
