@@ -172,9 +172,12 @@ def _compiled_helpers():
     return test_compiled
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", NAMES)
 def test_random_systems_are_byte_identical(law):
-    """The hypothesis systems of tests/test_compiled.py, with this law: reference == compiled, bit for bit."""
+    """The hypothesis systems of tests/test_compiled.py, with this law: reference == compiled, bit for
+    bit (slow: it compiles every variant of every law; the linear law's systems also run in the
+    default suite, in tests/test_compiled.py)."""
     helpers = _compiled_helpers()
     from hypothesis import HealthCheck, given, settings
 
