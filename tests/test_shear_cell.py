@@ -70,7 +70,9 @@ def test_lees_edwards_crossing_shifts_position_and_velocity():
 
 @pytest.mark.slow
 def test_lees_edwards_contacts_equal_brute_force_and_keep_history():
-    text = shear_cell_toml(cell_args(n=150, boundary="lees-edwards", area_fraction=0.6, inertial_number=0.3))
+    # dense (area fraction 0.8): about 120 contacts, many of them across the sheared boundary
+    # (at 0.6 the cell is a gas of a few contacts, none across it in 400 steps)
+    text = shear_cell_toml(cell_args(n=150, boundary="lees-edwards", area_fraction=0.8, inertial_number=0.3))
     text = text.replace("growth_steps = 20000", "growth_steps = 300")
     scene = refdem.scene_from_text(text)
     sim = refdem.Simulation(scene)
