@@ -137,7 +137,7 @@ class SlabDecomposition:
         sim.set_rows()
         for boundary in sim.boundaries:
             boundary.attach(s, owned)
-        sim.nlist = VerletList(sim.box, s.radius, sim.scene.skin, glued=sim.glued, search=sim.pair_search)
+        sim.nlist = VerletList(sim.box, s.radius, sim.scene.skin, glued=sim.glued, search=sim.loops.pair_search)
         pair_i, pair_j = sim.nlist.build(s.position, s.time, s.radius)
         sim.cache = pair_cache(pair_i, pair_j, s.radius, s.mass, sim.glued, sim.law, history=springs, ids=s.id)
         self.rebuilds += 1

@@ -40,6 +40,7 @@ import numpy as np
 
 from . import compiled
 from .boundary import Box, LeesEdwardsBox, lees_edwards_crossing, minimum_image, wrapped_coordinate
+from .cells import pairs_within
 from .integrate import damped, drag_loss, drifted, kicked, kinetic_energy
 from .kernels import maximum, squared_length
 from .walls import Walls, wall_x
@@ -226,6 +227,8 @@ class CompiledLoops:
     buffers of the predicted velocities."""
 
     engine = "compiled"
+    #: the candidate pairs of a neighbour-list build from the compiled cell list (the same list)
+    pair_search = staticmethod(pairs_within)
 
     def __init__(self):
         compiled._require()

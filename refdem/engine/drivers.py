@@ -100,7 +100,7 @@ class StageDriver:
         kinetic energy is counted as dissipated."""
         sim = self.sim
         factor = math.exp(-sim.scene.prepare.drag * sim.dt)
-        sim.loops.drag(sim.state, sim.glued, factor)  # refdem.integrate.drag, or its compiled loop
+        sim.loops.drag(sim.state, sim.glued, factor)  # refdem.engine.integrate.drag, or its compiled loop
         for boundary in sim.boundaries:
             boundary.damp(factor)
         sim.place()

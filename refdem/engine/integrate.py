@@ -31,7 +31,7 @@ from .kernels import jitable
 def kicked(velocity, force, half_dt_over_mass):
     r"""A half kick, :math:`v + \tfrac{\Delta t}{2} F/m` (``half_dt_over_mass`` = dt/(2m)); scalars or
     arrays: the one definition of :func:`kick`, :func:`kick_rotation`, the predicted velocities and
-    the compiled loops (:mod:`refdem.compiled_step`)."""
+    the compiled loops (:mod:`refdem.engine.compiled_step`)."""
     return velocity + half_dt_over_mass * force
 
 

@@ -70,25 +70,17 @@ def force_functions(engine: str = "reference"):
     return compiled
 
 
-def pair_search(engine: str = "reference"):
-    """The candidate-pair search of an engine: None for the reference (the box's cKDTree,
-    :meth:`~refdem.engine.boundary.Box.pairs_within`), the compiled cell list
-    (:func:`refdem.engine.cells.pairs_within`) for the compiled engine. Both give the same
-    Verlet list (docs/compiled.md)."""
-    if engine_name(engine) == "reference":
-        return None
-    from .cells import pairs_within
-
-    return pairs_within
-
-
 class ReferenceLoops:
-    """The per-step loops outside the force pass, reference engine: :mod:`refdem.integrate`
+    """The per-step loops outside the force pass, reference engine: :mod:`refdem.engine.integrate`
     (kicks, drift, predicted velocities, the preparation drag), each boundary's own ``wrap`` and
-    ``place`` and :meth:`VerletList.largest_squared_displacement`. The compiled
-    engine has :class:`refdem.compiled_step.CompiledLoops` with the same methods and bytes."""
+    ``place``, :meth:`VerletList.largest_squared_displacement` and the pair search of a
+    neighbour-list build (the box's own). The compiled
+    engine has :class:`refdem.engine.compiled_step.CompiledLoops` with the same methods and bytes."""
 
     engine = "reference"
+    #: the candidate-pair search of a neighbour-list build (None: the box's cKDTree search,
+    #: :meth:`~refdem.engine.boundary.Box.pairs_within`)
+    pair_search = None
     kick = staticmethod(integrate.kick)
     kick_rotation = staticmethod(integrate.kick_rotation)
     drift = staticmethod(integrate.drift)
@@ -108,7 +100,7 @@ class ReferenceLoops:
 
 def step_loops(engine: str = "reference"):
     """The per-step loops of an engine (:func:`engine_name`): :class:`ReferenceLoops` or a new
-    :class:`refdem.compiled_step.CompiledLoops` (it holds buffers: one per Simulation)."""
+    :class:`refdem.engine.compiled_step.CompiledLoops` (it holds buffers: one per Simulation)."""
     if engine_name(engine) == "reference":
         return ReferenceLoops()
     from .compiled_step import CompiledLoops
@@ -145,8 +137,6 @@ class Simulation:
         self.engine = engine_name(engine)
         #: the force functions: refdem.engine.forces (the reference) or refdem.engine.compiled (bit-identical)
         self.forces = force_functions(self.engine)
-        #: the candidate-pair search of the engine (None: the box's cKDTree search)
-        self.pair_search = pair_search(self.engine)
         #: kicks, drift, drag, wrap, wall placing, rebuild test: ReferenceLoops or compiled_step.CompiledLoops
         self.loops = step_loops(self.engine)
         self.law = scene.law
@@ -175,7 +165,8 @@ class Simulation:
             if scene.start is not None:
                 contacts = self.stages.from_packing(scene.start)
             self.stages.begin()
-        self.nlist = VerletList(self.box, self.state.radius, scene.skin, glued=self.glued, search=self.pair_search)
+        self.nlist = VerletList(self.box, self.state.radius, scene.skin, glued=self.glued,
+                                search=self.loops.pair_search)
         self.cache = None
         self.contacts = None
         self._rebuild()
