@@ -311,7 +311,7 @@ def evaluate_in_a_row(spec, evaluations=4, check=True):
     return tables
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_random_systems_are_byte_identical(spec):
     evaluate_in_a_row(spec)
@@ -321,10 +321,11 @@ def test_random_systems_are_byte_identical(spec):
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_random_systems_are_byte_identical_thorough(spec):
-    """The same property on 1500 systems (.ci/run; the default suite draws 20)."""
+    """The same property on 1500 systems (.ci/run; the default suite draws 12)."""
     evaluate_in_a_row(spec)
 
 
+@pytest.mark.slow
 def test_random_systems_cover_the_branches(monkeypatch):
     """The strategy above reaches, in both schemes, sliding, sticking, released and clipped
     contacts, Lees-Edwards images, and contacts that start and end between evaluations
