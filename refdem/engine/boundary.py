@@ -166,6 +166,16 @@ def lees_edwards_crossing(x, y, v_x, k, size_y, offset, shear_rate):
     return x - k * offset, y - k * size_y, v_x - k * shear_rate * size_y
 
 
+def owner_pairs(a, b, owner, n):
+    """Pairs (K, 2) of rows, each once with i < j and sorted, from pairs (a, b) of points whose
+    rows are ``owner`` (a point and its image are the same row: such pairs are dropped)."""
+    a, b = owner[a], owner[b]
+    keep = a != b
+    i, j = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+    key = np.unique(i.astype(np.int64) * np.int64(n) + j)
+    return np.column_stack([key // n, key % n])
+
+
 @dataclass(frozen=True)
 class Box(Boundary):
     """A rectangular 2D box whose images stand still (periodic or open along each axis).
@@ -357,24 +367,23 @@ class LeesEdwardsBox(Box):
         """
         from scipy.spatial import cKDTree
 
+        points, owner = self.with_images_below(position, cutoff, time)
+        pairs = cKDTree(points, boxsize=[self.size[0], 0.0]).query_pairs(cutoff, output_type="ndarray")
+        return owner_pairs(pairs[:, 0], pairs[:, 1], owner, len(position))
+
+    def with_images_below(self, position, cutoff: float, time: float):
+        """The points (M, 2) and their rows (M,): every row, then the rows within ``cutoff``
+        of the top again, one period down and shifted back by the image offset along x
+        (re-wrapped into [0, L_x)). A search periodic in x and open in y over these points
+        finds every pair of rows through the sheared boundary."""
         Lx, Ly = self.size
-        offset = self.image_offset(time)
-        n = len(position)
         near_top = np.nonzero(position[:, 1] > Ly - cutoff)[0]
         image = position[near_top].copy()
         image[:, 1] -= Ly
-        image[:, 0] = np.mod(image[:, 0] - offset, Lx)
+        image[:, 0] = np.mod(image[:, 0] - self.image_offset(time), Lx)
         points = np.vstack([position, image])
         points[:, 0] = np.where(points[:, 0] >= Lx, points[:, 0] - Lx, points[:, 0])
-        owner = np.concatenate([np.arange(n), near_top])
-        tree = cKDTree(points, boxsize=[Lx, 0.0])
-        pairs = tree.query_pairs(cutoff, output_type="ndarray")
-        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
-        keep = a != b
-        a, b = a[keep], b[keep]
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        key = np.unique(i.astype(np.int64) * np.int64(n) + j)
-        return np.column_stack([key // n, key % n])
+        return points, np.concatenate([np.arange(len(position)), near_top])
 
     def ghost_images(self, position, time: float, cutoff: float):
         r"""Every particle at its own x, and the particles within ``cutoff`` of the top at

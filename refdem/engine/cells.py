@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .boundary import owner_pairs
+
 try:  # the compiled engine's module: numba is required to call it, not to import it
     import numba
 except ImportError:  # pragma: no cover - exercised only without numba
@@ -156,15 +158,6 @@ def pairs_within(box, position, cutoff: float, time: float = 0.0):
                            periodic_x, periodic_y)
         return np.column_stack([i, j])
     # Lees-Edwards: the images of the points near the top, one period down, shifted back
-    offset = box.image_offset(time)
-    near_top = np.nonzero(position[:, 1] > length_y - reach)[0]
-    x = np.concatenate([position[:, 0], np.mod(position[near_top, 0] - offset, length_x)])
-    x = np.where(x >= length_x, x - length_x, x)
-    y = np.concatenate([position[:, 1], position[near_top, 1] - length_y])
-    owner = np.concatenate([np.arange(n), near_top])
-    a, b = _cell_pairs(x, y, reach, length_x, length_y, True, False)
-    a, b = owner[a], owner[b]
-    keep = a != b
-    i, j = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-    key = np.unique(i * np.int64(n) + j)
-    return np.column_stack([key // n, key % n])
+    points, owner = box.with_images_below(position, reach, time)
+    a, b = _cell_pairs(points[:, 0].copy(), points[:, 1].copy(), reach, length_x, length_y, True, False)
+    return owner_pairs(a, b, owner, n)
