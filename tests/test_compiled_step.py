@@ -7,6 +7,7 @@ engine and with the compiled force functions but the reference loops.
 """
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -205,3 +206,46 @@ def test_no_fused_multiply_add_in_the_loops():
             assert "fmuladd" not in ir and ".fma." not in ir, loop.__name__
         for asm in fresh.inspect_asm().values():
             assert not re.search(r"vf(n?)m(add|sub)", asm), loop.__name__
+
+
+@pytest.mark.skipif(not compiled_step.available(), reason="numba is not installed")
+def test_a_changed_equation_in_another_file_is_compiled_again_not_loaded_stale(tmp_path):
+    """The on-disk kernel cache is keyed by every engine file, not only by the kernel's own:
+    ``_kick`` (compiled_step.py) inlines ``kicked`` (integrate.py). A copy of the package runs the
+    compiled kick, its integrate.py is edited (and nothing else), and a new process must run the
+    new equation, not the machine code cached for the old one."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import refdem
+
+    copy = tmp_path / "pkg"
+    shutil.copytree(Path(refdem.__file__).parent, copy / "refdem",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    probe = ("import numpy as np; from refdem.engine.compiled_step import CompiledLoops; "
+             "from refdem.engine.compiled import _particle_sums; "
+             "v = np.zeros((1, 2)); CompiledLoops().kick(v, np.ones((1, 2)), np.full((1, 1), 0.5)); "
+             "one = np.ones(1); rows = np.arange(2); "
+             "_, torque = _particle_sums(rows[:1], rows[1:], one, one, one, 0 * one, one, one, 2, True, np.zeros((3, 2))); "
+             "print(v[0, 0], torque[0])")
+    env = {**os.environ, "PYTHONPATH": str(copy), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        return tuple(float(word) for word in done.stdout.split())
+
+    def edit(name, old, new):
+        path = copy / "refdem" / "engine" / name
+        text = path.read_text()
+        assert old in text
+        path.write_text(text.replace(old, new))
+
+    assert run() == (0.5, -1.0)
+    assert run() == (0.5, -1.0)  # from the cache
+    edit("integrate.py", "return velocity + half_dt_over_mass * force", "return velocity + 2.0 * half_dt_over_mass * force")
+    assert run() == (1.0, -1.0)
+    edit("kernels.py", "    return force_t * arm\n", "    return 3.0 * force_t * arm\n")
+    assert run() == (1.0, -3.0)

@@ -75,8 +75,9 @@ def test_cell_list_finds_the_pairs_the_tree_finds(seed, n, kind, cutoff_fraction
     pairs within the cutoff by the box's own minimum image: the same pairs, once each."""
     import pytest
 
-    cells = pytest.importorskip("refdem.engine.cells")
-    if cells.numba is None:
+    from refdem.engine import cells, compiled
+
+    if not compiled.available():
         pytest.skip("numba is not installed")
     from refdem.engine.boundary import LeesEdwardsBox
 
@@ -115,3 +116,42 @@ def test_the_compiled_engine_searches_with_the_cell_list_and_builds_the_same_lis
     np.testing.assert_array_equal(compiled.nlist.pair_i, reference.nlist.pair_i)
     np.testing.assert_array_equal(compiled.nlist.pair_j, reference.nlist.pair_j)
     assert compiled.state.position.tobytes() == reference.state.position.tobytes()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 300), width=st.floats(0.5, 10.0), lx=st.floats(5.0, 80.0))
+def test_layer_numbering_is_a_permutation_in_layers_then_along_x(seed, n, width, lx):
+    from refdem.engine.neighbours import layer_numbering
+
+    rng = np.random.default_rng(seed)
+    position = rng.uniform(0.0, 1.0, (n, 2)) * np.array([lx, 20.0])
+    diameter = rng.uniform(0.5, 1.5, n)
+    order = layer_numbering(position, diameter, width)
+    assert order.dtype == np.int64 and np.array_equal(np.sort(order), np.arange(n))
+    layer = np.floor(position[order, 1] / (width * diameter.max()))
+    x = position[order, 0]
+    assert np.all(np.diff(layer) >= 0)
+    same = np.diff(layer) == 0
+    assert np.all(np.diff(x)[same] >= 0)
+
+
+def test_generated_disks_are_numbered_so_that_partners_have_close_ids():
+    """The generator numbers its disks in layers along x: the id distance between the two disks of
+    a candidate pair is bounded by about two layers' populations, while a random numbering spreads
+    it over the whole system (the locality the loops over contacts need, docs/performance.md)."""
+    from refdem.engine.neighbours import LAYER_WIDTH
+
+    scene = packing_scene(n=2000, seed=3)
+    s = scene.initial
+    pair_i, pair_j = all_pairs_within(scene.box, s.position, s.radius, 0.3)
+    # pairs across the periodic y edge join the first layer and the last (a few percent of them)
+    inner = np.abs(s.position[pair_i, 1] - s.position[pair_j, 1]) < 0.5 * scene.box.size[1]
+    assert 0.9 < inner.mean() < 1.0
+    distance = np.abs(pair_j - pair_i)[inner]
+    d_max = 2.0 * s.radius.max()
+    per_layer = s.n * LAYER_WIDTH * d_max / scene.box.size[1]
+    assert distance.max() <= 2.5 * per_layer < 0.5 * s.n
+    rng = np.random.default_rng(0)
+    shuffled = rng.permutation(s.n)
+    rank = np.argsort(shuffled)
+    assert np.abs(rank[pair_j] - rank[pair_i])[inner].max() > 0.5 * s.n

@@ -24,19 +24,10 @@ import numpy as np
 
 from .boundary import owner_pairs
 
-try:  # the compiled engine's module: numba is required to call it, not to import it
-    import numba
-except ImportError:  # pragma: no cover - exercised only without numba
-    numba = None
+from .compiled import _kernel as _jit  # numba is required to call the search, not to import it
 
 #: relative widening of the cutoff (the exact test of the Verlet list decides)
 WIDEN = 1e-9
-
-
-def _jit(function):
-    if numba is None:
-        return function
-    return numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
 
 
 @_jit
@@ -46,7 +37,10 @@ def _grid(coordinate, cutoff, length, periodic, cells_max):
     if periodic:
         origin, extent = 0.0, length
     else:
-        origin, extent = coordinate.min(), coordinate.max() - coordinate.min()
+        low = high = coordinate[0]
+        for value in coordinate:  # a loop, not .min()/.max(): less for numba to compile
+            low, high = min(low, value), max(high, value)
+        origin, extent = low, high - low
     count = int(extent // cutoff) if cutoff > 0.0 else 1
     count = max(1, min(count, cells_max))
     return origin, max(extent / count, cutoff), count
@@ -95,7 +89,9 @@ def _cell_pairs(x, y, cutoff, length_x, length_y, periodic_x, periodic_y):
         start[c + 1] += 1
     for c in range(nx * ny):
         start[c + 1] += start[c]
-    fill = start[:-1].copy()
+    fill = np.empty(nx * ny, np.int64)
+    for c in range(nx * ny):
+        fill[c] = start[c]
     members = np.empty(n, np.int64)
     for p in range(n):  # points of a cell in increasing index
         members[fill[cell[p]]] = p
@@ -132,8 +128,9 @@ def _cell_pairs(x, y, cutoff, length_x, length_y, periodic_x, periodic_y):
                                     capacity *= 2
                                     wider_i = np.empty(capacity, np.int64)
                                     wider_j = np.empty(capacity, np.int64)
-                                    wider_i[:found] = pair_i[:found]
-                                    wider_j[:found] = pair_j[:found]
+                                    for m in range(found):  # element by element: slice copies
+                                        wider_i[m] = pair_i[m]  # compile numba's shape checks (seconds)
+                                        wider_j[m] = pair_j[m]
                                     pair_i, pair_j = wider_i, wider_j
                                 pair_i[found] = i
                                 pair_j[found] = j

@@ -100,47 +100,48 @@ def _inline(function):
 
 
 def _kernel(function):
-    """``numba.njit`` with the settings that keep IEEE semantics (and the function as is without numba)."""
+    """``numba.njit(cache=True)`` with the settings that keep IEEE semantics, its on-disk cache keyed
+    by :class:`_SourceKeyedCache` (and the function as is without numba)."""
     if numba is None:
         return function
-    return numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
+    dispatcher = numba.njit(cache=True, fastmath=False, error_model="numpy", boundscheck=False)(function)
+    dispatcher._cache = _SourceKeyedCache(function)
+    return dispatcher
+
+
+#: a function made by a factory (one per variant) is cached like any kernel: its qualified name
+#: encodes the variant's flags and law (see :func:`_make_evaluator`)
+_variant_kernel = _kernel
 
 
 def _physics_sources_digest() -> str:
-    """SHA-256 of the text of every module whose equations the compiled kernels inline."""
+    """SHA-256 of the text of every module of the engine (``refdem/engine/**/*.py``)."""
     import hashlib
     from pathlib import Path
 
     package = Path(__file__).resolve().parent
-    files = [package / "compiled.py", package / "kernels.py", package / "boundary.py",
-             *sorted((package / "laws").glob("*.py"))]
     digest = hashlib.sha256()
-    for path in files:
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    for path in sorted(package.rglob("*.py")):
+        digest.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
-
-
-def _variant_kernel(function):
-    """:func:`_kernel` for a function made by a factory (one per variant), cached across processes.
-
-    numba keys its on-disk cache by the pickled closure of a function; the closures of the
-    factories hold functions that refer to compiled helpers, which pickle with an identifier
-    new in every process, so the key never matched and every process compiled the variant
-    again (about 10 s). The key here is the variant's qualified name (it encodes the flags and
-    the law), its bytecode and the digest of the physics sources: the same key in every
-    process, and a new one whenever an equation changes in any of those files (numba's own key
-    sees only the file of the function)."""
-    dispatcher = _kernel(function)
-    if numba is not None:
-        dispatcher._cache = _SourceKeyedCache(function)
-    return dispatcher
 
 
 if numba is not None:
     from numba.core.caching import FunctionCache as _FunctionCache
 
     class _SourceKeyedCache(_FunctionCache):
-        """numba's function cache with the index key of :func:`_variant_kernel`."""
+        """numba's function cache, keyed by what the compiled code is made of.
+
+        numba keys its on-disk cache by the file of the function alone (its modification
+        time and size), but a kernel inlines the equations of other files (kernels.py, the
+        laws, boundary.py, integrate.py, walls.py): with numba's key, a changed equation there
+        left the old machine code in the cache, and the compiled engine silently computed the
+        old physics. Factories add a second problem: the closures of their functions pickle
+        with an identifier new in every process, so their key never matched and every
+        process compiled them again (about 10 s a variant). The key here is the function's
+        qualified name, its bytecode and the digest of every engine module
+        (:func:`_physics_sources_digest`): the same key in every process, and a new one
+        whenever any engine file changes (the kernels are then compiled once again)."""
 
         _digest = None
 

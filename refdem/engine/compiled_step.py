@@ -55,41 +55,10 @@ def available() -> bool:
     return compiled.available()
 
 
-def _sources_digest() -> str:
-    """SHA-256 of the modules whose equations these loops inline (the cache key, as in refdem.engine.compiled)."""
-    import hashlib
-    from pathlib import Path
-
-    package = Path(__file__).resolve().parent
-    digest = hashlib.sha256()
-    for name in ("compiled_step.py", "integrate.py", "kernels.py", "boundary.py", "walls.py"):
-        digest.update(name.encode() + b"\0" + (package / name).read_bytes())
-    return digest.hexdigest()
-
-
 def _loop(function):
-    """``numba.njit(cache=True)`` with refdem.engine.compiled's IEEE settings, its on-disk cache keyed by
-    the function's bytecode and the digest of the sources it inlines (a changed equation in
-    integrate.py or boundary.py makes a new key; numba's own key sees only this file)."""
-    dispatcher = compiled._kernel(function)
-    if numba is not None:
-        dispatcher._cache = _Cache(function)
-    return dispatcher
-
-
-if numba is not None:
-    class _Cache(compiled._SourceKeyedCache):
-        """numba's function cache keyed by (qualified name, bytecode, :func:`_sources_digest`)."""
-
-        _step_digest = None
-
-        def _index_key(self, sig, codegen):
-            import hashlib
-
-            if _Cache._step_digest is None:
-                _Cache._step_digest = _sources_digest()
-            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
-            return sig, codegen.magic_tuple(), (self._py_func.__qualname__, code, _Cache._step_digest)
+    """A compiled loop: :func:`refdem.engine.compiled._kernel` (IEEE settings, the on-disk cache keyed by
+    the digest of every engine module)."""
+    return compiled._kernel(function)
 
 
 # =============================================================================== the loops
