@@ -57,6 +57,9 @@ def register(sub):
             q.add_argument("--sizes", type=sizes, metavar="N1,N2,...",
                            help="--vs-lammps: disks of the jammed packings (default 1000,4000,16000; --quick 200); "
                                 "--sweep: its sizes (default 1000,10000,100000,1000000; --quick 100,400)")
+            q.add_argument("--numbering", choices=("layers", "tiles", "random"),
+                           help="--sweep: the disks' numbering: layers along x (default, as refdem's generator "
+                                "numbers them), tile after tile, or random")
             q.add_argument("--steps", type=int, metavar="S", help="--vs-lammps: steps of each run (default 3000)")
             q.add_argument("--pairs", type=int, metavar="K",
                            help="--vs-lammps: timed pairs of runs (refdem, LAMMPS) per case (default 3; --quick 1)")
@@ -91,6 +94,7 @@ def command_line(args, name) -> str:
                                    ("--oblique", getattr(args, "oblique", False)),
                                    ("--vs-lammps", getattr(args, "vs_lammps", False)),
                                    ("--sweep", getattr(args, "sweep", False)),
+                                   (f"--numbering {getattr(args, 'numbering', None)}", getattr(args, "numbering", None)),
                                    (f"--sizes {','.join(map(str, getattr(args, 'sizes', None) or ()))}",
                                     getattr(args, "sizes", None)),
                                    (f"--steps {getattr(args, 'steps', None)}", getattr(args, "steps", None)),

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from refdem.io import scene as scene_module
+from refdem.engine.neighbours import layer_numbering
 
 from .report import log
 from .timing import cpu
@@ -129,14 +130,14 @@ def dense_packing(n, area_fraction=0.80, seed=1, cache=None, log=sys.stderr, eng
     target), each stage followed by 300 steps of the engine itself (frictionless, e = 0.1,
     dt = t_c/20, starting at rest) to push the overlaps apart, and 1000 more steps at the end.
     For n >= 50000 the packing of n/4 disks is tiled 2 x 2 (the generator needs about 1 ms
-    per disk). Cached as ``refdem_dense_<n>_<phi>_<seed>.npz`` in ``cache``; ``log``: the
+    per disk). Cached as ``refdem_dense_layers_<n>_<phi>_<seed>.npz`` in ``cache``; ``log``: the
     stream of the progress lines.
 
     Returns (position (n, 2), diameter (n,), box (2,), info dict).
     """
     path = None
     if cache is not None:
-        path = Path(cache) / f"refdem_dense_{n}_{area_fraction:.3f}_{seed}.npz"
+        path = Path(cache) / f"refdem_dense_layers_{n}_{area_fraction:.3f}_{seed}.npz"
         if path.exists():
             data = np.load(path)
             return data["position"], data["diameter"], tuple(data["box"]), json.loads(str(data["info"]))
@@ -177,11 +178,30 @@ def dense_packing(n, area_fraction=0.80, seed=1, cache=None, log=sys.stderr, eng
     return position, diameter, box, info
 
 
-def tile_periodic(position, diameter, box, nx, ny):
-    """nx x ny copies of a periodic packing: (position, diameter, box)."""
+def tile_periodic(position, diameter, box, nx, ny, numbering="layers"):
+    """nx x ny copies of a periodic packing: (position, diameter, box), numbered layer by layer along x
+    as refdem's generator numbers its disks (``numbering="layers"``; ``"tiles"``: tile after tile;
+    ``"random"``: a random order, seed 1)."""
     lx, ly = box
     position = np.concatenate([position + np.array([a * lx, b * ly]) for a in range(nx) for b in range(ny)])
-    return position, np.tile(diameter, nx * ny), (nx * lx, ny * ly)
+    diameter = np.tile(diameter, nx * ny)
+    order = renumbering(position, diameter, numbering)
+    return position[order], diameter[order], (nx * lx, ny * ly)
+
+
+#: the numberings of :func:`tile_periodic` (``refdem bench throughput --sweep --numbering``)
+NUMBERINGS = ("layers", "tiles", "random")
+
+
+def renumbering(position, diameter, numbering="layers"):
+    """The permutation that gives the disks the numbering ``numbering`` (:data:`NUMBERINGS`)."""
+    if numbering == "layers":
+        return layer_numbering(position, diameter)
+    if numbering == "random":
+        return np.random.default_rng(1).permutation(len(diameter))
+    if numbering == "tiles":
+        return np.arange(len(diameter))
+    raise ValueError(f"numbering {numbering!r}: one of {', '.join(NUMBERINGS)}")
 
 
 def dense_scene(position, diameter, box, friction, speed=1.0, seed=2, ratio=50, restitution=0.7, shear_rate=None,
@@ -276,7 +296,8 @@ def tiled_cell(scene, tiles):
     """``tiles`` copies of a rough-wall shear scene side by side along x (the flow direction).
 
     The particles of the packing (and the wall rows, which repeat with L_x) are copied at
-    offsets k L_x; free particles first, then the bottom row, then the top row. The scene is
+    offsets k L_x; free particles first (numbered in layers along x), then the bottom row, then the top
+    row. The scene is
     built directly (not validated again) and starts the shear from these positions, without
     the packing's contact history."""
     from refdem.engine.boundary import Box
@@ -292,6 +313,10 @@ def tiled_cell(scene, tiles):
     diameter = np.concatenate([2.0 * s.radius[idx] for _, idx, _ in rows])
     wall = np.concatenate([np.full(len(idx), label, dtype=np.int8) for label, idx, _ in rows])
     mass = np.concatenate([s.mass[idx] for _, idx, _ in rows])
+    free = tiles * len(parts[FREE])  # the free disks numbered in layers along x, as the generator numbers them
+    order = np.concatenate([layer_numbering(position[:free], diameter[:free]), np.arange(free, len(diameter))])
+    position, velocity, omega, diameter, wall, mass = (a[order] for a in (position, velocity, omega, diameter, wall,
+                                                                          mass))
     state = disk_state(position, diameter, 1.0, velocity, omega, wall)
     state.mass = mass
     state.inertia = 0.5 * mass * state.radius**2

@@ -87,12 +87,12 @@ def cmd_throughput(args):
         return cmd_vs_lammps(args)
     if getattr(args, "sweep", False):
         return cmd_sweep(args)
-    given = [f"--{key.replace('_', '-')}" for key in ("sizes", "steps", "pairs", "refdem_scheme")
+    given = [f"--{key.replace('_', '-')}" for key in ("sizes", "steps", "pairs", "refdem_scheme", "numbering")
              if getattr(args, key, None) is not None]
     if given:
         from refdem.errors import InputError
 
-        raise InputError(f"{', '.join(given)}: only with --vs-lammps (--sizes also with --sweep)")
+        raise InputError(f"{', '.join(given)}: only with --vs-lammps (--sizes, --numbering with --sweep)")
     spec = THROUGHPUT["quick" if args.quick else "full"]
     engine = args.engine
     results = {"systems": {}, "skips": []}
@@ -192,12 +192,14 @@ SWEEP = {
 def sweep_scene(n, spec, cache, engine="reference"):
     """About n disks: tiles of the cached jammed periodic packing of ``spec["tile"]`` disks (the
     packing of ``--vs-lammps``: mu = 0.5, e = 0.7, dt = t_c/50, skin 0.3, speed 0.01, refdem's
-    default scheme), as close to square as the number of tiles allows."""
+    default scheme), as close to square as the number of tiles allows, numbered as
+    ``spec["numbering"]`` says (default: in layers along x, :func:`bench.scenes.tile_periodic`)."""
     position, diameter, box, _ = dense_packing(spec["tile"], spec["area_fraction"], cache=cache, log=io.StringIO(),
                                                engine=engine)
     tiles = max(1, round(n / spec["tile"]))
     nx = max(d for d in range(1, int(math.isqrt(tiles)) + 1) if tiles % d == 0)
-    position, diameter, box = tile_periodic(position, diameter, box, tiles // nx, nx)
+    position, diameter, box = tile_periodic(position, diameter, box, tiles // nx, nx,
+                                            numbering=spec.get("numbering", "layers"))
     return dense_scene(position, diameter, box, JAMMED["friction"], speed=JAMMED["speed"])
 
 
@@ -241,7 +243,7 @@ def cmd_sweep(args):
         from refdem.errors import InputError
 
         raise InputError(f"{', '.join(given)}: only with --vs-lammps")
-    spec = dict(SWEEP["quick" if args.quick else "full"])
+    spec = dict(SWEEP["quick" if args.quick else "full"], numbering=getattr(args, "numbering", None) or "layers")
     if getattr(args, "sizes", None) is not None:
         spec["sizes"] = tuple(sorted(args.sizes))
     from refdem.engine.simulate import Simulation
@@ -260,7 +262,8 @@ def cmd_sweep(args):
     local = [fit_slope([a["n"], b["n"]], [a["cpu_s_per_step"], b["cpu_s_per_step"]])
              for a, b in zip(series, series[1:])]
     print(f"N sweep, {args.engine} engine, one core (CPU time, best of 3 chunks): tiles of the cached "
-          f"{spec['tile']}-disk jammed periodic packing (area fraction {spec['area_fraction']}, mu = "
+          f"{spec['tile']}-disk jammed periodic packing, numbered {spec['numbering']} (area fraction "
+          f"{spec['area_fraction']}, mu = "
           f"{JAMMED['friction']}, e = 0.7, dt = t_c/50, refdem's default scheme); memory over building the "
           f"Simulation and {spec['warmup']} steps: tracemalloc peak and held, and the growth of the process's maxrss")
     print(markdown_table(("N", "steps timed", "ms/step", "M particle-steps/s", "ns/particle-step", "contacts/particle",
@@ -274,6 +277,7 @@ def cmd_sweep(args):
           f"({len(fitted)} sizes): {exponent:.3f} (between neighbouring N: {', '.join(f'{x:.2f}' for x in local)})")
     return {"sweep": series, "cost_exponent": exponent, "fit_range": [low, high],
             "fitted_sizes": [r["n"] for r in fitted], "local_exponents": local, "tile": spec["tile"],
+            "numbering": spec["numbering"],
             "area_fraction": spec["area_fraction"]}
 
 

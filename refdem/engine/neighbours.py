@@ -34,6 +34,32 @@ def all_pairs_within(box, position, radius, skin, time=0.0):
     return i[keep].astype(np.int64), j[keep].astype(np.int64)
 
 
+#: width of one layer of :func:`layer_numbering`, in largest diameters
+LAYER_WIDTH = 3.0
+
+
+def layer_numbering(position, diameter, width=LAYER_WIDTH) -> np.ndarray:
+    r"""The order that numbers disks layer by layer across the flow: a permutation (N,) int64.
+
+    The disks are cut into layers of height :math:`w = ` ``width`` :math:`\times \max d` across
+    the flow (:math:`\lfloor y / w \rfloor`) and numbered along the flow (by x) within a
+    layer, the lowest layer first: ``position[order]`` is the renumbered packing.
+
+    Why: the engine's loops visit the contacts in id order, so the data of the two disks of a
+    contact are close in memory when neighbours have close ids. In this order a disk's
+    partners are in its own layer or the next one, at most about two layers' populations
+    away, whatever the size of the system. A space-filling curve (Morton, Hilbert) is
+    local in both directions, but shear along x tears it apart; layers across the flow are
+    only sheared along themselves, so the order keeps its locality in a sheared run
+    (docs/performance.md, "Numbering along the flow").
+    """
+    position = np.asarray(position, dtype=float)
+    if len(position) == 0:
+        return np.zeros(0, dtype=np.int64)
+    layer = np.floor(position[:, 1] / (width * float(np.max(diameter))))
+    return np.lexsort((position[:, 0], layer)).astype(np.int64)
+
+
 class VerletList:
     """Candidate contact pairs with a skin, rebuilt on demand.
 

@@ -39,6 +39,7 @@ import numpy as np
 from refdem.engine.boundary import Box
 from refdem.engine.contact import ContactLaw, effective_mass
 from refdem.engine.laws import DEFAULT_LAW, LAWS
+from refdem.engine.neighbours import layer_numbering
 from refdem.errors import InputError
 from refdem.engine.state import State, disk_state
 
@@ -596,7 +597,8 @@ def _particles_from_file(raw, box: Box, walls, base):
 
 
 def _generate(section, box: Box, scene_seed, walls=None):
-    """Particles from a size distribution, placed at random without overlaps (random sequential addition)."""
+    """Particles from a size distribution, placed at random without overlaps (random sequential addition),
+    numbered layer by layer along the flow (:func:`refdem.engine.neighbours.layer_numbering`)."""
     where = "[particles]"
     count = _number(section["count"], f"{where}.count", integer=True, positive=True)
     _check_count(count, f"{where}.count")
@@ -639,6 +641,8 @@ def _generate(section, box: Box, scene_seed, walls=None):
             "works up to about 0.55 (prepare denser packings by compression)"
         )
     position = _place_without_overlaps(diameter, box, rng, f"{where}.count", region=region if walls else None)
+    order = layer_numbering(position, diameter)  # neighbours get close ids: cache-friendly loops
+    position, diameter = position[order], diameter[order]
     velocity = None
     speed = section.get("speed")
     if speed is not None:
