@@ -178,6 +178,19 @@ class Simulation:
         if decomposition is not None:
             decomposition.distribute(self)
 
+    def use_engine(self, engine: str):
+        """Continue with the engine ``engine`` (as in :class:`Simulation`) from the next step on.
+
+        The engines give the same bytes and leave the same state, pair cache and contact
+        table behind, so a run may change engines between any two steps without changing a
+        bit: ``refdem run`` starts on the reference engine while the compiled kernels are
+        being compiled in another process, then changes (docs/compiled.md, "Starting before the
+        kernels are compiled")."""
+        self.engine = engine_name(engine)
+        self.forces = force_functions(self.engine)
+        self.loops = step_loops(self.engine)
+        self.nlist.search = self.loops.pair_search
+
     def set_rows(self):
         """Per-row constants of the current rows: ``glued`` (wall disks), the kick factors
         dt / (2 m) (N, 1) and dt / (2 I) (N,), zero for wall disks (they move with their wall)."""
