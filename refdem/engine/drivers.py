@@ -194,20 +194,19 @@ class RunDriver:
         if sim.stage == "prepare":
             limit = sim.scene.prepare.max_steps + sim.scene.prepare.growth_steps + 1
             prep_progress = None if progress is None else progress("prepare", limit)
-            done = 0
-            while sim.stage == "prepare":
-                sim.run(1, writer=writer, final_frame=False)
-                done += 1
-                if prep_progress is not None:
-                    prep_progress(done, limit)
+            while sim.stage == "prepare":  # the stage driver ends it (by max_steps at the latest)
+                self.run(limit, writer=writer, progress=prep_progress, final_frame=False,
+                         until=lambda: sim.stage != "prepare")
             if writer is not None and sim.state.step % sim.scene.output.every != 0:
                 writer.write_frame(sim, sim.observables())
         if sim.stage in ("shear", "run"):
             steps = sim.shear_steps()
             sim.run(steps, writer=writer, progress=None if progress is None else progress(sim.stage, steps))
 
-    def run(self, steps: int, writer=None, progress=None, check_every: int = 100, final_frame=True):
-        """Advance ``steps`` steps; see :meth:`refdem.engine.simulate.Simulation.run`."""
+    def run(self, steps: int, writer=None, progress=None, check_every: int = 100, final_frame=True, until=None):
+        """Advance ``steps`` steps; see :meth:`refdem.engine.simulate.Simulation.run`. ``until``: a
+        callable asked after every step; when it answers True, that step is the last (the
+        preparation runs until its stage driver ends it)."""
         sim = self.sim
         every, observe_every = sim.scene.output.every, sim.scene.output.observe_every
         for k in range(int(steps)):
@@ -216,9 +215,10 @@ class RunDriver:
             except SimulationError as exc:  # e.g. found non-finite at a neighbour-list rebuild
                 self.stop(exc, writer)
             step = sim.state.step
-            frame = writer is not None and (step % every == 0 or (final_frame and k == steps - 1))
+            last = k == steps - 1 or (until is not None and until())
+            frame = writer is not None and (step % every == 0 or (final_frame and last))
             row = writer is not None and not frame and step % observe_every == 0
-            regular = k % check_every == 0 or k == steps - 1
+            regular = k % check_every == 0 or last
             if regular or frame or row:
                 self.check_or_stop(writer, keep=regular)
             if frame:
@@ -228,6 +228,8 @@ class RunDriver:
                 writer.write_observables(sim, sim.observables())
             if progress is not None:
                 progress(k + 1, steps)
+            if last:
+                break
 
     def check_or_stop(self, writer, keep=True):
         """``check_finite``; keep a copy of the good state (``keep``: at the regular checks), and
