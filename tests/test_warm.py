@@ -43,14 +43,18 @@ def test_a_run_may_change_engines_between_any_two_steps(changes):
     same_run(whole, mixed)
 
 
-def test_the_child_is_wanted_only_for_auto_with_numba_two_cores_and_a_small_scene(monkeypatch):
-    monkeypatch.setattr(warm, "cores", lambda: 2)
+def test_the_child_is_wanted_only_for_auto_with_numba_an_idle_core_and_a_small_scene(monkeypatch):
+    monkeypatch.setattr(warm, "idle_cores", lambda: 1.8)
     assert warm.wanted("auto", 500) == compiled.available()
     assert not warm.wanted("compiled", 500)
     assert not warm.wanted("reference", 500)
     assert not warm.wanted("auto", warm.MAX_PARTICLES + 1)
-    monkeypatch.setattr(warm, "cores", lambda: 1)
+    monkeypatch.setattr(warm, "idle_cores", lambda: 1.2)
     assert not warm.wanted("auto", 500)
+    monkeypatch.undo()
+    monkeypatch.setattr(warm, "cores", lambda: 2)
+    monkeypatch.setattr(warm.os, "getloadavg", lambda: (0.25, 0.0, 0.0))
+    assert warm.idle_cores() == 1.75
 
 
 def frames(path):
@@ -63,7 +67,7 @@ def frames(path):
 def test_refdem_run_compiles_in_a_child_and_changes_engine_without_changing_a_bit(tmp_path, monkeypatch, capsys):
     """``refdem run`` (engine auto) against ``--engine reference``: the same trajectory, and the run
     says from which step the compiled engine took over."""
-    monkeypatch.setattr(warm, "cores", lambda: 2)
+    monkeypatch.setattr(warm, "idle_cores", lambda: 2.0)
     monkeypatch.setattr(warm, "POLL_EVERY", 1)
     scene = small_walls_scene(tmp_path, strain=0.4, every=200, observe=50)
     assert main(["run", str(scene), "-o", str(tmp_path / "auto.h5")]) == 0

@@ -37,11 +37,20 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def idle_cores() -> float:
+    """Cores left idle by the other processes: :func:`cores` minus the 1-minute load average."""
+    try:
+        return cores() - os.getloadavg()[0]
+    except OSError:  # pragma: no cover - no load average on this system
+        return 0.0
+
+
 def wanted(engine: str, particles: int) -> bool:
     """Whether ``refdem run --engine engine`` starts on the reference engine and compiles in a child:
-    ``engine`` is "auto", numba is installed, there are at least 2 cores and at most
-    :data:`MAX_PARTICLES` particles."""
-    return (engine == "auto" and particles <= MAX_PARTICLES and cores() >= 2
+    ``engine`` is "auto", numba is installed, the scene has at most :data:`MAX_PARTICLES`
+    particles, and at least 1.5 cores are idle (the child needs a core of its own: on a busy
+    machine it would only slow the run down)."""
+    return (engine == "auto" and particles <= MAX_PARTICLES and idle_cores() >= 1.5
             and importlib.util.find_spec("numba") is not None)
 
 
