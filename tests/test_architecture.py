@@ -237,3 +237,23 @@ def test_the_reference_engine_imports_neither_numba_nor_the_tree_until_it_needs_
     lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                            timeout=120).stdout.split()
     assert lines == ["(False,", "False)", "(False,", "True)"]
+
+
+def test_reading_a_scene_with_listed_particles_imports_no_pair_search_library(tmp_path):
+    """The overlap check of listed particles is numpy (engine.neighbours.pairs_closer_than): a
+    scene loads without scipy.spatial or numba, and the compiled engine then runs without
+    scipy.spatial at all (its pair search is the numba cell list)."""
+    import subprocess
+    import sys
+
+    scene = small_walls_scene(tmp_path)
+    code = ("import sys, refdem\n"
+            "loaded = lambda: ('numba' in sys.modules, 'scipy.spatial' in sys.modules)\n"
+            f"scene = refdem.load_scene({str(scene)!r})\n"
+            "print(loaded())\n"
+            "sim = refdem.Simulation(scene, engine='auto')\n"
+            "sim.step()\n"
+            "print(sim.engine == 'compiled' and loaded() == (True, False) or sim.engine == 'reference')\n")
+    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           timeout=300).stdout.split()
+    assert lines == ["(False,", "False)", "True"]

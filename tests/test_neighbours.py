@@ -155,3 +155,24 @@ def test_generated_disks_are_numbered_so_that_partners_have_close_ids():
     shuffled = rng.permutation(s.n)
     rank = np.argsort(shuffled)
     assert np.abs(rank[pair_j] - rank[pair_i])[inner].max() > 0.5 * s.n
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31), n=st.integers(0, 250), periodic=st.sampled_from([(True, True), (True, False),
+                                                                                    (False, False), (False, True)]),
+       lx=st.floats(1.0, 30.0), ly=st.floats(1.0, 30.0), cutoff=st.floats(0.3, 6.0))
+def test_numpy_cell_search_finds_the_pairs_all_pairs_finds(seed, n, periodic, lx, ly, cutoff):
+    """``pairs_closer_than`` (the scene's overlap check) against the O(N^2) pairs: the same pairs,
+    once each, sorted, also with fewer than 3 cells along an axis (cutoff near the box size)."""
+    from refdem.engine.neighbours import pairs_closer_than
+
+    rng = np.random.default_rng(seed)
+    box = Box((lx, ly), periodic)
+    position = rng.uniform(0.0, 1.0, (n, 2)) * np.array([lx, ly])
+    if n > 3:
+        position[1] = position[0]  # coincident points
+        position[2, 0] = 0.0  # on the edge
+    i, j = pairs_closer_than(box, position, cutoff)
+    ref_i, ref_j = all_pairs_within(box, position, np.zeros(n), cutoff)
+    assert np.array_equal(i, ref_i) and np.array_equal(j, ref_j)
+    assert i.dtype == np.int64 and j.dtype == np.int64

@@ -34,6 +34,67 @@ def all_pairs_within(box, position, radius, skin, time=0.0):
     return i[keep].astype(np.int64), j[keep].astype(np.int64)
 
 
+def _cells_along(coordinate, cutoff, length, periodic):
+    """(cell index (N,) int64, number of cells) along one axis: cells of side >= ``cutoff`` on
+    [0, L) for a periodic axis, on the points' extent for an open one."""
+    origin = 0.0 if periodic else float(coordinate.min())
+    extent = length if periodic else float(coordinate.max()) - origin
+    count = max(1, int(extent // cutoff))
+    side = max(extent / count, cutoff)
+    return np.clip(((coordinate - origin) // side).astype(np.int64), 0, count - 1), count
+
+
+def pairs_closer_than(box, position, cutoff):
+    """Every pair (i < j) of rows closer than ``cutoff`` at the minimum image of ``box`` (images
+    that stand still), sorted by (i, j): (i, j) int64 arrays. numpy only, no tree.
+
+    A cell list in whole-array operations: the points are sorted into cells of side >= the
+    cutoff, and each point is compared with the points of the 3 x 3 cells around its own (wrapped
+    along periodic axes); with fewer than 3 cells along an axis some neighbour cells coincide,
+    and the pairs found twice are dropped. The scene's overlap check uses it, so that reading
+    a scene imports neither scipy.spatial nor numba (the engines' pair searches:
+    :meth:`~refdem.engine.boundary.Box.pairs_within`, :func:`refdem.engine.cells.pairs_within`).
+    """
+    position = np.asarray(position, dtype=float)
+    n = len(position)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    (length_x, length_y), (periodic_x, periodic_y) = box.size, box.periodic
+    cell_x, count_x = _cells_along(position[:, 0], cutoff, length_x, periodic_x)
+    cell_y, count_y = _cells_along(position[:, 1], cutoff, length_y, periodic_y)
+    cell = cell_x * count_y + cell_y
+    order = np.argsort(cell, kind="stable")
+    first = np.searchsorted(cell[order], np.arange(count_x * count_y + 1))
+    found_i, found_j = [], []
+    for step_x in (-1, 0, 1):
+        for step_y in (-1, 0, 1):
+            other_x, other_y = cell_x + step_x, cell_y + step_y
+            inside = np.ones(n, dtype=bool)
+            if periodic_x:
+                other_x %= count_x
+            else:
+                inside &= (other_x >= 0) & (other_x < count_x)
+            if periodic_y:
+                other_y %= count_y
+            else:
+                inside &= (other_y >= 0) & (other_y < count_y)
+            rows = np.nonzero(inside)[0]
+            other = other_x[rows] * count_y + other_y[rows]
+            start, count = first[other], first[other + 1] - first[other]
+            i = np.repeat(rows, count)
+            offset = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+            j = order[np.repeat(start, count) + offset]
+            keep = i < j
+            found_i.append(i[keep])
+            found_j.append(j[keep])
+    i, j = np.concatenate(found_i), np.concatenate(found_j)
+    key = np.unique(pair_key(i, j, n))
+    i, j = key // n, key % n
+    d, _ = box.displacement(position[i], position[j])
+    near = np.einsum("ij,ij->i", d, d) < cutoff * cutoff
+    return i[near], j[near]
+
+
 #: width of one layer of :func:`layer_numbering`, in largest diameters
 LAYER_WIDTH = 3.0
 

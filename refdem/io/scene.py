@@ -39,7 +39,7 @@ import numpy as np
 from refdem.engine.boundary import Box
 from refdem.engine.contact import ContactLaw, effective_mass
 from refdem.engine.laws import DEFAULT_LAW, LAWS
-from refdem.engine.neighbours import layer_numbering
+from refdem.engine.neighbours import layer_numbering, pairs_closer_than
 from refdem.errors import InputError
 from refdem.engine.state import State, disk_state
 
@@ -715,15 +715,11 @@ def _check_inside(position, box: Box):
 
 
 def _check_overlaps(state: State, box: Box, tolerance: float):
-    from scipy.spatial import cKDTree
-
     if state.n < 2:
         return
-    tree = cKDTree(state.position, boxsize=box.boxsize if any(box.periodic) else None)
-    pairs = tree.query_pairs(2.0 * float(state.radius.max()), output_type="ndarray")
-    if len(pairs) == 0:
+    i, j = pairs_closer_than(box, state.position, 2.0 * float(state.radius.max()))
+    if len(i) == 0:
         return
-    i, j = pairs[:, 0], pairs[:, 1]
     d, _ = box.displacement(state.position[i], state.position[j])
     overlap = state.radius[i] + state.radius[j] - np.sqrt(np.einsum("ij,ij->i", d, d))
     relative = overlap / (2.0 * np.minimum(state.radius[i], state.radius[j]))
