@@ -208,6 +208,7 @@ def test_no_fused_multiply_add_in_the_loops():
             assert not re.search(r"vf(n?)m(add|sub)", asm), loop.__name__
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compiled_step.available(), reason="numba is not installed")
 def test_a_changed_equation_in_another_file_is_compiled_again_not_loaded_stale(tmp_path):
     """The on-disk kernel cache is keyed by every engine file, not only by the kernel's own:

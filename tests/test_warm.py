@@ -25,7 +25,7 @@ def same_run(a, b):
 
 
 @needs_numba
-@pytest.mark.parametrize("changes", [(7,), (1, 300), (25, 26, 500)])
+@pytest.mark.parametrize("changes", [(7,), pytest.param((1, 300), marks=pytest.mark.slow), (25, 26, 500)])
 def test_a_run_may_change_engines_between_any_two_steps(changes):
     scene = packing_scene(n=120, area_fraction=0.5, steps=800, speed=2.0)
     whole = Simulation(scene, engine="reference")
@@ -63,6 +63,7 @@ def frames(path):
                                                "observables/elastic_energy/value")}
 
 
+@pytest.mark.slow
 @needs_numba
 def test_refdem_run_compiles_in_a_child_and_changes_engine_without_changing_a_bit(tmp_path, monkeypatch, capsys):
     """``refdem run`` (engine auto) against ``--engine reference``: the same trajectory, and the run
