@@ -39,7 +39,7 @@ from refdem.engine.contact import ContactLaw  # noqa: E402
 
 from conftest import packing_scene, pair_scene  # noqa: E402
 
-FUNCTIONS = ("evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation")
+FUNCTIONS = ("evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation", "event_work")
 SCHEMES = ("resolved", "plain")
 
 
@@ -104,6 +104,8 @@ def compare_evaluation(box, position, velocity, omega, radius, cache_ref, cache_
         assert_same(forces.particle_sums(events, radius, n, frictional),
                     compiled.particle_sums(events, radius, n, frictional), "particle_sums(events)")
         loss = forces.event_work(events, box, full_v, full_w, dt)
+        assert_same(loss.i, compiled.event_work(events, box, full_v, full_w, dt).i, "event_work.i")
+        assert_same(loss.loss, compiled.event_work(events, box, full_v, full_w, dt).loss, "event_work")
         assert_same(forces.particle_dissipation(loss, n), compiled.particle_dissipation(loss, n),
                     "particle_dissipation(event_work)")
     else:
@@ -643,7 +645,9 @@ def test_trajectories_are_byte_identical(case, scheme, reference_runs, monkeypat
     calls = counted(monkeypatch)
     fast = run_trajectory(TRAJECTORIES[case](scheme), True)
     assert fast.forces is compiled
-    assert all(count >= 400 for count in calls.values()), calls  # every step went through the compiled path
+    # every step went through the compiled path (the events' work in the steps that have events)
+    assert all(count >= 400 for name, count in calls.items() if name != "event_work"), calls
+    assert (calls["event_work"] > 0) == (scheme == "resolved"), calls
     assert_same_simulation(reference, fast)
     # the runs really exercised the physics
     assert np.any(reference.state.dissipated > 0)

@@ -11,6 +11,7 @@ values, byte for byte:
 ``particle_sums``           :func:`refdem.engine.forces.particle_sums`
 ``dashpot_work``            :func:`refdem.engine.forces.dashpot_work`
 ``particle_dissipation``    :func:`refdem.engine.forces.particle_dissipation`
+``event_work``              :func:`refdem.engine.forces.event_work`
 ==========================  ==============================================
 
 ``refdem.Simulation(scene, engine="compiled")`` (or ``refdem run --engine compiled``)
@@ -51,10 +52,9 @@ one more array argument read at the candidate row ``k``, a per-contact output on
 array written at the contact row ``c``.
 
 Not compiled here: the neighbour-list build (its pair search: :mod:`refdem.engine.cells`), the kicks and drift, the wrap, the rebuild test
-(those four: :mod:`refdem.engine.compiled_step`), the sums and work of the event table
-(``refdem.engine.simulate`` uses the reference functions there; the compiled ``particle_sums`` and
-``particle_dissipation`` give the same bytes on it), and everything else outside the force
-pass.
+(those four: :mod:`refdem.engine.compiled_step`), the sums of the event table
+(``refdem.engine.simulate`` sums it with the reference ``particle_sums``; the compiled one gives
+the same bytes on it), and everything else outside the force pass.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ import numpy as np
 
 from . import kernels
 from .boundary import minimum_image, sheared_velocity_x
-from .forces import ContactEvents, ContactTable
+from .forces import ContactEvents, ContactTable, EventLoss
 from .kernels import jitable
 from .laws import law_class
 
@@ -76,7 +76,8 @@ else:
     _NUMBA_ERROR = None
     kernels.register_with_numba()  # every equation marked jitable so far (the laws' included)
 
-__all__ = ["available", "evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation", "FUNCTIONS"]
+__all__ = ["available", "evaluate_contacts", "particle_sums", "dashpot_work", "particle_dissipation", "event_work",
+           "FUNCTIONS"]
 
 
 def available() -> bool:
@@ -770,6 +771,28 @@ def _particle_dissipation(i, loss, end_i, energy, n, with_released, work):
     return dissipated
 
 
+@_kernel
+def _event_work(i, j, normal_x, normal_y, image, arm_i, arm_j, damping_n, damping_t, v_n, v_t, velocity, omega,
+                frictional, lees_edwards, jump_rate, dt):
+    """The loss of each sub-step correction in the closing half kick (``forces.event_work``)."""
+    count = len(i)
+    loss = np.empty(count)
+    for c in range(count):
+        p = _row(i[c])
+        q = _row(j[c])
+        dv_x = velocity[q, 0] - velocity[p, 0]
+        if lees_edwards:
+            dv_x = sheared_velocity_x(dv_x, image[c], jump_rate)
+        dv_y = velocity[q, 1] - velocity[p, 1]
+        work = kernels.correction_work(damping_n[c], v_n[c], kernels.normal_velocity(normal_x[c], normal_y[c], dv_x,
+                                                                                     dv_y))
+        if frictional:
+            slip = kernels.slip_velocity(normal_x[c], normal_y[c], dv_x, dv_y, omega[p], omega[q], arm_i[c], arm_j[c])
+            work = work + kernels.correction_work(damping_t[c], v_t[c], slip)
+        loss[c] = kernels.correction_loss(work, dt)
+    return loss
+
+
 # =============================================================================== drop-in functions
 _EMPTY = np.zeros(0)
 _EMPTY_ROWS = np.zeros(0, np.int64)
@@ -919,6 +942,21 @@ def particle_dissipation(table, n):
                                  _WORK.get("dissipation", 0, n, np.float64))
 
 
+def event_work(events, box, velocity, omega, dt):
+    """Compiled :func:`refdem.engine.forces.event_work`: the loss of each sub-step correction (an
+    ``EventLoss``), byte for byte."""
+    _require()
+    frictional = omega is not None
+    lees_edwards = events.image is not None
+    loss = _event_work(events.i, events.j, events.normal_x, events.normal_y,
+                       events.image if lees_edwards else _EMPTY, events.arm_i if frictional else _EMPTY,
+                       events.arm_j if frictional else _EMPTY, events.damping_n,
+                       events.damping_t if frictional else _EMPTY, events.v_n, events.v_t if frictional else _EMPTY,
+                       velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
+                       float(box.shear_rate * box.size[1]), float(dt))
+    return EventLoss(events.i, loss)
+
+
 #: the compiled functions by the names refdem.engine.simulate imports them under
 FUNCTIONS = {"evaluate_contacts": evaluate_contacts, "particle_sums": particle_sums, "dashpot_work": dashpot_work,
-             "particle_dissipation": particle_dissipation}
+             "particle_dissipation": particle_dissipation, "event_work": event_work}

@@ -578,10 +578,10 @@ def event_work(events: ContactEvents, box, velocity, omega, dt):
     rel = RelativeMotion(box, events.i, events.j, events.normal_x, events.normal_y, events.image, events.arm_i,
                          events.arm_j)
     v_n, v_t = rel(velocity, omega)
-    work = events.damping_n * (events.v_n + v_n)
+    work = kernels.correction_work(events.damping_n, events.v_n, v_n)
     if omega is not None:
-        work += events.damping_t * (events.v_t + v_t)
-    return EventLoss(events.i, -0.25 * dt * work)
+        work = work + kernels.correction_work(events.damping_t, events.v_t, v_t)
+    return EventLoss(events.i, kernels.correction_loss(work, dt))
 
 
 @dataclass

@@ -409,3 +409,18 @@ def dashpot_loss_n(damping_n, v_n, dt):
 def dashpot_loss(damping_n, v_n, damping_t, v_t, dt):
     r"""Dashpot loss of a step, :math:`-(F^d_n v_n + F^d_t v_t)\,\Delta t` (full-step velocities)."""
     return -(damping_n * v_n + damping_t * v_t) * dt
+
+
+@jitable
+def correction_work(damping, v_half, v_full):
+    r"""Twice the mean velocity times a correction's dashpot part, :math:`\Delta F^d (v^{1/2} + v^{1})`
+    (normal or tangential); see :func:`correction_loss`."""
+    return damping * (v_half + v_full)
+
+
+@jitable
+def correction_loss(work, dt):
+    r"""Energy taken by the dashpot parts of a sub-step correction in the closing half kick,
+    :math:`-\tfrac{\Delta t}{4}\sum \Delta F^d (v^{1/2} + v^{1})` (``work``: the sum of
+    :func:`correction_work` over the normal and tangential parts)."""
+    return -0.25 * dt * work

@@ -33,7 +33,7 @@ from .decomposition import SERIAL
 from .drivers import RESTART_TABLE_FIELDS, RESTART_TABLE_OPTIONAL, STAGES  # noqa: F401 (part of this module's API)
 from .drivers import RunDriver, StageDriver, contact_table
 from refdem.errors import InputError, SimulationError
-from .forces import TRANSIENT_FIELDS, ContactTable, event_work, history_of, pair_cache
+from .forces import TRANSIENT_FIELDS, ContactTable, history_of, pair_cache
 from .neighbours import VerletList
 from .observe import frame_observables, shear_observables
 from .state import State
@@ -373,8 +373,8 @@ class Simulation:
         s.dissipated += self.forces.particle_dissipation(table, s.n)
         events = table.events
         if events is not None and len(events):
-            s.dissipated += self.forces.particle_dissipation(event_work(events, self.box, s.velocity, omega, self.dt),
-                                                             s.n)
+            loss = self.forces.event_work(events, self.box, s.velocity, omega, self.dt)
+            s.dissipated += self.forces.particle_dissipation(loss, s.n)
 
     def check_finite(self):
         """Stop an unstable run (:class:`SimulationError`, on every process at once): see :meth:`instability`."""
