@@ -18,7 +18,7 @@ import numpy as np
 from refdem.errors import InputError
 
 from .collisions import RESTITUTIONS, collide, oblique_collide, sticking_reference
-from .peer import equal_accuracy
+from .peer import equal_accuracy, oblique_equal_accuracy
 from .report import fit_slope, log, markdown_table, progress_bar, pyplot
 from .scenes import cell_scene, prepared_cell, schemes
 from .timing import cpu
@@ -308,7 +308,9 @@ def cmd_oblique(args):
     scheme at each t_c/dt, against the resolved scheme at ``reference_ratio`` (phase 0;
     ``check_ratio``: how much a finer reference changes the worst errors). Regimes by the
     reference's sliding fraction. Then the cases that never slide (mu = no_slip_friction)
-    against the ODE of :func:`bench.collisions.sticking_reference`."""
+    against the ODE of :func:`bench.collisions.sticking_reference`; last the run time per
+    collision at equal e_t and omega' accuracy against the peer
+    (:func:`bench.peer.oblique_equal_accuracy`)."""
     spec = dict(OBLIQUE["quick" if args.quick else "full"])
     found = schemes()
     cases = oblique_cases(spec)
@@ -391,6 +393,7 @@ def cmd_oblique(args):
         exact_rows += [(label, s["tc_over_dt"], *(f"{s['worst'][q]:.1e}" for q, _, _ in QUANTITIES)) for s in sweep]
     out["no_slip"] = no_slip
     print_oblique(out, spec, rows, exact_rows)
+    out["equal_accuracy"] = oblique_equal_accuracy(out["schemes"], args.quick, args.cache)
     if args.plot:
         plot_oblique(results, args.plot)
     return results

@@ -49,6 +49,27 @@ def steps_for_error(ratios, errors, target=TARGET_ERROR):
     return float(r1 * (target / e1) ** (1.0 / slope)) if slope < 0 else None
 
 
+def particle_steps_per_s(keys, position, diameter, box, engine) -> float:
+    """Particle-steps per CPU second of one scheme (``keys``: [time] keys) on the listed packing:
+    frictional (mu = 0.5, e = 0.7, kt/kn = 2/7, dt = t_c/50), random speeds 0.01, the best of 3
+    chunks of 20 steps (50 for n < 10^4) after 5 steps."""
+    from refdem.engine.simulate import Simulation
+
+    n = len(diameter)
+    sim = Simulation(dense_scene(position, diameter, box, 0.5, speed=0.01, scheme=keys), engine=engine)
+    sim.run(5)
+    chunk, times = timed_chunks(sim, 60 if n >= 10000 else 150, 3, cpu)
+    return n * chunk / min(times)
+
+
+def timed_engines():
+    """The engines whose particle-steps/s are measured: the reference one, and the compiled one
+    when numba is installed."""
+    from refdem.engine.simulate import engine_name
+
+    return ["reference"] + (["compiled"] if engine_name("auto") == "compiled" else [])
+
+
 def equal_accuracy(collisions, spec, cache):
     """F. Run time per simulated collision at restitution error 1e-3, against the peer.
 
@@ -57,8 +78,6 @@ def equal_accuracy(collisions, spec, cache):
     particle-steps/s are measured here on the jammed N = 10^4 periodic packing (10^3 with
     --quick) for each scheme, with the reference force functions and, when numba is
     installed, the compiled ones; the peer's from ``peer.json``."""
-    from refdem.engine.simulate import Simulation, engine_name
-
     peer = peer_numbers()
     n = 1000 if spec["phases"] < 16 else 10000
     position, diameter, box, _ = dense_packing(n, 0.85, cache=cache, log=io.StringIO())
@@ -68,18 +87,14 @@ def equal_accuracy(collisions, spec, cache):
                                                           "particle_steps_per_s": peer["particle_steps_per_s"],
                                                           "us_per_particle_tc": 1e6 * peer_ratio / peer_best},
            "schemes": {}}
-    engines = ["reference"] + (["compiled"] if engine_name("auto") == "compiled" else [])
+    engines = timed_engines()
     rows = []
     for label, result in collisions.items():
         sweep = result["sweep"]
         ratio = steps_for_error([r["tc_over_dt"] for r in sweep], [r["worst_restitution_error"] for r in sweep])
         entry = {"tc_over_dt": ratio, "engines": {}}
         for engine in engines:
-            scene = dense_scene(position, diameter, box, 0.5, speed=0.01, scheme=result["keys"])
-            sim = Simulation(scene, engine=engine)
-            sim.run(5)
-            chunk, times = timed_chunks(sim, 60 if n >= 10000 else 150, 3, cpu)
-            rate = n * chunk / min(times)
+            rate = particle_steps_per_s(result["keys"], position, diameter, box, engine)
             us = None if ratio is None else 1e6 * ratio / rate
             entry["engines"][engine] = {"particle_steps_per_s": rate, "us_per_particle_tc": us}
             rows.append((label, engine, "-" if ratio is None else f"{ratio:.0f}", f"{rate / 1e6:.2f}",
@@ -93,3 +108,88 @@ def equal_accuracy(collisions, spec, cache):
     print(markdown_table(("scheme", "force functions", "t_c/dt for 1e-3", "M particle-steps/s",
                           "us per particle per t_c", "peer time / this time"), rows))
     return out
+
+
+# ----------------------------------------------------------------------------- G. oblique impacts
+#: the accuracies of the oblique comparison (absolute e_t error; relative error of the rebound spin)
+OBLIQUE_TARGETS = (5e-3, 1e-3)
+#: the scheme in refdem that integrates as the peer does (velocity Verlet, the dashpot at the
+#: half-step velocity, the Coulomb cap tested once per step: LAMMPS GRANULAR)
+PEER_SCHEME = "plain/half-step"
+#: the rebound quantities of the comparison: (key in the oblique sweep, label)
+OBLIQUE_QUANTITIES = (("e_t", "e_t"), ("omega", "omega'"))
+
+
+def needed_ratio(sweep, quantity, target):
+    """(t_c/dt at which the worst error of ``quantity`` over all cases reaches ``target``,
+    extrapolated?) from an oblique sweep (:func:`steps_for_error`, log-log); extrapolated: the
+    finest t_c/dt is still above the target."""
+    ratios = [s["tc_over_dt"] for s in sweep]
+    errors = [s["worst"]["all"][quantity] for s in sweep]
+    return steps_for_error(ratios, errors, target), min(errors) > target
+
+
+def oblique_equal_accuracy(schemes, quick, cache):
+    """Run time per simulated oblique collision at equal accuracy, each scheme against the peer's.
+
+    For each target error (:data:`OBLIQUE_TARGETS`) and scheme: the t_c/dt needed for the worst
+    e_t error and for the worst omega' error of the oblique scan, the binding one (the larger),
+    and the CPU time per particle and contact time, (t_c/dt) / (particle-steps/s), with the
+    particle-steps/s measured here on the jammed frictional packing of section F (N = 10^4,
+    10^3 with --quick) with each engine. The peer's t_c/dt is that of :data:`PEER_SCHEME` (the
+    scheme LAMMPS integrates), its particle-steps/s the best of ``peer.json``. ``schemes``: the
+    ``oblique["schemes"]`` dict of :func:`bench.accuracy.cmd_oblique`."""
+    peer = peer_numbers()
+    peer_best = max(peer["particle_steps_per_s"].values())
+    n = 1000 if quick else 10000
+    position, diameter, box, _ = dense_packing(n, 0.85, cache=cache, log=io.StringIO())
+    engines = timed_engines()
+    rates = {label: {engine: particle_steps_per_s(r["keys"], position, diameter, box, engine) for engine in engines}
+             for label, r in schemes.items()}
+    out = {"targets": list(OBLIQUE_TARGETS), "n": n, "peer_scheme": PEER_SCHEME,
+           "peer_particle_steps_per_s": peer_best, "by_target": []}
+    rows = []
+    for target in OBLIQUE_TARGETS:
+        needed = {}
+        for label, r in schemes.items():
+            per_q = {q: needed_ratio(r["sweep"], q, target) for q, _ in OBLIQUE_QUANTITIES}
+            ratios = [ratio for ratio, _ in per_q.values()]
+            needed[label] = {"tc_over_dt": {q: ratio for q, (ratio, _) in per_q.items()},
+                             "extrapolated": {q: flag for q, (_, flag) in per_q.items()},
+                             "binding_tc_over_dt": None if None in ratios else max(ratios)}
+        peer_ratio = needed[PEER_SCHEME]["binding_tc_over_dt"]
+        peer_us = None if peer_ratio is None else 1e6 * peer_ratio / peer_best
+        entry = {"target_error": target, "peer": {"tc_over_dt": peer_ratio, "us_per_particle_tc": peer_us},
+                 "schemes": {}}
+        for label, need in needed.items():
+            ratio = need["binding_tc_over_dt"]
+            engines_out = {}
+            for engine, rate in rates[label].items():
+                us = None if ratio is None else 1e6 * ratio / rate
+                own = None if peer_ratio is None else 1e6 * peer_ratio / rates[PEER_SCHEME][engine]
+                engines_out[engine] = {"particle_steps_per_s": rate, "us_per_particle_tc": us,
+                                       "peer_time_over_this": None if None in (us, peer_us) else peer_us / us,
+                                       "peer_scheme_time_over_this": None if None in (us, own) else own / us}
+                rows.append((f"{target:g}", label, engine, *(ratio_text(need, q) for q, _ in OBLIQUE_QUANTITIES),
+                             f"{rate / 1e6:.2f}", "-" if us is None else f"{us:.1f}",
+                             *("-" if engines_out[engine][key] is None else f"{engines_out[engine][key]:.2f}"
+                               for key in ("peer_scheme_time_over_this", "peer_time_over_this"))))
+            entry["schemes"][label] = {**need, "engines": engines_out}
+        rows.append((f"{target:g}", f"peer C++ code ({PEER_SCHEME}'s t_c/dt)", "-",
+                     *(ratio_text(needed[PEER_SCHEME], q) for q, _ in OBLIQUE_QUANTITIES),
+                     f"{peer_best / 1e6:.1f} (best case)", "-" if peer_us is None else f"{peer_us:.1f}", "-", "1.00"))
+        out["by_target"].append(entry)
+    print(f"\nequal accuracy, oblique impacts: t_c/dt at which the worst e_t error (absolute) and the worst omega' "
+          f"error (relative) of the scan reach the target (log-log in the sweep; * extrapolated beyond the finest "
+          f"t_c/dt), CPU time per particle and contact time at the larger of the two (particle-steps/s of the "
+          f"jammed frictional N = {n} packing, this machine, one core); the peer integrates as {PEER_SCHEME}")
+    print(markdown_table(("target", "scheme", "force functions", "t_c/dt for e_t", "t_c/dt for omega'",
+                          "M particle-steps/s", "us per particle per t_c",
+                          f"{PEER_SCHEME} time / this time (same force functions)", "peer time / this time"), rows))
+    return out
+
+
+def ratio_text(need, quantity) -> str:
+    """The t_c/dt of one quantity as a table cell: '-' if never reached, a * if extrapolated."""
+    ratio = need["tc_over_dt"][quantity]
+    return "-" if ratio is None else f"{ratio:.0f}" + ("*" if need["extrapolated"][quantity] else "")

@@ -10,6 +10,7 @@ import pytest
 
 from bench.accuracy import QUANTITIES, REGIMES, rebound_error, worst
 from bench.collisions import frozen_arm_rebound, oblique_collide, sticking_reference
+from bench.peer import needed_ratio, peer_numbers, steps_for_error
 from bench.report import fit_slope
 from refdem.cli.main import main
 
@@ -40,8 +41,50 @@ def test_quick_command_writes_the_keys(tmp_path, capsys):
         ns = g["no_slip"]["schemes"][label]
         assert [x["tc_over_dt"] for x in ns["sweep"]] == [10, 20] and set(ns["orders"]) == {"e_n", "e_t", "omega"}
     assert g["no_slip"]["friction"] == 1e6 and len(g["no_slip"]["cases"]) == 2
+    check_equal_accuracy(g["equal_accuracy"], g["schemes"])
     text = capsys.readouterr().out
     assert "G. oblique frictional impacts" in text and "| scheme | t_c/dt | regime |" in text
+    assert "equal accuracy, oblique impacts" in text and "| target | scheme | force functions |" in text
+
+
+def check_equal_accuracy(eq, schemes):
+    """The equal-accuracy block of the quick scan: each t_c/dt is the log-log interpolation of the
+    scheme's own sweep, the binding one the larger of e_t and omega', the times (t_c/dt) / rate,
+    the peer's t_c/dt that of plain/half-step at the peer's rate; the resolved scheme needs fewer
+    steps than the peer's scheme and fewer at 5e-3 than at 1e-3."""
+    peer = peer_numbers()
+    assert eq["targets"] == [5e-3, 1e-3] and eq["peer_scheme"] == "plain/half-step" and eq["n"] == 1000
+    assert eq["peer_particle_steps_per_s"] == max(peer["particle_steps_per_s"].values())
+    for entry in eq["by_target"]:
+        target = entry["target_error"]
+        for label, s in entry["schemes"].items():
+            sweep = schemes[label]["sweep"]
+            for q in ("e_t", "omega"):
+                errors = [x["worst"]["all"][q] for x in sweep]
+                assert s["tc_over_dt"][q] == steps_for_error([10, 20], errors, target)
+                assert s["extrapolated"][q] == (min(errors) > target)
+            assert s["binding_tc_over_dt"] == max(s["tc_over_dt"].values())
+            for engine, e in s["engines"].items():
+                assert e["particle_steps_per_s"] > 1e4
+                assert e["us_per_particle_tc"] == pytest.approx(1e6 * s["binding_tc_over_dt"] / e["particle_steps_per_s"],
+                                                                rel=1e-12)
+                assert e["peer_time_over_this"] == pytest.approx(entry["peer"]["us_per_particle_tc"]
+                                                                 / e["us_per_particle_tc"], rel=1e-12)
+        half = entry["schemes"]["plain/half-step"]
+        assert entry["peer"]["tc_over_dt"] == half["binding_tc_over_dt"]
+        assert all(e["peer_scheme_time_over_this"] == 1.0 for e in half["engines"].values())
+        assert entry["schemes"]["resolved"]["binding_tc_over_dt"] < half["binding_tc_over_dt"]
+    coarse, fine = (entry["schemes"]["resolved"]["binding_tc_over_dt"] for entry in eq["by_target"])
+    assert coarse < fine
+
+
+def test_needed_ratio_interpolates_log_log():
+    """An error C (t_c/dt)^-2: the target's t_c/dt exactly, inside the sweep and beyond it (flagged)."""
+    sweep = [{"tc_over_dt": r, "worst": {"all": {"e_t": 4.0 / r**2, "omega": 1.0 / r}}} for r in (10, 20, 50)]
+    ratio, extrapolated = needed_ratio(sweep, "e_t", 4.0 / 30**2)
+    assert ratio == pytest.approx(30, rel=1e-12) and not extrapolated
+    ratio, extrapolated = needed_ratio(sweep, "omega", 1e-3)
+    assert ratio == pytest.approx(1000, rel=1e-12) and extrapolated
 
 
 def test_ode_reference_is_converged_and_tends_to_the_closed_form():
