@@ -278,7 +278,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta):
+                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
+                    onset_v_t):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -286,7 +287,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         friction the spring increment, the Coulomb test and reset, the slip work; the new
         spring is written to ``spring[k]`` in place and (``remember``) the history of
         ``PairCache.remember`` at k after it was read. (c, theta, v_n, v_t) of the contacts
-        that started go to the work arrays ``start_*``.
+        that started go to the work arrays ``start_*``, their velocities at the onset
+        (``forces.onset_velocities``) to ``onset_v_n``, ``onset_v_t``.
 
         Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
         output another (C,) array allocated below, written at ``c`` and added to the returned
@@ -352,6 +354,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             theta = 0.0
             previous_n = 0.0
             predicted_n = vd_n
+            on_v_n = v_n
+            on_v_t = v_t
             if resolved:
                 was = was_touching[k]
                 previous_n = old_force_n[k] if was else 0.0
@@ -359,11 +363,18 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 if not was:
                     started = True
                     theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
+                    # the velocities at the onset: along the normal there, lever arms at zero overlap
+                    on_n_x, on_n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
+                    on_a_i, on_a_j = _lever_arms(radius, p, q, 0.0, frictional)
+                    _, _, on_v_n, on_v_t = _relative_velocities(velocity, omega, p, q, on_n_x, on_n_y, on_a_i, on_a_j,
+                                                                frictional, lees_edwards, image_y, jump_rate)
                     slot = _row(s)
                     start_c[slot] = c
                     start_theta[slot] = theta
                     start_v_n[slot] = v_n
                     start_v_t[slot] = v_t
+                    onset_v_n[slot] = on_v_n
+                    onset_v_t[slot] = on_v_t
                     s += 1
             f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
             force_n[c] = f_n
@@ -382,8 +393,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 if started:
                     # the spring of a new contact that starts sliding: on the cone (forces.evaluate_contacts)
                     limit = kernels.coulomb_limit(friction, normal_force_of(
-                        elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), v_n, clip_tension))
-                    spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of[k]), v_t, limit, kt)
+                        elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension))
+                    spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of[k]), on_v_t, limit, kt)
                     onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
                 if resolved:
                     # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
@@ -404,9 +415,9 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     onset_limit = kernels.coulomb_limit(friction, normal_force_of(
                         elastic, eta_n, kernels.onset_contact_velocity(
                             predicted_n, normal_force_of(elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]),
-                                                         v_n, clip_tension), elastic, eta_n, half_dt * inv_mass[k],
+                                                         on_v_n, clip_tension), elastic, eta_n, half_dt * inv_mass[k],
                             theta), clip_tension))
-                    _, at_onset = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+                    _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
                                                   clip_tension)
                     f_t, xi, slides = kernels.onset_tangential_force(spring_trial, vd_t, at_onset, limit, onset_limit,
                                                                      eta_t, kt, half_dt * inv_mass_t[k], theta)
@@ -450,7 +461,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                        overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
                        position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
                        velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
-                       friction, clip_tension, dt, n_vertex, vertex_delta):
+                       friction, clip_tension, dt, n_vertex, vertex_delta, onset_v_n, onset_v_t):
         r"""The rows of ``refdem.engine.forces.contact_events``: the contacts that started (in table
         order: the rows ``start_c[:n_start]`` of pass 2), then those that ended (candidate rows
         ``ended[:n_end]``, in the order of the pair cache's ``contacts``; their separation
@@ -480,8 +491,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             ev_j[s] = cj[c]
             ev_n_x[s] = normal_x[c]
             ev_n_y[s] = normal_y[c]
-            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
-                                                          clip_tension)
+            dashpot, dashpot_tangential = at_zero_overlap(onset_v_n[s], onset_v_t[s], eta_n_of[k], eta_t_of[k],
+                                                          parameters, friction, clip_tension)
             f_n = force_n[c]
             delta = overlap[c]
             ev_force_n[s] = kernels.started_correction(theta, dashpot, f_n)
@@ -585,7 +596,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         the resolved scheme, and the springs of the contacts that ended: their energy at the
         last overlap of the history taken, then set to 0.
 
-        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (7, >= M + 1) float64 and ``now``
+        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (9, >= M + 1) float64 and ``now``
         (>= M,) bool are work arrays, reused between calls (their content does not matter).
 
         Returns the columns of the contact table, the (rows i, rows j, energy) of the released
@@ -601,7 +612,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3])
+            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8])
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -626,7 +637,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
             force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
             eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
-            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, work_real[3])
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, work_real[3],
+            work_real[7], work_real[8])
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
         released_i = np.empty(n_gone, pair_i.dtype)
         released_j = np.empty(n_gone, pair_j.dtype)
@@ -837,7 +849,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
-        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 7, size, np.float64),
+        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
     if frictional:

@@ -288,6 +288,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         if len(started):
             start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
                                             take(reach, take(touching, started)), dt)
+            onset_v_n, onset_v_t = onset_velocities(d_x[started], d_y[started], rel.pick(started), velocity, omega,
+                                                    radius, start_fraction, dt)
     force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
     onset_limit = None
     if frictional and start_fraction is not None:
@@ -295,7 +297,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         # own force gives after the onset (kernels.onset_contact_velocity)
         onset_limit = kernels.coulomb_limit(law.friction, law_normal_force(
             elastic[started], eta_n[started], kernels.onset_contact_velocity(
-                predicted_n[started], force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                predicted_n[started], force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                 elastic[started], eta_n[started], half_dt_over_mass[started], start_fraction), law.clip_tension))
     loss = np.zeros(len(touching))
     ended = None
@@ -316,11 +318,11 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             onset_work = None
             if start_fraction is not None:
                 # a new contact whose dashpot alone exceeds the cap starts sliding: its spring
-                # starts on the cone (the half-step velocities: free flight before the onset)
+                # starts on the cone (the velocities at the onset: onset_velocities)
                 limit = kernels.coulomb_limit(law.friction, force_at_zero_overlap(
-                    law, v_n[started], take(cache.eta_n, touching[started])))
+                    law, onset_v_n, take(cache.eta_n, touching[started])))
                 start_spring = kernels.onset_spring(laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
-                                                    v_t[started], limit, kt if np.ndim(kt) == 0 else kt[started])
+                                                    onset_v_t, limit, kt if np.ndim(kt) == 0 else kt[started])
                 spring_old[started] = start_spring
                 onset_work = kernels.slip_work(kt if np.ndim(kt) == 0 else kt[started], 0.0, start_spring, 0.0)
             # stick-slip event: where F_n changed sign inside the step the contact slid onto the
@@ -338,8 +340,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                 spring_t = spring_trial.copy()
             kt_started = kt if np.ndim(kt) == 0 else kt[started]
             eta_started = eta_t if np.ndim(eta_t) == 0 else eta_t[started]
-            at_onset = capped_dashpot(v_t[started], laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
-                                      force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+            at_onset = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                      force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                                       law.friction)
             force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
                 spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
@@ -374,7 +376,9 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     table = ContactTable(ci, cj, overlap, n_x, n_y, d_x, d_y, force_n, force_t, spring_t, sliding, loss, released,
                          image, arm_i, arm_j)
     if resolved:
-        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
+        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t,
+                                      (onset_v_n, onset_v_t) if start_fraction is not None else None,
+                                      take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
                                       ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
                                       dt, vertex_events)
@@ -426,13 +430,28 @@ def onset_fraction(d_x, d_y, rel, velocity, overlap, reach, dt):
     return event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), overlap)
 
 
+def onset_velocities(d_x, d_y, rel, velocity, omega, radius, theta, dt):
+    r"""(v_n, v_t) of contacts that started at :math:`\theta` (rows of ``rel``), at their onset: the
+    half-step relative velocity (free flight before the onset) along the normal at the onset
+    (:func:`refdem.engine.kernels.onset_normal`), the lever arms at zero overlap, :math:`a = R`
+    (v_t None without rotation). The table's normal has turned by :math:`O((1-\theta)\Delta t)`
+    since the onset: with it the onset slip, and so a spring that starts on the cone, would be off
+    by as much (a first-order error)."""
+    dv_x, dv_y = rel.differences(velocity)
+    n_x, n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
+    if omega is None:
+        return relative_velocities(n_x, n_y, dv_x, dv_y, None, None, None, None)
+    arm_i, arm_j = lever_arms(take(radius, rel.ci), take(radius, rel.cj), 0.0)
+    return relative_velocities(n_x, n_y, dv_x, dv_y, take(omega, rel.ci), take(omega, rel.cj), arm_i, arm_j)
+
+
 def event_fraction(outside, inside):
     """theta = outside / (outside + inside), clipped to [0, 1] (:func:`refdem.engine.kernels.event_fraction`)."""
     with np.errstate(invalid="ignore", divide="ignore"):
         return kernels.event_fraction(outside, inside)
 
 
-def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
+def contact_events(table, rel, started, start_fraction, v_n, v_t, onset, eta_n, eta_t, box, cache, ended, ended_spring,
                    all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt,
                    vertex_events=None) -> ContactEvents:
     r"""The sub-step corrections of the contacts that started or ended inside the step.
@@ -463,13 +482,14 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
     # --- contacts that started: theta from the drift-reconstructed gap at t_n
     if len(started):
         sub, theta = rel.pick(started), start_fraction
-        dashpot_n = force_at_zero_overlap(law, v_n[started], eta_n[started])
+        onset_v_n, onset_v_t = onset
+        dashpot_n = force_at_zero_overlap(law, onset_v_n, eta_n[started])
         f_n = table.force_n[started]
         delta_n = kernels.started_correction(theta, dashpot_n, f_n)
         damping_n = kernels.started_correction(
             theta, dashpot_n, kernels.damping_part_n(f_n, laws.elastic_force_n(table.overlap[started], parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(v_t[started], laws.dashpot_t(0.0, eta_t[started]), dashpot_n, law.friction)
+            dashpot_t = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, eta_t[started]), dashpot_n, law.friction)
             f_t = table.force_t[started]
             delta_t = kernels.started_correction(theta, dashpot_t, f_t)
             kt = laws.stiffness_t(table.overlap[started], parameters)

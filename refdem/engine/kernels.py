@@ -274,6 +274,19 @@ def onset_gap(d_x, d_y, dv_x, dv_y, dt, reach):
 
 
 @jitable
+def onset_normal(d_x, d_y, dv_x, dv_y, dt, theta):
+    r"""Unit normal at the onset :math:`t_n + \theta\Delta t` of a contact that started inside the step:
+    the branch vector drifted back over the contact's part of the step,
+    :math:`\mathbf p = \mathbf d - (1-\theta)\Delta t\,\Delta\mathbf v`, :math:`\mathbf n_\theta = \mathbf p/|\mathbf p|`
+    (the normal of the table, at :math:`t_{n+1}`, has turned by :math:`O((1-\theta)\Delta t)` since)."""
+    back = (1.0 - theta) * dt
+    p_x = d_x - back * dv_x
+    p_y = d_y - back * dv_y
+    length = np.sqrt(p_x * p_x + p_y * p_y)
+    return p_x / length, p_y / length
+
+
+@jitable
 def event_fraction(outside, inside):
     r"""Fraction of the step at an event, :math:`\theta = o/(o + i)` with o, i clipped at 0 (0 where
     :math:`o + i` is not positive): the gap taken linear in time across the step."""
