@@ -384,7 +384,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 # spring increment with the half-step slip (of a new contact: the part of the step
                 # after it started), Coulomb test with the dashpot slip
                 spring_old = spring[k]
-                increment = kernels.spring_increment(v_t, dt)
+                slip = v_t
+                if resolved:
+                    # the midpoint rule's slip (forces.evaluate_contacts)
+                    slip = kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach[k], omega[p], omega[q],
+                                                          radius[p], radius[q])
+                increment = kernels.spring_increment(slip, dt)
                 if started:
                     increment = kernels.after_onset(increment, theta)
                 kt = stiffness_t(delta, parameters)

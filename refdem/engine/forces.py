@@ -308,7 +308,9 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     ended_spring = take(cache.spring, ended) if (ended is not None and frictional) else None
     if frictional:
         spring_old = take(cache.spring, touching)
-        increment = kernels.spring_increment(v_t, dt)
+        # the slip of the step: resolved, the midpoint rule's (kernels.midpoint_slip_velocity)
+        increment = kernels.spring_increment(
+            midpoint_slip(d_x, d_y, rel, velocity, omega, radius, take(reach, touching), dt) if resolved else v_t, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
@@ -430,6 +432,14 @@ def onset_fraction(d_x, d_y, rel, velocity, overlap, reach, dt):
     return event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), overlap)
 
 
+def midpoint_slip(d_x, d_y, rel, velocity, omega, radius, reach, dt):
+    """Slip velocity of the pairs of ``rel`` at the middle of the step
+    (:func:`refdem.engine.kernels.midpoint_slip_velocity`, the half-step velocities)."""
+    dv_x, dv_y = rel.differences(velocity)
+    return kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, take(omega, rel.ci), take(omega, rel.cj),
+                                          take(radius, rel.ci), take(radius, rel.cj))
+
+
 def onset_velocities(d_x, d_y, rel, velocity, omega, radius, theta, dt):
     r"""(v_n, v_t) of contacts that started at :math:`\theta` (rows of ``rel``), at their onset: the
     half-step relative velocity (free flight before the onset) along the normal at the onset
@@ -470,12 +480,14 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, onset, eta_n, 
 
     .. math:: \Delta F = \theta (F_n + F_\theta) - F_n.
 
-    :math:`F_\theta` is the force at zero overlap (the law's dashpot there), with the
-    half-step relative velocity (which is the velocity at the event to first order), normal
+    :math:`F_\theta` is the force at zero overlap (the law's dashpot there), normal
     :math:`F^e_n(0) - \eta_n(0) v_n` (clipped like the normal force) and tangential
-    :math:`-\eta_t(0) v_t` capped at :math:`\mu |F_{\theta,n}|`. The corrections act in the
-    closing half kick only; :math:`F_{n+1}` stays the force of the next opening kick.
-    ``eta_n``, ``eta_t`` : the pair constants of the contacts of the table.
+    :math:`-\eta_t(0) v_t` capped at :math:`\mu |F_{\theta,n}|`: at a start with the velocities at
+    the onset (``onset``, :func:`onset_velocities`), at an end with the half-step relative
+    velocity along the normal now (the velocity at the event to first order). The corrections
+    act in the closing half kick only; :math:`F_{n+1}` stays the force of the next opening kick.
+    ``eta_n``, ``eta_t`` : the pair constants of the contacts of the table; the event rows keep
+    the half-step velocities along the table's normals (their dashpot work, :func:`event_work`).
     """
     laws, parameters, frictional = law.kernels, law.parameters, omega is not None
     parts = []

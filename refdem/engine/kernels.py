@@ -279,11 +279,33 @@ def onset_normal(d_x, d_y, dv_x, dv_y, dt, theta):
     the branch vector drifted back over the contact's part of the step,
     :math:`\mathbf p = \mathbf d - (1-\theta)\Delta t\,\Delta\mathbf v`, :math:`\mathbf n_\theta = \mathbf p/|\mathbf p|`
     (the normal of the table, at :math:`t_{n+1}`, has turned by :math:`O((1-\theta)\Delta t)` since)."""
-    back = (1.0 - theta) * dt
-    p_x = d_x - back * dv_x
-    p_y = d_y - back * dv_y
-    length = np.sqrt(p_x * p_x + p_y * p_y)
+    p_x, p_y = branch_before(d_x, d_y, dv_x, dv_y, (1.0 - theta) * dt)
+    length = np.sqrt(squared_length(p_x, p_y))
     return p_x / length, p_y / length
+
+
+@jitable
+def branch_before(d_x, d_y, dv_x, dv_y, back):
+    r"""Branch vector a time ``back`` before :math:`t_{n+1}` on the step's drift,
+    :math:`\mathbf d - b\,\Delta\mathbf v_{n+1/2}` (the drift is linear in time)."""
+    return d_x - back * dv_x, d_y - back * dv_y
+
+
+@jitable
+def midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, omega_i, omega_j, radius_i, radius_j):
+    r"""Slip velocity at the middle of the step, for the midpoint rule of the spring,
+    :math:`\xi_{n+1} = \xi_n + \Delta t\,v_t(t_{n+1/2})`: the half-step velocities (the middle of the step in
+    velocity Verlet) with the geometry there, the branch vector with half the drift undone,
+    :math:`\mathbf p = \mathbf d - \tfrac{\Delta t}{2}\Delta\mathbf v` (:func:`branch_before`), its normal
+    :math:`\mathbf p/|\mathbf p|` and lever arms :math:`R - \delta_{1/2}/2`, :math:`\delta_{1/2} = (R_i + R_j) - |\mathbf p|`.
+
+    With the normal and the arms of :math:`t_{n+1}` the slip is off by
+    :math:`O(v_n\Delta t)` (the normal turns and the arms shorten within the step): a spring error of
+    :math:`O(\Delta t^2)` per step that accumulates over a sticking phase to first order."""
+    p_x, p_y = branch_before(d_x, d_y, dv_x, dv_y, 0.5 * dt)
+    overlap, n_x, n_y = contact_geometry(p_x, p_y, np.sqrt(squared_length(p_x, p_y)), reach)
+    return slip_velocity(n_x, n_y, dv_x, dv_y, omega_i, omega_j, lever_arm(radius_i, overlap),
+                         lever_arm(radius_j, overlap))
 
 
 @jitable
