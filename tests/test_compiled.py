@@ -657,21 +657,30 @@ def test_trajectories_are_byte_identical(case, scheme, reference_runs, monkeypat
 
 def test_pair_collision_has_both_events():
     """The oblique pair of the trajectories touches, slides and separates: the resolved scheme
-    sees its start, the sign change of F_n before the end (the cone's vertex: a tangential
-    correction only) and its end, with friction (compared byte for byte above)."""
+    sees its start, the step in which it goes from sticking (for a few steps near the largest
+    overlap) back to sliding (it meets the cone: a tangential correction only), the sign change
+    of F_n before the end (the cone's vertex: a tangential correction only) and its end, with
+    friction (compared byte for byte above)."""
     scene = TRAJECTORIES["oblique pair, sliding"]("resolved")
     sim = refdem.Simulation(scene, engine="compiled")
-    kinds, touched = [], False
+    kinds, touched, previous_n = [], False, None
     for _ in range(400):
         sim.step()
         events = sim.contacts.events
         if len(events):
-            kinds.append(("vertex" if touched else "start") if len(sim.contacts) else "end")
-            assert events.arm_i is not None and 0.0 <= events.theta[0] <= 1.0
-            if kinds[-1] == "vertex":
+            if not len(sim.contacts):
+                kinds.append("end")
+            elif not touched:
+                kinds.append("start")
+            else:
+                kinds.append("vertex" if previous_n * sim.contacts.force_n[0] < 0 else "cone")
                 assert events.force_n[0] == 0.0 and events.force_t[0] != 0.0
+                assert kinds[-1] == "vertex" or (not sliding and sim.contacts.sliding[0])
+            assert events.arm_i is not None and 0.0 <= events.theta[0] <= 1.0
         touched = bool(len(sim.contacts))
-    assert kinds == ["start", "vertex", "end"]
+        if touched:
+            previous_n, sliding = sim.contacts.force_n[0], sim.contacts.sliding[0]
+    assert kinds == ["start", "cone", "vertex", "end"]
 
 
 @pytest.mark.parametrize("case, scheme", [("frictional", "resolved"), ("lees-edwards", "resolved"),

@@ -407,7 +407,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     vertex = kernels.vertex_fraction(previous_n, f_n)
                 if resolved and vertex < 1.0:
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                        vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+                        vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
                 else:
                     spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
                     if started:
@@ -434,18 +434,29 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 force_t[c] = f_t
                 spring_t[c] = xi
                 sliding[c] = slides
-                if resolved and vertex < 1.0:
-                    # the impulse of a step that held the vertex: an event row (stored from the back of the
-                    # work arrays, in table order when read backwards)
+                meets = False
+                if resolved and slides and not started and vertex >= 1.0:
+                    # a contact that stuck at t_n and slides now met the cone inside the step
+                    meets = np.abs(old_force_t[k]) < kernels.coulomb_limit(friction, previous_n)
+                if resolved and (vertex < 1.0 or meets):
+                    # the impulse of a step that held the vertex or met the cone: an event row (stored from
+                    # the back of the work arrays, in table order when read backwards)
                     previous_t = old_force_t[k]
-                    weight_a, weight_b = kernels.vertex_weights(vertex, previous_t,
-                                                                kernels.coulomb_limit(friction, previous_n))
+                    previous_limit = kernels.coulomb_limit(friction, previous_n)
                     slot = _row(last - n_vertex)
                     start_c[slot] = c
-                    start_theta[slot] = vertex
                     start_v_n[slot] = v_n
                     start_v_t[slot] = v_t
-                    vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
+                    if vertex < 1.0:
+                        weight_a, weight_b = kernels.vertex_weights(vertex, previous_t, previous_limit)
+                        start_theta[slot] = vertex
+                        vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
+                    else:
+                        trial = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
+                        cone = kernels.cone_fraction(previous_t, trial, previous_limit, limit)
+                        start_theta[slot] = cone
+                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit, trial,
+                                                                     f_t)
                     n_vertex += 1
                 # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
                 work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)

@@ -309,8 +309,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     if frictional:
         spring_old = take(cache.spring, touching)
         # the slip of the step: resolved, the midpoint rule's (kernels.midpoint_slip_velocity)
-        increment = kernels.spring_increment(
-            midpoint_slip(d_x, d_y, rel, velocity, omega, radius, take(reach, touching), dt) if resolved else v_t, dt)
+        slip = midpoint_slip(d_x, d_y, rel, velocity, omega, radius, take(reach, touching), dt) if resolved else v_t
+        increment = kernels.spring_increment(slip, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
@@ -331,7 +331,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
             if onset_work is not None:
                 vertex_work[started] = onset_work
         else:
@@ -353,14 +353,32 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:
             loss += vertex_work
-            # the impulse of a step that held the vertex: its correction (an event row)
-            vertices = np.nonzero(vertex < 1.0)[0]
-            if len(vertices):
-                previous_t = take(cache.force_t, take(touching, vertices))
-                weight_a, weight_b = kernels.vertex_weights(
-                    vertex[vertices], previous_t, kernels.coulomb_limit(law.friction, previous_n[vertices]))
-                vertex_events = (vertices, vertex[vertices], kernels.vertex_correction(
-                    weight_a, weight_b, previous_t, force_t[vertices]))
+            # the impulse of a step that held the vertex, or in which a sticking contact met the
+            # cone (it stuck at t_n and slides now): its correction (an event row, in table order)
+            meets = sliding & was & (vertex >= 1.0)
+            candidates = np.nonzero(meets)[0]
+            if len(candidates):
+                meets[candidates] = np.abs(take(cache.force_t, take(touching, candidates))) < kernels.coulomb_limit(
+                    law.friction, previous_n[candidates])
+            rows = np.nonzero((vertex < 1.0) | meets)[0]
+            if len(rows):
+                previous_t = take(cache.force_t, take(touching, rows))
+                previous_limit = kernels.coulomb_limit(law.friction, previous_n[rows])
+                theta_rows, delta_rows = np.empty(len(rows)), np.empty(len(rows))
+                at_vertex = vertex[rows] < 1.0
+                v, c = np.nonzero(at_vertex)[0], np.nonzero(~at_vertex)[0]
+                weight_a, weight_b = kernels.vertex_weights(vertex[rows[v]], previous_t[v], previous_limit[v])
+                theta_rows[v] = vertex[rows[v]]
+                delta_rows[v] = kernels.vertex_correction(weight_a, weight_b, previous_t[v], force_t[rows[v]])
+                if len(c):
+                    at = rows[c]
+                    trial = kernels.trial_force_t(kt if np.ndim(kt) == 0 else kt[at], spring_trial[at],
+                                                  eta_t if np.ndim(eta_t) == 0 else eta_t[at], vd_t[at])
+                    limit = kernels.coulomb_limit(law.friction, force_n[at])
+                    theta_rows[c] = kernels.cone_fraction(previous_t[c], trial, previous_limit[c], limit)
+                    delta_rows[c] = kernels.cone_correction(theta_rows[c], previous_t[c], previous_limit[c], limit,
+                                                            trial, force_t[at])
+                vertex_events = (rows, theta_rows, delta_rows)
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0

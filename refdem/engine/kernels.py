@@ -330,8 +330,9 @@ def vertex_fraction(previous_n, force_n):
 
 @jitable
 def velocity_at(theta, v_half, v_end):
-    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the half-step value
-    (at 1/2) and the full-step estimate (at 1): :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
+    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the value at the middle of
+    the step (at 1/2, :func:`midpoint_slip_velocity`) and the full-step estimate (at 1):
+    :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
     return v_half + (2.0 * theta - 1.0) * (v_end - v_half)
 
 
@@ -373,6 +374,28 @@ def vertex_correction(weight_a, weight_b, previous, force):
     r"""Closing-kick correction of a step that held the cone's vertex:
     :math:`aF_n + bF_{n+1} - (F_n + F_{n+1})` (:func:`vertex_weights`; 0 without an event)."""
     return (weight_a * previous + weight_b * force) - (previous + force)
+
+
+@jitable
+def cone_fraction(previous_t, trial, previous_limit, limit):
+    r"""Fraction :math:`\theta_c` of the step at which a contact that stuck at :math:`t_n`
+    (:math:`|F_{t,n}| < \mu|F_n^\mathrm{old}|`) and slides at :math:`t_{n+1}` met the Coulomb cone: the sticking
+    force linear from :math:`F_{t,n}` to the trial :math:`F_t^*`, the cap linear from :math:`c_a = \mu|F_n^\mathrm{old}|`
+    to :math:`c_b = \mu|F_{n+1}|` on the side :math:`s = \mathrm{sign}\,F_t^*`:
+    :math:`\theta_c = (c_a - sF_{t,n})/((c_a - sF_{t,n}) + (sF_t^* - c_b))` (:func:`event_fraction`)."""
+    side = np.copysign(1.0, trial)
+    return event_fraction(previous_limit - side * previous_t, side * trial - limit)
+
+
+@jitable
+def cone_correction(theta, previous_t, previous_limit, limit, trial, force):
+    r"""Closing-kick correction of a step in which a contact went from sticking to sliding at :math:`\theta_c`
+    (:func:`cone_fraction`): the force went linearly from :math:`F_{t,n}` to the cone,
+    :math:`F_c = s(c_a + \theta_c(c_b - c_a))`, then along it to :math:`F_{t,n+1}`, an impulse
+    :math:`\tfrac{\Delta t}{2}(\theta_c(F_{t,n} + F_c) + (1-\theta_c)(F_c + F_{t,n+1}))` instead of the trapezoid:
+    :math:`\Delta F_t = F_c - (1-\theta_c)F_{t,n} - \theta_c F_{t,n+1}`."""
+    at_cone = np.copysign(previous_limit + theta * (limit - previous_limit), trial)
+    return at_cone - (1.0 - theta) * previous_t - theta * force
 
 
 @jitable
