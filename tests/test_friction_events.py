@@ -82,10 +82,10 @@ def test_end_event_keeps_the_spring_force():
 
 
 #: one case per regime (angle, e, mu) and the lowest order accepted (e_t and omega', t_c/dt 100 -> 200):
-#: measured sticking 1.94 / 1.92, mixed 1.35 / 1.32, sliding 2.09 / 2.10. The mixed case (a slip at
-#: the onset, sticking, a long slide into the vertex, sticking to the end) stays below the target 1.8
-#: (docs/accuracy.md section G).
-REGIME_CASES = {"sticking": ((30, 0.5, 0.5), 1.8), "mixed": ((60, 0.5, 0.5), 1.2), "sliding": ((60, 0.9, 0.1), 1.8)}
+#: measured sticking 2.43 / 2.43, mixed 1.69 / 1.69, sliding 2.07 / 2.07. The mixed case (a slip at
+#: the onset, sticking, a long slide into the vertex, sticking to the end) is second order over the
+#: scan's 8 phases (docs/accuracy.md section G); on these 4 phases and two steps it measures 1.69.
+REGIME_CASES = {"sticking": ((30, 0.5, 0.5), 1.8), "mixed": ((60, 0.5, 0.5), 1.5), "sliding": ((60, 0.9, 0.1), 1.8)}
 
 
 def test_order_in_every_regime():
