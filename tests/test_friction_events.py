@@ -83,8 +83,8 @@ def test_end_event_keeps_the_spring_force():
 
 #: one case per regime (angle, e, mu) and the lowest order accepted (e_t and omega', t_c/dt 100 -> 200):
 #: measured sticking 2.43 / 2.43, mixed 1.69 / 1.69, sliding 2.07 / 2.07. The mixed case (a slip at
-#: the onset, sticking, a long slide into the vertex, sticking to the end) is second order over the
-#: scan's 8 phases (docs/accuracy.md section G); on these 4 phases and two steps it measures 1.69.
+#: the onset, sticking, a long slide into the vertex, sticking to the end): the mixed regime of the
+#: scan (8 phases, t_c/dt 50 -> 200) converges at 1.88 / 2.05 (docs/accuracy.md section G).
 REGIME_CASES = {"sticking": ((30, 0.5, 0.5), 1.8), "mixed": ((60, 0.5, 0.5), 1.5), "sliding": ((60, 0.9, 0.1), 1.8)}
 
 
