@@ -18,7 +18,7 @@ import numpy as np
 from refdem.errors import InputError
 
 from .collisions import RESTITUTIONS, collide, oblique_collide, sticking_reference
-from .peer import equal_accuracy, oblique_equal_accuracy
+from .peer import equal_accuracy, lammps_oblique_check, oblique_equal_accuracy
 from .report import fit_slope, log, markdown_table, progress_bar, pyplot
 from .scenes import cell_scene, prepared_cell, schemes
 from .timing import cpu
@@ -394,6 +394,7 @@ def cmd_oblique(args):
     out["no_slip"] = no_slip
     print_oblique(out, spec, rows, exact_rows)
     out["equal_accuracy"] = oblique_equal_accuracy(out["schemes"], args.quick, args.cache)
+    out["peer_check"] = lammps_oblique_check(args.cache, args.engine)
     if args.plot:
         plot_oblique(results, args.plot)
     return results

@@ -100,6 +100,11 @@ def oblique_scene(restitution, friction, angle, ratio, gap, scheme="predicted", 
 
     Disk 0 at (4, 5) moves at (0.5, 0), disk 1 at (4 + cos a + gap, 5 + sin a) at (-0.5, 0):
     they touch with normal n = (cos a, sin a), v_n = -cos a, v_t = sin a."""
+    return quiet_scene(oblique_scene_dict(restitution, friction, angle, ratio, gap, scheme, kn))
+
+
+def oblique_scene_dict(restitution, friction, angle, ratio, gap, scheme="predicted", kn=1e4) -> dict:
+    """The scene of :func:`oblique_scene` as nested dicts (the parsed TOML), to write out."""
     a = math.radians(angle)
     raw = {
         "domain": {"size": [10.0, 10.0], "periodic": [True, True]},
@@ -109,7 +114,7 @@ def oblique_scene(restitution, friction, angle, ratio, gap, scheme="predicted", 
         "time": {"dt_over_tc": 1.0 / ratio, "steps": 1, **time_keys(scheme)},
         "output": {"every": 1},
     }
-    return quiet_scene(raw)
+    return raw
 
 
 def rebound(d, dv, omega, angle, radius=0.5):

@@ -193,3 +193,82 @@ def ratio_text(need, quantity) -> str:
     """The t_c/dt of one quantity as a table cell: '-' if never reached, a * if extrapolated."""
     ratio = need["tc_over_dt"][quantity]
     return "-" if ratio is None else f"{ratio:.0f}" + ("*" if need["extrapolated"][quantity] else "")
+
+
+#: the oblique impacts run by LAMMPS to check that plain/half-step is the peer: one case per
+#: regime of section G (angle in degrees, e, mu), at t_c/dt 50, impact phase 0
+PEER_CHECK_CASES = {"sticking": (30, 0.5, 0.5), "mixed": (60, 0.5, 0.5), "sliding": (60, 0.9, 0.1)}
+#: t_c/dt and t_c/dt of the reference (the resolved scheme) of the LAMMPS check
+PEER_CHECK_RATIO, PEER_CHECK_REFERENCE = 50, 4000
+
+
+def lammps_rebound(restitution, friction, angle, ratio, folder, lmp):
+    """(e_n, e_t, omega') of one oblique impact (impact phase 0) run by LAMMPS.
+
+    The scene of :func:`bench.collisions.oblique_scene` with the peer's scheme is written as
+    TOML into ``folder``, exported by :func:`refdem.io.lammps_export.export_lammps`
+    (``pair_style granular``: hooke, tsuji damping matched to refdem's eta_n, linear_history)
+    for the steps :func:`bench.collisions.oblique_collide` allows (the disks separate well
+    before), run by ``lmp``, and :func:`bench.collisions.rebound` taken from its last frame."""
+    import subprocess
+    import warnings
+
+    import numpy as np
+
+    from refdem.io.lammps_export import export_lammps
+    from refdem.io.scene import _dump_toml
+
+    from .collisions import oblique_scene_dict, rebound
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "scene.toml").write_text(_dump_toml(oblique_scene_dict(restitution, friction, angle, ratio, 1e-13,
+                                                                     "half-step")))
+    steps = int(4 * ratio) + 20
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_lammps(folder / "scene.toml", folder / "lammps", steps=steps, every=steps)
+    subprocess.run([lmp, "-in", "in.lmp", "-log", "log.lammps", "-screen", "none"], cwd=folder / "lammps",
+                   check=True, capture_output=True)
+    lines = (folder / "lammps" / "dump.lammpstrj").read_text().splitlines()
+    header = max(k for k, line in enumerate(lines) if line.startswith("ITEM: ATOMS"))
+    columns = lines[header].split()[2:]
+    rows = np.array([[float(x) for x in line.split()] for line in lines[header + 1:header + 3]])
+    column = dict(zip(columns, rows.T))
+    d = np.array([column["x"][1] - column["x"][0], column["y"][1] - column["y"][0]])
+    d -= 10.0 * np.round(d / 10.0)  # the 10 x 10 periodic box of the scene
+    dv = np.array([column["vx"][1] - column["vx"][0], column["vy"][1] - column["vy"][0]])
+    return rebound(d, dv, column["omegaz"], angle)
+
+
+def lammps_oblique_check(folder, engine="reference"):
+    """Does refdem's plain/half-step scheme integrate oblique impacts as the peer does? For each
+    case of :data:`PEER_CHECK_CASES` at t_c/dt = :data:`PEER_CHECK_RATIO`: the errors of the
+    LAMMPS run (:func:`lammps_rebound`) and of plain/half-step against the resolved scheme at
+    t_c/dt = :data:`PEER_CHECK_REFERENCE` (e_n, omega' relative, e_t absolute), and their
+    difference. Skipped (``{"skipped": reason}``, one line) where no ``lmp`` is on PATH."""
+    from refdem.io.lammps_export import lammps_binary
+
+    from .accuracy import rebound_error
+    from .collisions import oblique_collide
+
+    lmp = lammps_binary()
+    if lmp is None:
+        print("\nLAMMPS check of the peer's scheme: skipped (no lmp or lmp_serial on PATH)")
+        return {"skipped": "no lmp or lmp_serial on PATH"}
+    out = {"tc_over_dt": PEER_CHECK_RATIO, "reference_tc_over_dt": PEER_CHECK_REFERENCE, "lmp": lmp, "cases": {}}
+    rows = []
+    for name, (angle, e, mu) in PEER_CHECK_CASES.items():
+        reference = oblique_collide(e, mu, angle, PEER_CHECK_REFERENCE, 0.0, {"scheme": "resolved"}, engine)[:3]
+        peer = lammps_rebound(e, mu, angle, PEER_CHECK_RATIO, Path(folder) / f"peer_oblique_{name}", lmp)
+        twin = oblique_collide(e, mu, angle, PEER_CHECK_RATIO, 0.0, "half-step", engine)[:3]
+        errors = {"lammps": rebound_error(peer, reference), PEER_SCHEME: rebound_error(twin, reference)}
+        out["cases"][name] = {"angle": angle, "restitution": e, "friction": mu,
+                              "lammps": dict(zip(("e_n", "e_t", "omega"), peer)),
+                              PEER_SCHEME: dict(zip(("e_n", "e_t", "omega"), twin)), "errors": errors}
+        rows.append((name, f"{angle} / {e} / {mu}", *(f"{errors['lammps'][q]:.2e} / {errors[PEER_SCHEME][q]:.2e}"
+                                                       for q in ("e_n", "e_t", "omega"))))
+    print(f"\nLAMMPS check of the peer's scheme ({lmp}): errors at t_c/dt = {PEER_CHECK_RATIO}, impact phase 0, of "
+          f"LAMMPS / refdem {PEER_SCHEME} against the resolved scheme at t_c/dt = {PEER_CHECK_REFERENCE}")
+    print(markdown_table(("regime", "angle / e / mu", "e_n", "e_t", "omega'"), rows))
+    return out

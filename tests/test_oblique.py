@@ -145,3 +145,34 @@ def test_regimes_by_sliding_fraction():
     from bench.accuracy import regime
 
     assert [regime(f) for f in (0.0, 0.099, 0.1, 0.98, 1.0)] == ["sticking", "sticking", "mixed", "mixed", "sliding"]
+
+
+def test_lammps_check_skips_cleanly_without_lmp(tmp_path, monkeypatch, capsys):
+    from bench.peer import lammps_oblique_check
+
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    assert lammps_oblique_check(tmp_path) == {"skipped": "no lmp or lmp_serial on PATH"}
+    assert "skipped" in capsys.readouterr().out
+
+
+def test_lammps_integrates_oblique_impacts_as_plain_half_step(tmp_path):
+    """Where LAMMPS is installed: one impact per regime at t_c/50. The normal restitution is the same
+    to 1e-5 (the same normal law and Verlet steps; measured 2e-6), the sliding case the same in e_t; the
+    peer's e_t and omega' errors lie within a factor 2 of plain/half-step's (measured: the same when
+    sliding, 0.67-0.9 of them when the contact sticks)."""
+    from bench.peer import PEER_SCHEME, lammps_oblique_check
+    from refdem.io.lammps_export import lammps_binary
+
+    if lammps_binary() is None:
+        pytest.skip("no lmp or lmp_serial on PATH")
+    check = lammps_oblique_check(tmp_path)
+    assert set(check["cases"]) == set(REGIMES)
+    for name, case in check["cases"].items():
+        peer, twin = case["errors"]["lammps"], case["errors"][PEER_SCHEME]
+        assert case["lammps"]["e_n"] == pytest.approx(case[PEER_SCHEME]["e_n"], rel=1e-5), name
+        for q in ("e_t", "omega"):
+            assert 0.5 < peer[q] / twin[q] < 2.0, (name, q, peer, twin)
+    sliding = check["cases"]["sliding"]["errors"]
+    assert sliding["lammps"]["e_t"] == pytest.approx(sliding[PEER_SCHEME]["e_t"], rel=1e-2)
