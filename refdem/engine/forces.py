@@ -288,6 +288,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         if len(started):
             start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
                                             take(reach, take(touching, started)), dt)
+            onset_v_n, onset_v_t = onset_velocities(d_x[started], d_y[started], rel.pick(started), velocity, omega,
+                                                    radius, start_fraction, dt)
     force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
     onset_limit = None
     if frictional and start_fraction is not None:
@@ -295,7 +297,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         # own force gives after the onset (kernels.onset_contact_velocity)
         onset_limit = kernels.coulomb_limit(law.friction, law_normal_force(
             elastic[started], eta_n[started], kernels.onset_contact_velocity(
-                predicted_n[started], force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+                predicted_n[started], force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                 elastic[started], eta_n[started], half_dt_over_mass[started], start_fraction), law.clip_tension))
     loss = np.zeros(len(touching))
     ended = None
@@ -306,7 +308,9 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     ended_spring = take(cache.spring, ended) if (ended is not None and frictional) else None
     if frictional:
         spring_old = take(cache.spring, touching)
-        increment = kernels.spring_increment(v_t, dt)
+        # the slip of the step: resolved, the midpoint rule's (kernels.midpoint_slip_velocity)
+        slip = midpoint_slip(d_x, d_y, rel, velocity, omega, radius, take(reach, touching), dt) if resolved else v_t
+        increment = kernels.spring_increment(slip, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
@@ -316,18 +320,18 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             onset_work = None
             if start_fraction is not None:
                 # a new contact whose dashpot alone exceeds the cap starts sliding: its spring
-                # starts on the cone (the half-step velocities: free flight before the onset)
+                # starts on the cone (the velocities at the onset: onset_velocities)
                 limit = kernels.coulomb_limit(law.friction, force_at_zero_overlap(
-                    law, v_n[started], take(cache.eta_n, touching[started])))
+                    law, onset_v_n, take(cache.eta_n, touching[started])))
                 start_spring = kernels.onset_spring(laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
-                                                    v_t[started], limit, kt if np.ndim(kt) == 0 else kt[started])
+                                                    onset_v_t, limit, kt if np.ndim(kt) == 0 else kt[started])
                 spring_old[started] = start_spring
                 onset_work = kernels.slip_work(kt if np.ndim(kt) == 0 else kt[started], 0.0, start_spring, 0.0)
             # stick-slip event: where F_n changed sign inside the step the contact slid onto the
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, v_t, vd_t), kt)
+                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
             if onset_work is not None:
                 vertex_work[started] = onset_work
         else:
@@ -338,8 +342,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                 spring_t = spring_trial.copy()
             kt_started = kt if np.ndim(kt) == 0 else kt[started]
             eta_started = eta_t if np.ndim(eta_t) == 0 else eta_t[started]
-            at_onset = capped_dashpot(v_t[started], laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
-                                      force_at_zero_overlap(law, v_n[started], take(cache.eta_n, touching[started])),
+            at_onset = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
+                                      force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                                       law.friction)
             force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
                 spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
@@ -349,14 +353,32 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:
             loss += vertex_work
-            # the impulse of a step that held the vertex: its correction (an event row)
-            vertices = np.nonzero(vertex < 1.0)[0]
-            if len(vertices):
-                previous_t = take(cache.force_t, take(touching, vertices))
-                weight_a, weight_b = kernels.vertex_weights(
-                    vertex[vertices], previous_t, kernels.coulomb_limit(law.friction, previous_n[vertices]))
-                vertex_events = (vertices, vertex[vertices], kernels.vertex_correction(
-                    weight_a, weight_b, previous_t, force_t[vertices]))
+            # the impulse of a step that held the vertex, or in which a sticking contact met the
+            # cone (it stuck at t_n and slides now): its correction (an event row, in table order)
+            meets = sliding & was & (vertex >= 1.0)
+            candidates = np.nonzero(meets)[0]
+            if len(candidates):
+                meets[candidates] = np.abs(take(cache.force_t, take(touching, candidates))) < kernels.coulomb_limit(
+                    law.friction, previous_n[candidates])
+            rows = np.nonzero((vertex < 1.0) | meets)[0]
+            if len(rows):
+                previous_t = take(cache.force_t, take(touching, rows))
+                previous_limit = kernels.coulomb_limit(law.friction, previous_n[rows])
+                theta_rows, delta_rows = np.empty(len(rows)), np.empty(len(rows))
+                at_vertex = vertex[rows] < 1.0
+                v, c = np.nonzero(at_vertex)[0], np.nonzero(~at_vertex)[0]
+                weight_a, weight_b = kernels.vertex_weights(vertex[rows[v]], previous_t[v], previous_limit[v])
+                theta_rows[v] = vertex[rows[v]]
+                delta_rows[v] = kernels.vertex_correction(weight_a, weight_b, previous_t[v], force_t[rows[v]])
+                if len(c):
+                    at = rows[c]
+                    trial = kernels.trial_force_t(kt if np.ndim(kt) == 0 else kt[at], spring_trial[at],
+                                                  eta_t if np.ndim(eta_t) == 0 else eta_t[at], vd_t[at])
+                    limit = kernels.coulomb_limit(law.friction, force_n[at])
+                    theta_rows[c] = kernels.cone_fraction(previous_t[c], trial, previous_limit[c], limit)
+                    delta_rows[c] = kernels.cone_correction(theta_rows[c], previous_t[c], previous_limit[c], limit,
+                                                            trial, force_t[at])
+                vertex_events = (rows, theta_rows, delta_rows)
         # a contact that ended takes its spring energy with it: that energy is dissipated
         springs = cache.spring
         springs[touching] = 0.0
@@ -374,7 +396,9 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     table = ContactTable(ci, cj, overlap, n_x, n_y, d_x, d_y, force_n, force_t, spring_t, sliding, loss, released,
                          image, arm_i, arm_j)
     if resolved:
-        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t, take(cache.eta_n, touching),
+        table.events = contact_events(table, rel, started, start_fraction, v_n, v_t,
+                                      (onset_v_n, onset_v_t) if start_fraction is not None else None,
+                                      take(cache.eta_n, touching),
                                       take(cache.eta_t, touching) if frictional else None, box, cache, ended,
                                       ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
                                       dt, vertex_events)
@@ -426,13 +450,36 @@ def onset_fraction(d_x, d_y, rel, velocity, overlap, reach, dt):
     return event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), overlap)
 
 
+def midpoint_slip(d_x, d_y, rel, velocity, omega, radius, reach, dt):
+    """Slip velocity of the pairs of ``rel`` at the middle of the step
+    (:func:`refdem.engine.kernels.midpoint_slip_velocity`, the half-step velocities)."""
+    dv_x, dv_y = rel.differences(velocity)
+    return kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, take(omega, rel.ci), take(omega, rel.cj),
+                                          take(radius, rel.ci), take(radius, rel.cj))
+
+
+def onset_velocities(d_x, d_y, rel, velocity, omega, radius, theta, dt):
+    r"""(v_n, v_t) of contacts that started at :math:`\theta` (rows of ``rel``), at their onset: the
+    half-step relative velocity (free flight before the onset) along the normal at the onset
+    (:func:`refdem.engine.kernels.onset_normal`), the lever arms at zero overlap, :math:`a = R`
+    (v_t None without rotation). The table's normal has turned by :math:`O((1-\theta)\Delta t)`
+    since the onset: with it the onset slip, and so a spring that starts on the cone, would be off
+    by as much (a first-order error)."""
+    dv_x, dv_y = rel.differences(velocity)
+    n_x, n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
+    if omega is None:
+        return relative_velocities(n_x, n_y, dv_x, dv_y, None, None, None, None)
+    arm_i, arm_j = lever_arms(take(radius, rel.ci), take(radius, rel.cj), 0.0)
+    return relative_velocities(n_x, n_y, dv_x, dv_y, take(omega, rel.ci), take(omega, rel.cj), arm_i, arm_j)
+
+
 def event_fraction(outside, inside):
     """theta = outside / (outside + inside), clipped to [0, 1] (:func:`refdem.engine.kernels.event_fraction`)."""
     with np.errstate(invalid="ignore", divide="ignore"):
         return kernels.event_fraction(outside, inside)
 
 
-def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, box, cache, ended, ended_spring,
+def contact_events(table, rel, started, start_fraction, v_n, v_t, onset, eta_n, eta_t, box, cache, ended, ended_spring,
                    all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law, dt,
                    vertex_events=None) -> ContactEvents:
     r"""The sub-step corrections of the contacts that started or ended inside the step.
@@ -451,25 +498,28 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, eta_n, eta_t, 
 
     .. math:: \Delta F = \theta (F_n + F_\theta) - F_n.
 
-    :math:`F_\theta` is the force at zero overlap (the law's dashpot there), with the
-    half-step relative velocity (which is the velocity at the event to first order), normal
+    :math:`F_\theta` is the force at zero overlap (the law's dashpot there), normal
     :math:`F^e_n(0) - \eta_n(0) v_n` (clipped like the normal force) and tangential
-    :math:`-\eta_t(0) v_t` capped at :math:`\mu |F_{\theta,n}|`. The corrections act in the
-    closing half kick only; :math:`F_{n+1}` stays the force of the next opening kick.
-    ``eta_n``, ``eta_t`` : the pair constants of the contacts of the table.
+    :math:`-\eta_t(0) v_t` capped at :math:`\mu |F_{\theta,n}|`: at a start with the velocities at
+    the onset (``onset``, :func:`onset_velocities`), at an end with the half-step relative
+    velocity along the normal now (the velocity at the event to first order). The corrections
+    act in the closing half kick only; :math:`F_{n+1}` stays the force of the next opening kick.
+    ``eta_n``, ``eta_t`` : the pair constants of the contacts of the table; the event rows keep
+    the half-step velocities along the table's normals (their dashpot work, :func:`event_work`).
     """
     laws, parameters, frictional = law.kernels, law.parameters, omega is not None
     parts = []
     # --- contacts that started: theta from the drift-reconstructed gap at t_n
     if len(started):
         sub, theta = rel.pick(started), start_fraction
-        dashpot_n = force_at_zero_overlap(law, v_n[started], eta_n[started])
+        onset_v_n, onset_v_t = onset
+        dashpot_n = force_at_zero_overlap(law, onset_v_n, eta_n[started])
         f_n = table.force_n[started]
         delta_n = kernels.started_correction(theta, dashpot_n, f_n)
         damping_n = kernels.started_correction(
             theta, dashpot_n, kernels.damping_part_n(f_n, laws.elastic_force_n(table.overlap[started], parameters)))
         if frictional:
-            dashpot_t = capped_dashpot(v_t[started], laws.dashpot_t(0.0, eta_t[started]), dashpot_n, law.friction)
+            dashpot_t = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, eta_t[started]), dashpot_n, law.friction)
             f_t = table.force_t[started]
             delta_t = kernels.started_correction(theta, dashpot_t, f_t)
             kt = laws.stiffness_t(table.overlap[started], parameters)

@@ -274,6 +274,41 @@ def onset_gap(d_x, d_y, dv_x, dv_y, dt, reach):
 
 
 @jitable
+def onset_normal(d_x, d_y, dv_x, dv_y, dt, theta):
+    r"""Unit normal at the onset :math:`t_n + \theta\Delta t` of a contact that started inside the step:
+    the branch vector drifted back over the contact's part of the step,
+    :math:`\mathbf p = \mathbf d - (1-\theta)\Delta t\,\Delta\mathbf v`, :math:`\mathbf n_\theta = \mathbf p/|\mathbf p|`
+    (the normal of the table, at :math:`t_{n+1}`, has turned by :math:`O((1-\theta)\Delta t)` since)."""
+    p_x, p_y = branch_before(d_x, d_y, dv_x, dv_y, (1.0 - theta) * dt)
+    length = np.sqrt(squared_length(p_x, p_y))
+    return p_x / length, p_y / length
+
+
+@jitable
+def branch_before(d_x, d_y, dv_x, dv_y, back):
+    r"""Branch vector a time ``back`` before :math:`t_{n+1}` on the step's drift,
+    :math:`\mathbf d - b\,\Delta\mathbf v_{n+1/2}` (the drift is linear in time)."""
+    return d_x - back * dv_x, d_y - back * dv_y
+
+
+@jitable
+def midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, omega_i, omega_j, radius_i, radius_j):
+    r"""Slip velocity at the middle of the step, for the midpoint rule of the spring,
+    :math:`\xi_{n+1} = \xi_n + \Delta t\,v_t(t_{n+1/2})`: the half-step velocities (the middle of the step in
+    velocity Verlet) with the geometry there, the branch vector with half the drift undone,
+    :math:`\mathbf p = \mathbf d - \tfrac{\Delta t}{2}\Delta\mathbf v` (:func:`branch_before`), its normal
+    :math:`\mathbf p/|\mathbf p|` and lever arms :math:`R - \delta_{1/2}/2`, :math:`\delta_{1/2} = (R_i + R_j) - |\mathbf p|`.
+
+    With the normal and the arms of :math:`t_{n+1}` the slip is off by
+    :math:`O(v_n\Delta t)` (the normal turns and the arms shorten within the step): a spring error of
+    :math:`O(\Delta t^2)` per step that accumulates over a sticking phase to first order."""
+    p_x, p_y = branch_before(d_x, d_y, dv_x, dv_y, 0.5 * dt)
+    overlap, n_x, n_y = contact_geometry(p_x, p_y, np.sqrt(squared_length(p_x, p_y)), reach)
+    return slip_velocity(n_x, n_y, dv_x, dv_y, omega_i, omega_j, lever_arm(radius_i, overlap),
+                         lever_arm(radius_j, overlap))
+
+
+@jitable
 def event_fraction(outside, inside):
     r"""Fraction of the step at an event, :math:`\theta = o/(o + i)` with o, i clipped at 0 (0 where
     :math:`o + i` is not positive): the gap taken linear in time across the step."""
@@ -295,8 +330,9 @@ def vertex_fraction(previous_n, force_n):
 
 @jitable
 def velocity_at(theta, v_half, v_end):
-    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the half-step value
-    (at 1/2) and the full-step estimate (at 1): :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
+    r"""Slip velocity at the fraction :math:`\theta` of the step, linear through the value at the middle of
+    the step (at 1/2, :func:`midpoint_slip_velocity`) and the full-step estimate (at 1):
+    :math:`v_{1/2} + (2\theta - 1)(\tilde v - v_{1/2})`."""
     return v_half + (2.0 * theta - 1.0) * (v_end - v_half)
 
 
@@ -338,6 +374,28 @@ def vertex_correction(weight_a, weight_b, previous, force):
     r"""Closing-kick correction of a step that held the cone's vertex:
     :math:`aF_n + bF_{n+1} - (F_n + F_{n+1})` (:func:`vertex_weights`; 0 without an event)."""
     return (weight_a * previous + weight_b * force) - (previous + force)
+
+
+@jitable
+def cone_fraction(previous_t, trial, previous_limit, limit):
+    r"""Fraction :math:`\theta_c` of the step at which a contact that stuck at :math:`t_n`
+    (:math:`|F_{t,n}| < \mu|F_n^\mathrm{old}|`) and slides at :math:`t_{n+1}` met the Coulomb cone: the sticking
+    force linear from :math:`F_{t,n}` to the trial :math:`F_t^*`, the cap linear from :math:`c_a = \mu|F_n^\mathrm{old}|`
+    to :math:`c_b = \mu|F_{n+1}|` on the side :math:`s = \mathrm{sign}\,F_t^*`:
+    :math:`\theta_c = (c_a - sF_{t,n})/((c_a - sF_{t,n}) + (sF_t^* - c_b))` (:func:`event_fraction`)."""
+    side = np.copysign(1.0, trial)
+    return event_fraction(previous_limit - side * previous_t, side * trial - limit)
+
+
+@jitable
+def cone_correction(theta, previous_t, previous_limit, limit, trial, force):
+    r"""Closing-kick correction of a step in which a contact went from sticking to sliding at :math:`\theta_c`
+    (:func:`cone_fraction`): the force went linearly from :math:`F_{t,n}` to the cone,
+    :math:`F_c = s(c_a + \theta_c(c_b - c_a))`, then along it to :math:`F_{t,n+1}`, an impulse
+    :math:`\tfrac{\Delta t}{2}(\theta_c(F_{t,n} + F_c) + (1-\theta_c)(F_c + F_{t,n+1}))` instead of the trapezoid:
+    :math:`\Delta F_t = F_c - (1-\theta_c)F_{t,n} - \theta_c F_{t,n+1}`."""
+    at_cone = np.copysign(previous_limit + theta * (limit - previous_limit), trial)
+    return at_cone - (1.0 - theta) * previous_t - theta * force
 
 
 @jitable
