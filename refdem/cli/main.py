@@ -20,7 +20,6 @@ import warnings
 from pathlib import Path
 
 from refdem.errors import InputError, Interrupted, SimulationError, WriteError
-from refdem.cli import warm
 
 #: modules that add subcommands: each has ``register(subparsers)`` (parsers set ``func``)
 SUBCOMMAND_MODULES = ("refdem.cli.analysis", "refdem.cli.scene", "refdem.cli.bench", "refdem.study.grid", "refdem.cli.tools",
@@ -293,7 +292,7 @@ def cmd_run(args) -> int:
     from refdem.engine.simulate import Simulation
 
     steps = positive_steps(args.steps)
-    writer = background = None
+    writer = None
     with StopSignals() as stop:
         if args.restart:
             if args.scene:
@@ -302,9 +301,7 @@ def cmd_run(args) -> int:
                 raise InputError("--restart needs --steps N (how many steps to add)")
             scene, data = read_restart(args.restart)
             output = restart_output(args)
-            source = ["--restart", Path(args.restart).resolve()]
-            engine = "reference" if warm.wanted(args.engine, scene.n) else args.engine
-            sim = Simulation.from_restart(scene, data, engine=engine)
+            sim = Simulation.from_restart(scene, data, engine=args.engine)
             if output != Path(args.restart):
                 copy_file(args.restart, output)
         else:
@@ -312,11 +309,7 @@ def cmd_run(args) -> int:
             scene = load_scene(scene_path)
             output = Path(args.output or scene.output.file or f"{scene.file_stem}.h5")
             ensure_writable_output(output, (scene_path,), getattr(args, "force", False))
-            source = ["--scene", Path(scene_path).resolve()]
-            engine = "reference" if warm.wanted(args.engine, scene.n) else args.engine
-            sim = Simulation(scene, engine=engine)
-        if engine != args.engine:  # the kernels compile in a child meanwhile (refdem.cli.warm)
-            background = warm.BackgroundKernels(source)
+            sim = Simulation(scene, engine=args.engine)
         target = target_step(sim.state.step, steps, scene, bool(args.restart))
         bars = []
 
@@ -327,8 +320,6 @@ def cmd_run(args) -> int:
 
             def report(done, total_=None):
                 stop.check()
-                if background is not None:
-                    background.poll(sim)
                 if bar is not None:
                     bar(done, total_)
             return report
@@ -354,12 +345,8 @@ def cmd_run(args) -> int:
         finally:
             if writer is not None:
                 writer.close()
-            if background is not None:
-                background.close()
     if not args.quiet:
         print(run_summary(sim, output, bars[-1] if bars else None))
-        if background is not None:
-            print(background.summary(sim))
         if sim.scene.shear is not None:
             print(shear_summary(output))
     return 0

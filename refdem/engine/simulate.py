@@ -183,9 +183,8 @@ class Simulation:
 
         The engines give the same bytes and leave the same state, pair cache and contact
         table behind, so a run may change engines between any two steps without changing a
-        bit: ``refdem run`` starts on the reference engine while the compiled kernels are
-        being compiled in another process, then changes (docs/compiled.md, "Starting before the
-        kernels are compiled")."""
+        bit (for instance: step through the readable reference engine up to an event of
+        interest, then continue on the compiled one)."""
         self.engine = engine_name(engine)
         self.forces = force_functions(self.engine)
         self.loops = step_loops(self.engine)
