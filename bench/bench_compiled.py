@@ -93,7 +93,7 @@ PROFILE_ROWS = (
     ("compiled kernel: pass 1 (candidate pairs) + pass 2 (touching pairs) + history + events (evaluate)",
      [("compiled.py", "evaluate")]),
     ("compiled per-particle sums (_particle_sums)", [("compiled.py", "_particle_sums")]),
-    ("compiled dashpot work (_dashpot_work)", [("compiled.py", "_dashpot_work")]),
+    ("compiled dashpot work (_dashpot_work)", [("compiled.py", "dashpot_work_loop")]),
     ("compiled work of the sub-step corrections (_event_work)", [("compiled.py", "_event_work")]),
     ("compiled dissipation per particle (_particle_dissipation)", [("compiled.py", "_particle_dissipation")]),
     ("wrappers: arguments, ContactTable, events (compiled.py, Python)",

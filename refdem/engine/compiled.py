@@ -743,8 +743,8 @@ def _make_dashpot_work(law_name):
     law = law_class(law_name).kernels
     elastic_force_n, stiffness_t = law.elastic_force_n, law.stiffness_t
 
-    def dashpot_work(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image, velocity,
-                     omega, frictional, lees_edwards, jump_rate, parameters, dt):
+    def dashpot_work_loop(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image,
+                          velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt):
         count = len(i)
         work = np.empty(count)
         for c in range(count):
@@ -767,8 +767,8 @@ def _make_dashpot_work(law_name):
                 work[c] = kernels.dashpot_loss_n(damping_n, v_n, dt)
         return work
 
-    dashpot_work.__name__ = dashpot_work.__qualname__ = f"_dashpot_work_{law_name}"
-    return _variant_kernel(dashpot_work)
+    dashpot_work_loop.__name__ = dashpot_work_loop.__qualname__ = f"_dashpot_work_{law_name}"
+    return _variant_kernel(dashpot_work_loop)
 
 
 #: the dashpot work of a law: ``_dashpot_work(law_name)``
