@@ -808,10 +808,7 @@ def _event_work(i, j, normal_x, normal_y, image, arm_i, arm_j, damping_n, dampin
     for c in range(count):
         p = _row(i[c])
         q = _row(j[c])
-        dv_x = velocity[q, 0] - velocity[p, 0]
-        if lees_edwards:
-            dv_x = sheared_velocity_x(dv_x, image[c], jump_rate)
-        dv_y = velocity[q, 1] - velocity[p, 1]
+        dv_x, dv_y = _velocity_difference(velocity, p, q, lees_edwards, image[c] if lees_edwards else 0.0, jump_rate)
         work = kernels.correction_work(damping_n[c], v_n[c], kernels.normal_velocity(normal_x[c], normal_y[c], dv_x,
                                                                                      dv_y))
         if frictional:
