@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .boundary import owner_pairs
+from .neighbours import cell_grid, most_cells
 
 from .compiled import _kernel as _jit  # numba is required to call the search, not to import it
 
@@ -32,18 +33,11 @@ WIDEN = 1e-9
 
 @_jit
 def _grid(coordinate, cutoff, length, periodic, cells_max):
-    """(origin, cell side, number of cells) along one axis: on [0, L) when periodic, else on the
-    points' extent; at least one cell, sides >= cutoff, at most ``cells_max`` cells."""
-    if periodic:
-        origin, extent = 0.0, length
-    else:
-        low = high = coordinate[0]
-        for value in coordinate:  # a loop, not .min()/.max(): less for numba to compile
-            low, high = min(low, value), max(high, value)
-        origin, extent = low, high - low
-    count = int(extent // cutoff) if cutoff > 0.0 else 1
-    count = max(1, min(count, cells_max))
-    return origin, max(extent / count, cutoff), count
+    """:func:`refdem.engine.neighbours.cell_grid` on the extent of ``coordinate``."""
+    low = high = coordinate[0]
+    for value in coordinate:  # a loop, not .min()/.max(): less for numba to compile
+        low, high = min(low, value), max(high, value)
+    return cell_grid(low, high, cutoff, length, periodic, cells_max)
 
 
 @_jit
@@ -78,7 +72,7 @@ def _cell_pairs(x, y, cutoff, length_x, length_y, periodic_x, periodic_y):
     """(i, j) int64 arrays, i < j, of the points closer than ``cutoff`` at the minimum image
     along periodic axes (unsorted)."""
     n = x.shape[0]
-    cells_max = max(1, int(np.sqrt(4.0 * n + 16.0)))
+    cells_max = most_cells(n)
     ox, sx, nx = _grid(x, cutoff, length_x, periodic_x, cells_max)
     oy, sy, ny = _grid(y, cutoff, length_y, periodic_y, cells_max)
     cell = np.empty(n, np.int64)

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .kernels import squared_length
+from .kernels import jitable, squared_length
 
 
 def pair_key(i, j, n):
@@ -34,13 +34,31 @@ def all_pairs_within(box, position, radius, skin, time=0.0):
     return i[keep].astype(np.int64), j[keep].astype(np.int64)
 
 
+@jitable
+def cell_grid(low, high, cutoff, length, periodic, cells_max):
+    """(origin, cell side, number of cells) of a cell list along one axis: cells on [0, L) when
+    the axis is periodic, else on [low, high] (the points' extent); at least one cell, sides
+    >= ``cutoff``, at most ``cells_max`` cells (both cell lists: :func:`pairs_closer_than` and
+    :func:`refdem.engine.cells.pairs_within`)."""
+    if periodic:
+        origin, extent = 0.0, length
+    else:
+        origin, extent = low, high - low
+    count = int(extent // cutoff) if cutoff > 0.0 else 1
+    count = max(1, min(count, cells_max))
+    return origin, max(extent / count, cutoff), count
+
+
+@jitable
+def most_cells(n):
+    """The most cells of a cell list of ``n`` points along one axis (about 4 cells per point)."""
+    return max(1, int(math.sqrt(4.0 * n + 16.0)))
+
+
 def _cells_along(coordinate, cutoff, length, periodic):
-    """(cell index (N,) int64, number of cells) along one axis: cells of side >= ``cutoff`` on
-    [0, L) for a periodic axis, on the points' extent for an open one."""
-    origin = 0.0 if periodic else float(coordinate.min())
-    extent = length if periodic else float(coordinate.max()) - origin
-    count = max(1, int(extent // cutoff))
-    side = max(extent / count, cutoff)
+    """(cell index (N,) int64, number of cells) along one axis (:func:`cell_grid`)."""
+    origin, side, count = cell_grid(float(coordinate.min()), float(coordinate.max()), cutoff, length, periodic,
+                                    most_cells(len(coordinate)))
     return np.clip(((coordinate - origin) // side).astype(np.int64), 0, count - 1), count
 
 
