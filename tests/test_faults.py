@@ -85,11 +85,24 @@ def scene_file(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference(scene_file):
-    """The uninterrupted run."""
+def reference_run(scene_file):
+    """The uninterrupted run, and its wall time in seconds."""
     out = scene_file.with_name("reference.h5")
+    start = time.perf_counter()
     assert main(["run", str(scene_file), "-o", str(out), "--quiet"]) == 0
-    return out, datasets(out)
+    return out, datasets(out), time.perf_counter() - start
+
+
+@pytest.fixture(scope="module")
+def reference(reference_run):
+    """The uninterrupted run: (path, its datasets)."""
+    return reference_run[:2]
+
+
+@pytest.fixture(scope="module")
+def run_seconds(reference_run):
+    """How long the run takes (the random instants of a signal fall inside it)."""
+    return reference_run[2]
 
 
 def env():
@@ -133,9 +146,10 @@ def check_interrupted_file(path, capsys=None):
 # ----------------------------------------------------------------------------- signals
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, cases", [(signal.SIGKILL, 4), (signal.SIGTERM, 1), (signal.SIGINT, 1)])
-def test_signal_at_random_instants(sig, cases, scene_file, reference, tmp_path):
+def test_signal_at_random_instants(sig, cases, scene_file, reference, run_seconds, tmp_path):
     """Kill a run at seeded random instants while it writes a frame every 2 steps; the file keeps every
-    committed frame and ``--restart`` continues it bit for bit. SIGTERM/SIGINT: one line, 143/130."""
+    committed frame and ``--restart`` continues it bit for bit. SIGTERM/SIGINT: one line, 143/130.
+    The instants are drawn within the run's own duration (measured by the reference run)."""
     rng = np.random.default_rng(int(sig) * 1000 + 13)
     tried = clean = lost = finished = before_first = 0
     for case in range(cases * SCALE):
@@ -143,7 +157,7 @@ def test_signal_at_random_instants(sig, cases, scene_file, reference, tmp_path):
         proc = start_run(scene_file, out)
         while not out.exists() and proc.poll() is None:
             time.sleep(0.02)
-        time.sleep(float(rng.uniform(0.05, 6.0)))
+        time.sleep(float(rng.uniform(0.05, 0.8 * run_seconds)))
         if proc.poll() is not None:
             finished += 1
             proc.communicate()
