@@ -196,25 +196,11 @@ def open_guarded(path, mode):
 
 
 def _append(dataset, value):
-    """Append ``value`` (rows, or one row) along the first axis of a growable dataset.
-
-    Through h5py's low-level calls (extend, select the new rows, write them): a third of the
-    time of ``resize`` and slice assignment, which a trajectory pays for every dataset of every
-    frame and block of observable rows."""
     value = np.asarray(value)
-    if value.ndim < dataset.ndim:
-        value = value[None]
-    value = np.ascontiguousarray(value, dtype=dataset.dtype)
-    dims = dataset.id.get_space().get_simple_extent_dims()
-    k, rows = dims[0], value.shape[0]
-    if value.shape[1:] != dims[1:]:
-        raise ValueError(f"cannot append rows of shape {value.shape[1:]} to {dataset.name} (rows of shape {dims[1:]})")
-    dataset.id.set_extent((k + rows,) + dims[1:])
-    if rows == 0:
-        return
-    space = dataset.id.get_space()
-    space.select_hyperslab((k,) + (0,) * (value.ndim - 1), value.shape)
-    dataset.id.write(h5py.h5s.create_simple(value.shape), space, value)
+    k = dataset.shape[0]
+    rows = value.shape[0] if value.ndim == dataset.ndim else 1
+    dataset.resize(k + rows, axis=0)
+    dataset[k:k + rows] = value if value.ndim == dataset.ndim else value[None]
 
 
 def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_rate, static: dict,
@@ -286,9 +272,6 @@ class TrajectoryWriter:
         #: observable rows not yet in the file: {name: [(step, time, value), ...]}
         self.pending_rows = {}
         self.pending_count = 0
-        #: h5py handles of the datasets the writer appends to, by path (looking one up costs
-        #: about as much as the append itself)
-        self.handles = {}
         self.committed = 0
         #: step of the last committed frame (None before the first)
         self.last_step = None
@@ -396,22 +379,16 @@ class TrajectoryWriter:
         obs = self.file["observables"]
         for name, rows in self.pending_rows.items():
             values = np.stack([value for _, _, value in rows])
-            if f"observables/{name}/value" not in self.handles and name not in obs:
+            if name not in obs:
                 g = obs.create_group(name)
                 _growable(g, "step", (), np.int64, chunk_rows=256)
                 _growable(g, "time", (), np.float64, chunk_rows=256)
                 _growable(g, "value", values.shape[1:], np.float64, chunk_rows=256 if values.ndim == 1 else 16)
-            _append(self.dataset(f"observables/{name}/step"), np.array([step for step, _, _ in rows], dtype=np.int64))
-            _append(self.dataset(f"observables/{name}/time"), np.array([time for _, time, _ in rows], dtype=np.float64))
-            _append(self.dataset(f"observables/{name}/value"), values)
+            g = obs[name]
+            _append(g["step"], np.array([step for step, _, _ in rows], dtype=np.int64))
+            _append(g["time"], np.array([time for _, time, _ in rows], dtype=np.float64))
+            _append(g["value"], values)
         self.pending_rows, self.pending_count = {}, 0
-
-    def dataset(self, path):
-        """The h5py dataset at ``path`` of the file, looked up once."""
-        handle = self.handles.get(path)
-        if handle is None:
-            handle = self.handles[path] = self.file[path]
-        return handle
 
     def write_frame(self, sim, observables: dict):
         """Append the current frame (state, contacts, observables) and its restart state; flush; commit; flush."""
@@ -433,8 +410,10 @@ class TrajectoryWriter:
         rows_before = int(f.attrs.get("observable_rows", frame))
         for name, value in (("position", state.position), ("velocity", state.velocity),
                             ("angular_velocity", state.omega)):
-            for part, data in (("step", [state.step]), ("time", [state.time]), ("value", value)):
-                _append(self.dataset(f"particles/all/{name}/{part}"), data)
+            g = f["particles/all"][name]
+            _append(g["step"], [state.step])
+            _append(g["time"], [state.time])
+            _append(g["value"], value)
         self._keep_row(sim, observables)
         self._write_pending_rows()
         contacts = f["contacts"]
@@ -444,10 +423,10 @@ class TrajectoryWriter:
             columns = {"i": table.i, "j": table.j, "overlap": table.overlap, "force_n": table.force_n,
                        "force_t": table.force_t, "spring_t": table.spring_t, "sliding": table.sliding}
             for name, value in columns.items():
-                _append(self.dataset(f"contacts/{name}"), np.asarray(value, dtype=CONTACT_COLUMNS[name]))
-        _append(self.dataset("contacts/step"), [state.step])
-        _append(self.dataset("contacts/time"), [state.time])
-        _append(self.dataset("contacts/offset"), [self.dataset("contacts/i").shape[0]])
+                _append(contacts[name], np.asarray(value, dtype=CONTACT_COLUMNS[name]))
+        _append(contacts["step"], [state.step])
+        _append(contacts["time"], [state.time])
+        _append(contacts["offset"], [contacts["i"].shape[0]])
         rows = int(f["observables/kinetic_energy/step"].shape[0])
         end = int(contacts["i"].shape[0])
         start = int(contacts["offset"][frame]) if end else 0
