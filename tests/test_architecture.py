@@ -224,18 +224,22 @@ def test_parallel_imports_only_public_names_of_refdem():
     assert not private, "\n".join(private)
 
 
-def test_the_reference_engine_imports_neither_numba_nor_the_tree_until_it_needs_them():
+def printed_by_a_new_process(body, timeout=120):
+    """What ``body`` (Python lines) prints in a new interpreter, split into words; ``body`` may
+    call ``loaded()``: (numba imported, scipy.spatial imported)."""
     import subprocess
     import sys
 
-    code = ("import sys, refdem\n"
-            "loaded = lambda: ('numba' in sys.modules, 'scipy.spatial' in sys.modules)\n"
-            "print(loaded())\n"
-            "sim = refdem.Simulation(refdem.default_scene())\n"
-            "sim.step()\n"
-            "print(loaded())\n")
-    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                           timeout=120).stdout.split()
+    code = "import sys, refdem\nloaded = lambda: ('numba' in sys.modules, 'scipy.spatial' in sys.modules)\n" + body
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                          timeout=timeout).stdout.split()
+
+
+def test_the_reference_engine_imports_neither_numba_nor_the_tree_until_it_needs_them():
+    lines = printed_by_a_new_process("print(loaded())\n"
+                                     "sim = refdem.Simulation(refdem.default_scene())\n"
+                                     "sim.step()\n"
+                                     "print(loaded())\n")
     assert lines == ["(False,", "False)", "(False,", "True)"]
 
 
@@ -243,17 +247,11 @@ def test_reading_a_scene_with_listed_particles_imports_no_pair_search_library(tm
     """The overlap check of listed particles is numpy (engine.neighbours.pairs_closer_than): a
     scene loads without scipy.spatial or numba, and the compiled engine then runs without
     scipy.spatial at all (its pair search is the numba cell list)."""
-    import subprocess
-    import sys
-
     scene = small_walls_scene(tmp_path)
-    code = ("import sys, refdem\n"
-            "loaded = lambda: ('numba' in sys.modules, 'scipy.spatial' in sys.modules)\n"
-            f"scene = refdem.load_scene({str(scene)!r})\n"
-            "print(loaded())\n"
-            "sim = refdem.Simulation(scene, engine='auto')\n"
-            "sim.step()\n"
-            "print(sim.engine == 'compiled' and loaded() == (True, False) or sim.engine == 'reference')\n")
-    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                           timeout=300).stdout.split()
+    lines = printed_by_a_new_process(
+        f"scene = refdem.load_scene({str(scene)!r})\n"
+        "print(loaded())\n"
+        "sim = refdem.Simulation(scene, engine='auto')\n"
+        "sim.step()\n"
+        "print(sim.engine == 'compiled' and loaded() == (True, False) or sim.engine == 'reference')\n", timeout=300)
     assert lines == ["(False,", "False)", "True"]
