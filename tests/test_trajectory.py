@@ -131,6 +131,56 @@ def test_file_of_an_older_refdem_is_continued_bit_for_bit(scene_file, tmp_path):
         assert got[name] == ref[name], name
 
 
+def test_series_of_one_sampling_share_their_step_and_time(scene_file, tmp_path):
+    """The frame's series share the position's step and time datasets, the observables the first
+    observable's: hard links, one dataset each, with one row per frame (per observable row)."""
+    out = tmp_path / "a.h5"
+    main(["run", str(scene_file), "-o", str(out), "--quiet"])
+    with h5py.File(out, "r") as f:
+        frames = int(f.attrs["frames"])
+        for part in ("step", "time"):
+            owner = f[f"particles/all/position/{part}"]
+            assert owner.shape == (frames,)
+            for series in ("particles/all/velocity", "particles/all/angular_velocity", "contacts"):
+                assert f[f"{series}/{part}"] == owner, series
+            observables = list(f["observables"])
+            first = f[f"observables/{observables[0]}/{part}"]
+            assert first.shape == (int(f.attrs["observable_rows"]),)
+            assert all(f[f"observables/{name}/{part}"] == first for name in observables)
+            assert first != owner
+
+
+def _unshare(path):
+    """Give every series of a trajectory its own step and time datasets (the layout of earlier versions)."""
+    from refdem.io.h5md import _append, _growable
+
+    with h5py.File(path, "r+") as f:
+        groups = [f[name] for name in ("particles/all/velocity", "particles/all/angular_velocity", "contacts")]
+        groups += [f["observables"][name] for name in list(f["observables"])[1:]]
+        for g in groups:
+            for part, dtype in (("step", np.int64), ("time", np.float64)):
+                data = g[part][()]
+                del g[part]
+                _append(_growable(g, part, (), dtype, chunk_rows=256), data)
+
+
+def test_a_file_with_a_step_dataset_per_series_is_continued_bit_for_bit(scene_file, tmp_path):
+    full, old = tmp_path / "full.h5", tmp_path / "old.h5"
+    main(["run", str(scene_file), "-o", str(full), "--quiet"])
+    main(["run", str(scene_file), "-o", str(old), "--steps", "250", "--quiet"])
+    _unshare(old)
+    assert main(["run", "--restart", str(old), "--steps", "350", "--quiet"]) == 0
+    with h5py.File(full, "r") as f, h5py.File(old, "r") as g:
+        assert g["particles/all/velocity/step"] != g["particles/all/position/step"]
+        names = ["particles/all/position", "particles/all/velocity", "particles/all/angular_velocity", "contacts"]
+        names += [f"observables/{name}" for name in f["observables"]]
+        for name in names:
+            for part in ("step", "time"):
+                assert g[f"{name}/{part}"][()].tobytes() == f[f"{name}/{part}"][()].tobytes(), (name, part)
+        for name in f["observables"]:
+            assert g[f"observables/{name}/value"][()].tobytes() == f[f"observables/{name}/value"][()].tobytes()
+
+
 def test_restart_needs_steps_and_valid_file(tmp_path, capsys):
     bogus = tmp_path / "bogus.h5"
     bogus.write_bytes(b"not hdf5 at all")

@@ -203,6 +203,87 @@ def _append(dataset, value):
     dataset[k:k + rows] = value if value.ndim == dataset.ndim else value[None]
 
 
+#: the time series of a frame, in order: their ``step`` and ``time`` are one pair of datasets
+FRAME_SERIES = ("particles/all/position", "particles/all/velocity", "particles/all/angular_velocity", "contacts")
+
+
+def _share_sampling(group, owner):
+    """Make ``group``'s ``step`` and ``time`` hard links to those of ``owner`` (H5MD lets the time
+    series of one sampling share them; a reader sees the same datasets under both names)."""
+    group["step"] = owner["step"]
+    group["time"] = owner["time"]
+
+
+def sampling_owners(groups) -> list:
+    """The names of ``groups`` (name -> h5py group, in order) whose ``step`` dataset is their own and
+    not a hard link to an earlier group's: the series a writer appends steps and times to."""
+    owners, seen = [], []
+    for name, group in groups.items():
+        step = group["step"]
+        if not any(step == other for other in seen):
+            owners.append(name)
+            seen.append(step)
+    return owners
+
+
+def append_frame_rows(f, owners, step, time, series: dict, contact_columns: dict):
+    """Append one frame: ``series`` {"position": (N, 2), "velocity": (N, 2), "angular_velocity": (N,)},
+    the contact rows ``contact_columns`` ({name: (C,)}, empty for no contacts) and the new offset; step
+    and time go to the series in ``owners`` (:func:`sampling_owners` of :data:`FRAME_SERIES`) only."""
+    for name, value in series.items():
+        g = f[f"particles/all/{name}"]
+        if f"particles/all/{name}" in owners:
+            _append(g["step"], [step])
+            _append(g["time"], [time])
+        _append(g["value"], value)
+    contacts = f["contacts"]
+    for name, value in contact_columns.items():
+        _append(contacts[name], np.asarray(value, dtype=CONTACT_COLUMNS[name]))
+    if "contacts" in owners:
+        _append(contacts["step"], [step])
+        _append(contacts["time"], [time])
+    _append(contacts["offset"], [contacts["i"].shape[0]])
+
+
+class ObservableSeries:
+    """Appends blocks of rows to the observables of ``/observables``, one resize per dataset and block.
+
+    Observables first written together share one ``step`` and one ``time`` dataset (hard links to
+    those of the first of them): a block costs one append per observable plus two. An observable
+    that appears later, or a file written before the datasets were shared, keeps its own.
+    """
+
+    def __init__(self, group, chunk_rows=256):
+        self.group = group
+        self.chunk_rows = chunk_rows
+        names = list(group)
+        self.known = set(names)
+        self.owners = set(sampling_owners({name: group[name] for name in names}))
+
+    def append(self, rows: dict):
+        """``rows``: {name: (steps (R,), times (R,), values (R,) + shape)}, every name with the same R."""
+        shared = None  # an observable created in this block: the next new ones link to its step and time
+        for name, (steps, times, values) in rows.items():
+            values = np.asarray(values, dtype=np.float64)
+            if name not in self.known:
+                g = self.group.create_group(name)
+                if shared is None:
+                    _growable(g, "step", (), np.int64, chunk_rows=self.chunk_rows)
+                    _growable(g, "time", (), np.float64, chunk_rows=self.chunk_rows)
+                    self.owners.add(name)
+                    shared = g
+                else:
+                    _share_sampling(g, shared)
+                _growable(g, "value", values.shape[1:], np.float64,
+                          chunk_rows=self.chunk_rows if values.ndim == 1 else 16)
+                self.known.add(name)
+            g = self.group[name]
+            if name in self.owners:
+                _append(g["step"], np.asarray(steps, dtype=np.int64))
+                _append(g["time"], np.asarray(times, dtype=np.float64))
+            _append(g["value"], values)
+
+
 def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_rate, static: dict,
                   creator: dict | None = None):
     """Create the empty H5MD layout of a refdem trajectory in the open h5py file ``f``.
@@ -236,12 +317,14 @@ def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_
     n = len(static["id"])
     for name, tail in (("position", (n, 2)), ("velocity", (n, 2)), ("angular_velocity", (n,))):
         g = particles.create_group(name)
-        _growable(g, "step", (), np.int64)
-        _growable(g, "time", (), np.float64)
+        if name == "position":
+            _growable(g, "step", (), np.int64)
+            _growable(g, "time", (), np.float64)
+        else:
+            _share_sampling(g, particles["position"])
         _growable(g, "value", tail, np.float64)
     contacts = f.create_group("contacts")
-    _growable(contacts, "step", (), np.int64)
-    _growable(contacts, "time", (), np.float64)
+    _share_sampling(contacts, particles["position"])
     _append(_growable(contacts, "offset", (), np.int64), [0])
     for name, dtype in CONTACT_COLUMNS.items():
         _growable(contacts, name, (), dtype, chunk_rows=4096)
@@ -289,6 +372,9 @@ class TrajectoryWriter:
             else:
                 self._create(simulation)
             self._flush("the file layout")
+            #: the frame's series that own their step and time datasets (the others link to them)
+            self.frame_owners = sampling_owners({name: self.file[name] for name in FRAME_SERIES})
+            self.observables = ObservableSeries(self.file["observables"])
         except BaseException:
             self.close()
             raise
@@ -376,18 +462,9 @@ class TrajectoryWriter:
 
     def _write_pending_rows(self):
         """Append the rows kept in memory, one block per observable and dataset."""
-        obs = self.file["observables"]
-        for name, rows in self.pending_rows.items():
-            values = np.stack([value for _, _, value in rows])
-            if name not in obs:
-                g = obs.create_group(name)
-                _growable(g, "step", (), np.int64, chunk_rows=256)
-                _growable(g, "time", (), np.float64, chunk_rows=256)
-                _growable(g, "value", values.shape[1:], np.float64, chunk_rows=256 if values.ndim == 1 else 16)
-            g = obs[name]
-            _append(g["step"], np.array([step for step, _, _ in rows], dtype=np.int64))
-            _append(g["time"], np.array([time for _, time, _ in rows], dtype=np.float64))
-            _append(g["value"], values)
+        self.observables.append({name: ([step for step, _, _ in rows], [time for _, time, _ in rows],
+                                        np.stack([value for _, _, value in rows]))
+                                 for name, rows in self.pending_rows.items()})
         self.pending_rows, self.pending_count = {}, 0
 
     def write_frame(self, sim, observables: dict):
@@ -408,25 +485,17 @@ class TrajectoryWriter:
         f, state = self.file, sim.state
         frame = self.committed
         rows_before = int(f.attrs.get("observable_rows", frame))
-        for name, value in (("position", state.position), ("velocity", state.velocity),
-                            ("angular_velocity", state.omega)):
-            g = f["particles/all"][name]
-            _append(g["step"], [state.step])
-            _append(g["time"], [state.time])
-            _append(g["value"], value)
-        self._keep_row(sim, observables)
-        self._write_pending_rows()
-        contacts = f["contacts"]
         table = sim.contacts
         columns = {}
         if sim.scene.output.contacts:
             columns = {"i": table.i, "j": table.j, "overlap": table.overlap, "force_n": table.force_n,
                        "force_t": table.force_t, "spring_t": table.spring_t, "sliding": table.sliding}
-            for name, value in columns.items():
-                _append(contacts[name], np.asarray(value, dtype=CONTACT_COLUMNS[name]))
-        _append(contacts["step"], [state.step])
-        _append(contacts["time"], [state.time])
-        _append(contacts["offset"], [contacts["i"].shape[0]])
+        append_frame_rows(f, self.frame_owners, state.step, state.time,
+                          {"position": state.position, "velocity": state.velocity, "angular_velocity": state.omega},
+                          columns)
+        self._keep_row(sim, observables)
+        self._write_pending_rows()
+        contacts = f["contacts"]
         rows = int(f["observables/kinetic_energy/step"].shape[0])
         end = int(contacts["i"].shape[0])
         start = int(contacts["offset"][frame]) if end else 0
@@ -623,10 +692,16 @@ class Trajectory:
         self._guard = None
         if not self.path.exists():
             raise InputError(f"no such file: {str(self.path)!r}")
-        try:
-            self.file = h5py.File(self.path, "r")
-        except OSError:
+        eoa = superblock_eoa(self.path)
+        if eoa is not None and self.path.stat().st_size > eoa:
+            # a stale end of allocation (a flush cut before the superblock): objects past it are read
+            # through the guard whether or not the layout's own groups lie past it
             self.file = self._open_truncated()
+        else:
+            try:
+                self.file = h5py.File(self.path, "r")
+            except OSError:
+                self.file = self._open_truncated()
         try:
             try:
                 self._check_layout()

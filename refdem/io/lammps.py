@@ -349,31 +349,13 @@ def scene_text(dump_name, size, periodic, diameter, dt, friction) -> str:
 
 
 # ----------------------------------------------------------------------------- HDF5 writer
-def _growable(group, name, tail, dtype):
-    chunk = (1, *tail) if tail else (1024,)
-    return group.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=chunk,
-                                fletcher32=True)  # as refdem's own trajectories: a damaged chunk fails to read
-
-
-def _append(dataset, values):
-    values = np.asarray(values, dtype=dataset.dtype)
-    k = dataset.shape[0]
-    rows = values.shape[0] if values.ndim == dataset.ndim else 1
-    dataset.resize(k + rows, axis=0)
-    dataset[k:k + rows] = values if values.ndim == dataset.ndim else values[None]
-
-
-_CONTACT_DTYPES = {"i": np.int64, "j": np.int64, "overlap": np.float64, "force_n": np.float64,
-                   "force_t": np.float64, "spring_t": np.float64, "sliding": np.int8}
-
-
 class _TrajectoryFile:
     """The groups of refdem.io.h5md.TrajectoryWriter, filled from dump frames."""
 
     def __init__(self, path, *, scene, dt, steps_per_frame, friction, box, periodic, static: dict, source):
         import h5py
 
-        from refdem.io.h5md import create_layout
+        from refdem.io.h5md import FRAME_SERIES, ObservableSeries, create_layout, sampling_owners
 
         self.file = h5py.File(path, "w")
         create_layout(
@@ -385,36 +367,20 @@ class _TrajectoryFile:
                         "source": source},
             box_size=box, periodic=periodic, shear_rate=0.0, static=static, creator={"converted_from": source},
         )
+        self.frame_owners = sampling_owners({name: self.file[name] for name in FRAME_SERIES})
+        self.observables = ObservableSeries(self.file["observables"])
         self.frames = 0
 
     def write(self, step, time, position, velocity, omega, contacts: dict, observables: dict):
-        f = self.file
-        for name, value in (("position", position), ("velocity", velocity), ("angular_velocity", omega)):
-            g = f["particles/all"][name]
-            _append(g["step"], [step])
-            _append(g["time"], [time])
-            _append(g["value"], value)
-        c = f["contacts"]
-        for name in _CONTACT_DTYPES:
-            _append(c[name], contacts[name])
-        _append(c["step"], [step])
-        _append(c["time"], [time])
-        _append(c["offset"], [c["i"].shape[0]])
-        obs = f["observables"]
-        for name, value in observables.items():
-            value = np.asarray(value, dtype=float)
-            if name not in obs:
-                g = obs.create_group(name)
-                _growable(g, "step", (), np.int64)
-                _growable(g, "time", (), np.float64)
-                _growable(g, "value", value.shape, np.float64)
-            g = obs[name]
-            _append(g["step"], [step])
-            _append(g["time"], [time])
-            _append(g["value"], value)
+        from refdem.io.h5md import append_frame_rows
+
+        append_frame_rows(self.file, self.frame_owners, step, time,
+                          {"position": position, "velocity": velocity, "angular_velocity": omega}, contacts)
+        self.observables.append({name: ([step], [time], np.asarray(value, dtype=float)[None])
+                                 for name, value in observables.items()})
         self.frames += 1
-        f.attrs["observable_rows"] = self.frames
-        f.attrs["frames"] = self.frames
+        self.file.attrs["observable_rows"] = self.frames
+        self.file.attrs["frames"] = self.frames
 
     def close(self):
         self.file.close()
