@@ -1,6 +1,7 @@
 """The Verlet-skin neighbour list finds exactly the contacts of a brute-force all-pairs search."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import refdem
@@ -176,3 +177,37 @@ def test_numpy_cell_search_finds_the_pairs_all_pairs_finds(seed, n, periodic, lx
     ref_i, ref_j = all_pairs_within(box, position, np.zeros(n), cutoff)
     assert np.array_equal(i, ref_i) and np.array_equal(j, ref_j)
     assert i.dtype == np.int64 and j.dtype == np.int64
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31), n=st.integers(0, 200), periodic=st.sampled_from([(True, True), (True, False),
+                                                                                    (False, False), (False, True)]),
+       lx=st.floats(1.0, 30.0), ly=st.floats(1.0, 30.0), cutoff=st.floats(0.3, 6.0))
+def test_the_generators_grid_lists_every_placed_disk_near_a_trial(seed, n, periodic, lx, ly, cutoff):
+    """The random sequential addition's grid (``scene._PlacedGrid``) against all pairs: every placed
+    row closer than the cutoff to a trial point (minimum image) is among the rows it lists for
+    that point (listed rows farther away are allowed: the exact overlap test follows)."""
+    from refdem.io.scene import _PlacedGrid
+
+    rng = np.random.default_rng(seed)
+    box = Box((lx, ly), periodic)
+    placed = rng.uniform(0.0, 1.0, (n, 2)) * np.array([lx, ly])
+    trials = rng.uniform(0.0, 1.0, (16, 2)) * np.array([lx, ly])
+    grid = _PlacedGrid(box, cutoff, max(n, 1))
+    for row, point in enumerate(placed):
+        grid.add(row, point)
+    t, rows = grid.near(trials)
+    listed = set(zip(t.tolist(), rows.tolist()))
+    for k, point in enumerate(trials):
+        sep, _ = box.displacement(np.repeat(point[None], n, axis=0), placed)
+        close = np.nonzero(np.einsum("ij,ij->i", sep, sep) < cutoff * cutoff)[0]
+        assert all((k, int(row)) in listed for row in close)
+
+
+@pytest.mark.parametrize("periodic", [(True, True), (False, False)])
+def test_generated_disks_do_not_overlap(periodic):
+    """A generated packing near the generator's limit, against all pairs: no two disks overlap."""
+    scene = packing_scene(n=400, area_fraction=0.5, seed=3, periodic=periodic)
+    s = scene.initial
+    i, j = all_pairs_within(scene.box, s.position, s.radius, 0.0)
+    assert s.n == 400 and i.size == 0

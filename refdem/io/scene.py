@@ -658,48 +658,79 @@ def _generate(section, box: Box, scene_seed, walls=None):
 def _place_without_overlaps(diameter, box: Box, rng, where, batch=64, max_batches=200, region=None):
     """Random sequential addition, largest particles first.
 
-    Each particle tries ``batch`` random positions at a time against the particles already
-    placed (a cKDTree, rebuilt as the packing grows, plus a short list of recent ones) and
-    takes the first free one. Works up to an area fraction of about 0.5.
+    Each particle tries ``batch`` random positions at a time and takes the first that overlaps
+    no particle placed before it (``|d|^2 < (r_i + r_j)^2`` at the box's minimum image). The
+    particles placed so far are kept in a grid of cells of side >= d_max (:class:`_PlacedGrid`),
+    so a trial is compared only with the particles of the 3 x 3 cells around it. Works up to an
+    area fraction of about 0.5.
     """
-    from scipy.spatial import cKDTree
-
     order = np.argsort(-diameter, kind="stable")
     lo = np.array([0.0 if p else 0.5 * diameter.max() for p in box.periodic])
     hi = np.array(box.size) - lo
     if region is not None:  # keep clear of the wall rows
         lo[1], hi[1] = region[0] + 0.5 * diameter.max(), region[1] - 0.5 * diameter.max()
-    boxsize = box.boxsize if any(box.periodic) else None
     position = np.empty((len(diameter), 2))
-    d_max = float(diameter.max())
-    tree, in_tree = None, 0
+    placed = _PlacedGrid(box, float(diameter.max()), len(diameter))
     for count, k in enumerate(order):
         d = diameter[k]
-        if count and (tree is None or count >= 2 * in_tree or count - in_tree > 256):
-            tree, in_tree = cKDTree(position[order[:count]], boxsize=boxsize), count
-        recent = order[in_tree:count]
         for _ in range(max_batches):
             trial = lo + (hi - lo) * rng.random((batch, 2))
-            free = np.ones(batch, dtype=bool)
-            if tree is not None:
-                for t, near in enumerate(tree.query_ball_point(trial, 0.5 * (d + d_max))):
-                    if near:
-                        idx = order[np.asarray(near)]
-                        sep, _ = box.displacement(np.repeat(trial[t:t + 1], len(idx), axis=0), position[idx])
-                        reach = 0.5 * (d + diameter[idx])
-                        free[t] = not np.any(np.einsum("ij,ij->i", sep, sep) < reach * reach)
-            if len(recent):
-                sep, _ = box.displacement(np.repeat(trial, len(recent), axis=0), np.tile(position[recent], (batch, 1)))
-                reach = np.tile(0.5 * (d + diameter[recent]), batch)
-                hit = (np.einsum("ij,ij->i", sep, sep) < reach * reach).reshape(batch, len(recent)).any(axis=1)
-                free &= ~hit
-            good = np.nonzero(free)[0]
+            t, near = placed.near(trial)
+            sep, _ = box.displacement(trial[t], position[near])
+            reach = 0.5 * (d + diameter[near])
+            hit = np.einsum("ij,ij->i", sep, sep) < reach * reach
+            good = np.nonzero(np.bincount(t[hit], minlength=batch) == 0)[0]
             if good.size:
                 position[k] = trial[good[0]]
+                placed.add(k, position[k])
                 break
         else:
             raise InputError(f"{where}: could not place particle {count + 1} without overlap; use a larger box")
     return position
+
+
+class _PlacedGrid:
+    """The rows placed so far by random sequential addition, in cells of side >= ``cutoff`` (at most
+    about 4 cells per particle along each axis): :meth:`near` lists, for trial points, the rows
+    in the 3 x 3 cells around each (wrapped along periodic axes), which include every row closer
+    than ``cutoff``."""
+
+    def __init__(self, box: Box, cutoff, n):
+        self.periodic = box.periodic
+        cap = max(1, int(math.sqrt(4.0 * n + 16.0)))
+        self.count = [max(1, min(int(length // cutoff), cap)) for length in box.size]
+        self.side = [length / count for length, count in zip(box.size, self.count)]
+        self.rows = [[] for _ in range(self.count[0] * self.count[1])]
+
+    def _cell(self, point):
+        return [min(max(int(point[axis] // self.side[axis]), 0), self.count[axis] - 1) for axis in (0, 1)]
+
+    def add(self, row, point):
+        cx, cy = self._cell(point)
+        self.rows[cx * self.count[1] + cy].append(int(row))
+
+    def near(self, points):
+        """(trial index, row) int64 arrays: every placed row in the cells around each point."""
+        trial, rows = [], []
+        for t, point in enumerate(points):
+            cx, cy = self._cell(point)
+            for dx in (-1, 0, 1):
+                x = cx + dx
+                if self.periodic[0]:
+                    x %= self.count[0]
+                elif not 0 <= x < self.count[0]:
+                    continue
+                for dy in (-1, 0, 1):
+                    y = cy + dy
+                    if self.periodic[1]:
+                        y %= self.count[1]
+                    elif not 0 <= y < self.count[1]:
+                        continue
+                    cell = self.rows[x * self.count[1] + y]
+                    if cell:
+                        rows.extend(cell)
+                        trial.extend([t] * len(cell))
+        return np.array(trial, dtype=np.int64), np.array(rows, dtype=np.int64)
 
 
 def _check_inside(position, box: Box):
