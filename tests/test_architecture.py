@@ -236,8 +236,11 @@ def printed_by_a_new_process(body, timeout=120):
 
 
 def test_the_reference_engine_imports_neither_numba_nor_the_tree_until_it_needs_them():
-    lines = printed_by_a_new_process("print(loaded())\n"
-                                     "sim = refdem.Simulation(refdem.default_scene())\n"
+    """The default scene is generated (random sequential addition on a numpy grid): loading it
+    imports no pair-search library; the reference engine's first rebuild imports the tree."""
+    lines = printed_by_a_new_process("scene = refdem.default_scene()\n"
+                                     "print(loaded())\n"
+                                     "sim = refdem.Simulation(scene)\n"
                                      "sim.step()\n"
                                      "print(loaded())\n")
     assert lines == ["(False,", "False)", "(False,", "True)"]
