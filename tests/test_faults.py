@@ -165,6 +165,14 @@ def test_signal_at_random_instants(sig, cases, scene_file, reference, run_second
         tried += 1
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
+        if sig != signal.SIGKILL and proc.returncode == -int(sig):
+            # the signal came as the process ended, after ``refdem run`` had restored the default
+            # handlers: the run must then be complete in the file
+            r = verify(out)
+            with Trajectory(out) as traj:
+                assert r["intact"] and int(traj.steps[-1]) == STEPS, (r, err)
+            finished += 1
+            continue
         if sig != signal.SIGKILL:
             assert proc.returncode == 128 + int(sig), err
             assert err.count("\n") == 1 and err.startswith(f"refdem: interrupted by {signal.Signals(sig).name}"), err
@@ -648,6 +656,84 @@ def test_cut_between_the_two_flushes(mode, scene_file, reference, tmp_path):
     assert frame == 7
     check_interrupted_file(out)
     assert continue_and_compare(out, reference, tmp_path, mode)
+
+
+TORN_SCRIPT = """
+import os, sys
+from refdem.io import h5md as io_h5md
+from refdem.cli.main import main
+frame, cut_at = int(sys.argv[1]), int(sys.argv[2])
+count, flushed = [None], []
+write = io_h5md.GuardedFile._write
+def counted(self, view):
+    if count[0] is not None:
+        count[0] += 1
+        if count[0] == cut_at:  # the process ends inside a flush: the writes before this one reached the file
+            os._exit(9)
+    write(self, view)
+io_h5md.GuardedFile._write = counted
+write_frame = io_h5md.TrajectoryWriter._write_frame
+def armed(self, sim, observables):
+    if self.committed == frame:
+        count[0] = 0
+    return write_frame(self, sim, observables)
+io_h5md.TrajectoryWriter._write_frame = armed
+flush = io_h5md.TrajectoryWriter._flush
+def counted_flush(self, what):
+    flush(self, what)
+    if count[0] is not None and len(flushed) < 4:
+        flushed.append(count[0])
+io_h5md.TrajectoryWriter._flush = counted_flush
+status = main(sys.argv[3:])
+print(*flushed)
+sys.exit(status)
+"""
+
+
+def _torn_run(scene_file, out, cut_at):
+    script = out.parent / "torn.py"
+    script.write_text(TORN_SCRIPT)
+    return subprocess.run([sys.executable, str(script), "5", str(cut_at), "run", str(scene_file), "-o", str(out),
+                           "--quiet"], capture_output=True, text=True, env=env(), timeout=300)
+
+
+@pytest.mark.slow
+def test_cut_inside_the_flushes_of_a_frame(scene_file, reference, tmp_path):
+    """The process ends after k of the low-level writes of frame 5 (each write reaches the file
+    whole, the later ones never), for k spread over the flush of the frame's data, every write of
+    the flush of its restart state, and every write of the commit's flush: the file verifies,
+    every frame it counts reads, and ``--restart`` continues it bit for bit.
+
+    Two mechanisms make this hold: the restart state is written into a group no path leads to,
+    and linked as /restart_next only once it is on disk; and a file its writer left open (a
+    killed run) is rewritten from its complete frames before it is appended to
+    (:func:`refdem.io.h5md.rebuild_trajectory`), because a cut flush can leave metadata that
+    reads but that HDF5 refuses to change. Not covered: the few writes of the flush that links
+    the restart state into the root group (docs/reliability.md)."""
+    probe = _torn_run(scene_file, tmp_path / "probe.h5", 0)
+    assert probe.returncode == 0, probe.stderr
+    data, state, link, commit = (int(v) for v in probe.stdout.split())  # writes done at the end of each flush
+    cuts = sorted({1, data // 4, data // 2, 3 * data // 4, data - 1, data, *range(data + 1, state + 1, 6), state,
+                   *range(link + 1, commit + 1)})
+    for cut_at in cuts:
+        out = tmp_path / f"torn-{cut_at}.h5"
+        result = _torn_run(scene_file, out, cut_at)
+        assert result.returncode == 9, (cut_at, result.stderr)
+        r = verify(out)
+        assert r["frames_readable"] >= 5 and r["continuable"], (cut_at, r)
+        with Trajectory(out) as traj:
+            for k in range(traj.n_frames):
+                traj.position(k)
+                traj.contacts(k)
+        assert continue_and_compare(out, reference, tmp_path, f"torn-{cut_at}"), cut_at
+    # in place as well: the file is rebuilt next to itself, renamed over itself, then appended to
+    out = tmp_path / f"torn-{data // 2}.h5"
+    with Trajectory(out) as traj:
+        last = int(traj.steps[-1])
+    assert main(["run", "--restart", str(out), "--steps", str(STEPS - last), "--quiet"]) == 0
+    got = datasets(out)
+    assert got.keys() == reference[1].keys() and all(got[k] == reference[1][k] for k in got)
+    assert not out.with_name(out.name + ".rebuild").exists()
 
 
 def test_stale_end_of_allocation_is_read_through(small_trajectory, tmp_path):

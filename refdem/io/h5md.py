@@ -189,18 +189,49 @@ def open_guarded(path, mode):
             size, eoa = eoa, max(eoa, os.path.getsize(path))
     guard = GuardedFile(path, create=mode == "w", size=size, eoa=eoa)
     try:
-        return h5py.File(guard, mode), guard
+        # a new file's root group keeps its links in its object header (compact storage, which
+        # tracking their creation order selects): the commit of a frame changes two of them,
+        # and a flush cut there cannot leave the root's links half rewritten
+        return (h5py.File(guard, mode, track_order=True) if mode == "w" else h5py.File(guard, mode)), guard
     except BaseException:
         guard.close()
         raise
 
 
 def _append(dataset, value):
+    """Append ``value`` (rows, or one row) along the first axis of a growable dataset.
+
+    The HDF5 calls of h5py's ``resize`` and slice assignment (extend the dataset, select the new
+    rows, write them), made directly: the same calls in the same order, without h5py's selection
+    machinery, which took two thirds of the time of an append."""
     value = np.asarray(value)
-    k = dataset.shape[0]
-    rows = value.shape[0] if value.ndim == dataset.ndim else 1
-    dataset.resize(k + rows, axis=0)
-    dataset[k:k + rows] = value if value.ndim == dataset.ndim else value[None]
+    if value.ndim < dataset.ndim:
+        value = value[None]
+    value = np.ascontiguousarray(value, dtype=dataset.dtype)
+    dims = dataset.id.get_space().get_simple_extent_dims()
+    k, rows = dims[0], value.shape[0]
+    if value.shape[1:] != dims[1:]:
+        raise ValueError(f"cannot append rows of shape {value.shape[1:]} to {dataset.name} (rows of shape {dims[1:]})")
+    dataset.id.set_extent((k + rows,) + dims[1:])
+    if rows == 0:
+        return
+    space = dataset.id.get_space()
+    space.select_hyperslab((k,) + (0,) * (value.ndim - 1), value.shape)
+    dataset.id.write(h5py.h5s.create_simple(value.shape), space, value)
+
+
+def _contiguous(group, name, value):
+    """A contiguous dataset holding ``value`` (what ``group.create_dataset(name, data=value)`` makes,
+    through the HDF5 calls directly: a restart state writes a few dozen of them every frame)."""
+    value = np.ascontiguousarray(value)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)  # as h5py: no time stamps, the same bytes for the same data
+    lcpl = h5py.h5p.create(h5py.h5p.LINK_CREATE)
+    lcpl.set_char_encoding(h5py.h5t.CSET_UTF8)
+    dataset = h5py.h5d.create(group.id, name.encode(), h5py.h5t.py_create(value.dtype, logical=True),
+                              h5py.h5s.create_simple(value.shape), dcpl=dcpl, lcpl=lcpl)
+    if value.size:
+        dataset.write(h5py.h5s.ALL, h5py.h5s.ALL, value)
 
 
 #: the time series of a frame, in order: their ``step`` and ``time`` are one pair of datasets
@@ -358,6 +389,8 @@ class TrajectoryWriter:
         self.committed = 0
         #: step of the last committed frame (None before the first)
         self.last_step = None
+        if append and _left_open(self.path):
+            rebuild_trajectory(self.path)
         try:
             self.file, self.guard = open_guarded(self.path, "r+" if append else "w")
         except InputError:
@@ -371,6 +404,7 @@ class TrajectoryWriter:
                 self._truncate_to_complete()
             else:
                 self._create(simulation)
+            self.file.attrs[OPEN_MARK] = 1  # reset by close(): a file found marked was not closed by its writer
             self._flush("the file layout")
             #: the frame's series that own their step and time datasets (the others link to them)
             self.frame_owners = sampling_owners({name: self.file[name] for name in FRAME_SERIES})
@@ -505,7 +539,14 @@ class TrajectoryWriter:
         # the frame's data reaches the file before its restart state exists: a restart state on disk
         # (which makes the frame count) implies all of the frame's rows, observables included
         self._flush(f"frame {frame} (step {state.step})")
-        self._write_restart(sim, frame, rows_before, rows, crc)
+        # the restart state is written into a group no path leads to yet, and flushed, before it is
+        # linked as /restart_next: a cut flush cannot leave /restart_next with objects that never
+        # reached the disk (deleting those would make HDF5 free space twice when the file is appended to)
+        written = self._write_restart(sim, frame, rows_before, rows, crc)
+        self._flush(f"frame {frame} (step {state.step})")
+        if "restart_next" in f:
+            del f["restart_next"]
+        f["restart_next"] = written
         self._flush(f"frame {frame} (step {state.step})")
         # commit: the restart state becomes /restart, the frame counts
         if "restart" in f:
@@ -518,23 +559,21 @@ class TrajectoryWriter:
         self.last_step = int(state.step)
 
     def _write_restart(self, sim, frame, rows_before, rows, frame_crc):
-        f = self.file
-        if "restart_next" in f:
-            del f["restart_next"]
-        g = f.create_group("restart_next")
+        """The restart state of frame ``frame`` in a new anonymous group (linked by the caller)."""
+        g = h5py.Group(h5py.h5g.create(self.file.id, None))
         data = sim.restart_data()
-        arrays = {}
+        arrays, attrs = {}, {}
         for name, value in data.items():
             if isinstance(value, np.ndarray):
-                g.create_dataset(name, data=value)
+                _contiguous(g, name, value)
                 arrays[name] = value
             else:
-                g.attrs[name] = value
-        g.attrs["frame"] = frame
-        g.attrs["observable_rows_before"] = rows_before
-        g.attrs["observable_rows"] = rows
-        g.attrs["frame_checksum"] = frame_crc
-        g.attrs["checksum"] = restart_checksum(g, arrays)
+                attrs[name] = value
+        attrs.update(frame=frame, observable_rows_before=rows_before, observable_rows=rows, frame_checksum=frame_crc)
+        for name, value in attrs.items():
+            g.attrs[name] = value
+        g.attrs["checksum"] = restart_checksum(g, arrays, attrs)
+        return g
 
     def close(self):
         """Close the file (after a write failure the remaining writes are dropped, never an HDF5 error)."""
@@ -543,6 +582,8 @@ class TrajectoryWriter:
         try:
             if file is not None:
                 with hold_signals():
+                    if guard is None or guard.error is None:
+                        file.attrs[OPEN_MARK] = 0
                     file.close()
         finally:
             if guard is not None:
@@ -576,13 +617,15 @@ def frame_checksum(f, frame, rows_before=None, rows=None) -> int:
                                   [f["contacts"][name][lo:hi] for name in CONTACT_COLUMNS]))
 
 
-def restart_checksum(group, arrays=None) -> int:
-    """CRC-32 of a restart group: its dataset names and data (``arrays``: the same, from memory), then
-    its attributes but ``checksum`` (as text)."""
-    names = sorted(group)
+def restart_checksum(group, arrays=None, attrs=None) -> int:
+    """CRC-32 of a restart group: its dataset names and data, then its attributes but ``checksum``
+    (as text). ``arrays`` and ``attrs``: the same from memory (the writer's), in place of reading
+    them back."""
+    names = sorted(group) if arrays is None else sorted(arrays)
     parts = [np.frombuffer(name.encode(), np.uint8) for name in names]
     parts += [group[name][()] if arrays is None else np.asarray(arrays[name]) for name in names]
-    attrs = {k: group.attrs[k] for k in group.attrs if k != "checksum"}
+    if attrs is None:
+        attrs = {k: group.attrs[k] for k in group.attrs if k != "checksum"}
     parts.append(np.frombuffer(repr(sorted((k, _plain(v)) for k, v in attrs.items())).encode(), np.uint8))
     return checksum(*parts)
 
@@ -646,6 +689,90 @@ def find_restart(f, path="the file"):
         return name, attrs
     raise InputError(f"{path!r}: no usable restart state: {'; '.join(problems)} "
                      f"(refdem verify {path} tells what is usable)")
+
+
+#: root attribute: 1 while a writer has the file open, 0 once it closed it
+OPEN_MARK = "open_for_writing"
+
+
+def _left_open(path) -> bool:
+    """Whether the trajectory at ``path`` was left open by its writer (a killed run: a flush may have
+    been cut, leaving metadata that reads but that HDF5 cannot change)."""
+    try:
+        with Trajectory(path) as traj:
+            return int(traj.file.attrs.get(OPEN_MARK, 0)) == 1
+    except InputError:
+        return False  # the append itself reports what is wrong with the file
+
+
+def rebuild_trajectory(path, block_frames=64):
+    """Rewrite a trajectory left open by a killed run from what it holds that counts: its layout
+    made anew (:func:`create_layout`), its complete frames, observable rows and contact rows, and
+    the restart state that continues it (as ``/restart``), through ``PATH.rebuild`` renamed over
+    ``path`` at the end (a failure leaves ``path`` as it was).
+
+    A flush cut part-way leaves HDF5 metadata that reads but that HDF5 may refuse to change
+    (resizing a dataset, deleting a link): appending in place could then fail, or damage the
+    file further. Everything read here is checked (fletcher32, the restart checksums)."""
+    path = Path(path)
+    part = path.with_name(path.name + ".rebuild")
+    with Trajectory(path) as traj:
+        f = traj.file
+        frames, rows = traj.n_frames, traj.observable_rows
+        found = find_restart(f, str(path))
+        new, guard = open_guarded(part, "w")
+        try:
+            box = f["particles/all/box"]
+            creator = {k: v for k, v in f["h5md/creator"].attrs.items() if k not in ("name", "version")}
+            create_layout(new, scene_text=traj.scene_text, parameters=dict(f["parameters"].attrs),
+                          box_size=box["edges"][()], periodic=[_plain(v) == "periodic" for v in box.attrs["boundary"]],
+                          shear_rate=float(box.attrs.get("shear_rate", 0.0)),
+                          static={name: f["particles/all"][name][()] for name in ("id", "diameter", "mass", "wall")},
+                          creator=creator)
+            offset = traj.read("contacts/offset", slice(0, frames + 1))
+            owners = sampling_owners({name: new[name] for name in FRAME_SERIES})
+            for lo in range(0, frames, block_frames):
+                hi = min(lo + block_frames, frames)
+                steps = traj.read("particles/all/position/step", slice(lo, hi))
+                times = traj.read("particles/all/position/time", slice(lo, hi))
+                for name in ("position", "velocity", "angular_velocity"):
+                    _append(new[f"particles/all/{name}/value"], traj.read(f"particles/all/{name}/value", slice(lo, hi)))
+                for series in owners:
+                    _append(new[f"{series}/step"], steps)
+                    _append(new[f"{series}/time"], times)
+                c_lo, c_hi = int(offset[lo]), int(offset[hi])
+                for name in CONTACT_COLUMNS:
+                    _append(new[f"contacts/{name}"], traj.read(f"contacts/{name}", slice(c_lo, c_hi)))
+                _append(new["contacts/offset"], offset[lo + 1:hi + 1])
+            series = ObservableSeries(new["observables"])
+            names = list(f["observables"])
+            whole = [name for name in names if f[f"observables/{name}/step"].shape[0] >= rows]
+            for group in [whole] + [[name] for name in names if name not in whole]:
+                if group:
+                    n = min(rows, *(f[f"observables/{name}/step"].shape[0] for name in group))
+                    series.append({name: (traj.read(f"observables/{name}/step", slice(0, n)),
+                                          traj.read(f"observables/{name}/time", slice(0, n)),
+                                          traj.read(f"observables/{name}/value", slice(0, n))) for name in group})
+            if found is not None:
+                f.copy(f[found[0]], new, name="restart")
+            for key, value in f.attrs.items():
+                new.attrs[key] = value
+            new.attrs["frames"] = frames
+            new.attrs["observable_rows"] = rows
+            new.attrs[OPEN_MARK] = 0
+            new.flush()
+            if guard.error is not None:
+                exc = guard.error
+                raise WriteError(f"cannot rebuild {str(path)!r} (it was left open by a killed run) in {str(part)!r}: "
+                                 f"{exc.strerror or exc}; {str(path)!r} is unchanged", path=path, frames=frames)
+        except BaseException:
+            new.close()
+            guard.close()
+            part.unlink(missing_ok=True)
+            raise
+        new.close()
+        guard.close()
+    os.replace(part, path)
 
 
 class hold_signals:
