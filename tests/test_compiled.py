@@ -771,3 +771,48 @@ def test_variant_kernels_load_from_the_cache_in_a_new_process(tmp_path):
     (count, first_misses), (_, second_misses) = [tuple(map(int, r.stdout.split())) for r in runs]
     assert count >= 2 and first_misses >= count  # the first process compiled each variant it used
     assert second_misses == 0
+
+
+def _fsum_or_error(values):
+    import math
+
+    try:
+        result = math.fsum(list(values))
+    except (OverflowError, ValueError) as exc:
+        return type(exc).__name__
+    return np.float64(result).tobytes()  # the bits: the sign of a zero, a NaN
+
+
+def _compiled_sum_or_error(values):
+    try:
+        result = compiled.exact_sum(np.array(values, dtype=float))
+    except (OverflowError, ValueError) as exc:
+        return type(exc).__name__
+    return np.float64(result).tobytes()
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.floats(width=64), max_size=40))
+def test_the_compiled_exact_sum_is_math_fsum(values):
+    """``compiled.exact_sum`` (Shewchuk's algorithm, CPython's steps) against ``math.fsum``: the same
+    float, the same sign of a zero, the same exception (overflow, inf - inf), for any floats."""
+    assert _compiled_sum_or_error(values) == _fsum_or_error(values)
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 3000), spread=st.integers(0, 1000))
+def test_the_compiled_exact_sum_is_math_fsum_on_long_cancelling_sums(seed, n, spread):
+    """Long arrays of terms over up to 2000 binary orders of magnitude, half of them nearly
+    cancelled by their negatives (many partials, ties in the last rounding)."""
+    rng = np.random.default_rng(seed)
+    values = rng.normal(size=n) * 2.0 ** rng.integers(-spread, spread + 1, n)
+    values = np.concatenate([values, -values[: n // 2] * (1.0 + 2.0**-52), [2.0**-1074] * (n % 3)])
+    rng.shuffle(values)
+    assert _compiled_sum_or_error(values) == _fsum_or_error(values)
+
+
+def test_observables_use_the_compiled_exact_sum_once_it_is_loaded():
+    from refdem.engine import observe
+
+    assert observe.exact_sum_kernel() is compiled.exact_sum
+    assert observe.exact_sum(np.array([1.0, 1e100, 1.0, -1e100])) == 2.0

@@ -59,9 +59,11 @@ the same bytes on it), and everything else outside the force pass.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from . import kernels
+from . import kernels, observe
 from .boundary import minimum_image, sheared_velocity_x
 from .forces import ContactEvents, ContactTable, EventLoss
 from .kernels import jitable
@@ -980,6 +982,78 @@ def event_work(events, box, velocity, omega, dt):
                        velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
                        float(box.shear_rate * box.size[1]), float(dt))
     return EventLoss(events.i, loss)
+
+
+# =============================================================================== exact sums
+@_kernel
+def _exact_sum(values, partials):
+    """The exactly rounded sum of ``values`` by Shewchuk's algorithm, in the steps of CPython's
+    ``math.fsum``: each term is added exactly into non-overlapping partials (a zero is not kept);
+    then the partials are summed from the largest until the sum becomes inexact, with fsum's
+    correction of a last rounding that falls half-way. So the same float as ``math.fsum``.
+    NaN where it does not conclude: a non-finite term or partial, or more partials than
+    ``partials`` holds (finite doubles need at most about 40)."""
+    count = 0
+    for k in range(values.shape[0]):
+        x = values[k]
+        if not np.isfinite(x):
+            return np.nan
+        i = 0
+        for j in range(count):
+            y = partials[j]
+            if abs(x) < abs(y):
+                x, y = y, x
+            hi = x + y
+            lo = y - (hi - x)
+            if lo != 0.0:
+                partials[i] = lo
+                i += 1
+            x = hi
+        count = i
+        if x != 0.0:
+            if not np.isfinite(x) or i >= partials.shape[0]:
+                return np.nan
+            partials[i] = x
+            count = i + 1
+    hi = 0.0
+    n = count
+    if n > 0:
+        n -= 1
+        hi = partials[n]
+        lo = 0.0
+        while n > 0:
+            x = hi
+            n -= 1
+            y = partials[n]
+            hi = x + y
+            lo = y - (hi - x)
+            if lo != 0.0:
+                break
+        if n > 0 and ((lo < 0.0 and partials[n - 1] < 0.0) or (lo > 0.0 and partials[n - 1] > 0.0)):
+            y = lo * 2.0
+            x = hi + y
+            if y == x - hi:
+                hi = x
+    return hi
+
+
+_PARTIALS = np.empty(256)
+
+
+def exact_sum(values) -> float:
+    """``math.fsum`` of an array, compiled (the same float; about 5 ns a term instead of about 60
+    with the list it needs). Non-finite terms, an intermediate overflow and a zero sum (the sign of
+    a zero) are left to ``math.fsum`` itself, so its exceptions and signed zeros are kept too."""
+    values = np.ascontiguousarray(values, dtype=np.float64).ravel()
+    if numba is None:
+        return math.fsum(values.tolist())
+    total = float(_exact_sum(values, _PARTIALS))
+    if total != total or total == 0.0:
+        return math.fsum(values.tolist())
+    return total
+
+
+observe.use_exact_sum(exact_sum)
 
 
 #: the compiled functions by the names refdem.engine.simulate imports them under

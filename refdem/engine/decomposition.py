@@ -28,14 +28,16 @@ import math
 import numpy as np
 
 from .forces import carried_history, pair_cache
+from .observe import exact_sum
 
 
 class SerialDecomposition:
     """One process holds and owns every particle."""
 
     def total(self, terms) -> float:
-        """Exact, order-independent sum of ``terms`` (array or list of floats): :func:`math.fsum`."""
-        return math.fsum(np.asarray(terms, dtype=float).ravel().tolist())
+        """Exact, order-independent sum of ``terms`` (array or list of floats): ``math.fsum``'s float
+        (:func:`refdem.engine.observe.exact_sum`)."""
+        return exact_sum(terms)
 
     def maximum(self, values) -> np.ndarray:
         """Element-wise maximum over processes of a small float array: the values themselves."""

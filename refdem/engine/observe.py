@@ -24,9 +24,30 @@ import math
 import numpy as np
 
 
+#: what :func:`exact_sum` calls instead of ``math.fsum`` (the same floats): None, or the compiled
+#: sum that :mod:`refdem.engine.compiled` registers when it is imported
+_EXACT_SUM = None
+
+
+def use_exact_sum(function):
+    """Make :func:`exact_sum` call ``function(values)``, which must return ``math.fsum``'s float
+    (:func:`refdem.engine.compiled.exact_sum`); None: ``math.fsum``."""
+    global _EXACT_SUM
+    _EXACT_SUM = function
+
+
+def exact_sum_kernel():
+    """The function :func:`exact_sum` calls (None: ``math.fsum``)."""
+    return _EXACT_SUM
+
+
 def exact_sum(values) -> float:
-    """Order-independent, exactly rounded sum of an array (``math.fsum``)."""
-    return math.fsum(np.asarray(values, dtype=float).ravel().tolist())
+    """Order-independent, exactly rounded sum of an array: ``math.fsum``'s float (computed by the
+    compiled engine's implementation of the same algorithm once that engine is loaded)."""
+    values = np.asarray(values, dtype=float).ravel()
+    if _EXACT_SUM is not None:
+        return _EXACT_SUM(values)
+    return math.fsum(values.tolist())
 
 
 def kinetic_energy(mass, velocity, free=None, mean_velocity=None) -> float:
