@@ -720,7 +720,7 @@ def test_cut_inside_the_flushes_of_a_frame(scene_file, reference, tmp_path):
         result = _torn_run(scene_file, out, cut_at)
         assert result.returncode == 9, (cut_at, result.stderr)
         r = verify(out)
-        assert r["frames_readable"] >= 5 and r["continuable"], (cut_at, r)
+        assert r["frames_readable"] >= 5 and r["continuable"] and r["left_open"], (cut_at, r)
         with Trajectory(out) as traj:
             for k in range(traj.n_frames):
                 traj.position(k)

@@ -73,6 +73,7 @@ def test_layout(scene_file, tmp_path):
             assert f[f"observables/{name}/value"].shape[0] == frames, name
         assert f["observables/stress/value"].shape == (frames, 2, 2)
         assert "restart-test" in f["parameters/scene"][()].decode()
+        assert int(f.attrs["open_for_writing"]) == 0  # closed by its writer
         offset = f["contacts/offset"][()]
         assert offset.shape == (frames + 1,) and offset[0] == 0 and np.all(np.diff(offset) >= 0)
         i, j = f["contacts/i"][()], f["contacts/j"][()]
@@ -217,3 +218,26 @@ def test_info(scene_file, tmp_path, capsys):
     assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "150 particles" in text and "kinetic_energy" in text
+
+
+def test_a_file_held_by_a_running_job_is_neither_rebuilt_nor_appended_to(scene_file, tmp_path, capsys,
+                                                                         monkeypatch):
+    """A trajectory another writer holds (its lock taken, marked open, as a running job's is):
+    ``--restart`` stops with one line naming the running job and leaves the file's bytes alone,
+    also where HDF5's own file locking is off (network file systems)."""
+    import fcntl
+
+    monkeypatch.setenv("HDF5_USE_FILE_LOCKING", "FALSE")
+
+    out = tmp_path / "busy.h5"
+    main(["run", str(scene_file), "-o", str(out), "--steps", "100", "--quiet"])
+    with h5py.File(out, "r+") as f:
+        f.attrs["open_for_writing"] = 1
+    before = out.read_bytes()
+    with open(out, "rb") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        capsys.readouterr()
+        assert main(["run", "--restart", str(out), "--steps", "50", "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "another process" in err, err
+    assert out.read_bytes() == before and not out.with_name(out.name + ".rebuild").exists()

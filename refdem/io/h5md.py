@@ -697,7 +697,16 @@ OPEN_MARK = "open_for_writing"
 
 def _left_open(path) -> bool:
     """Whether the trajectory at ``path`` was left open by its writer (a killed run: a flush may have
-    been cut, leaving metadata that reads but that HDF5 cannot change)."""
+    been cut, leaving metadata that reads but that HDF5 cannot change). False while another
+    process holds the file (a running job; opening it then says so)."""
+    import fcntl
+
+    try:
+        with open(path, "rb") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return False
     try:
         with Trajectory(path) as traj:
             return int(traj.file.attrs.get(OPEN_MARK, 0)) == 1

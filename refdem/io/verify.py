@@ -16,7 +16,7 @@ import json
 import h5py
 
 from refdem.errors import InputError
-from .h5md import CONTACT_COLUMNS, Trajectory, _first_line, restart_problem
+from .h5md import CONTACT_COLUMNS, OPEN_MARK, Trajectory, _first_line, restart_problem
 
 
 def register(subparsers):
@@ -97,6 +97,7 @@ def verify(path) -> dict:
             "damaged_datasets": {"/" + k: v for k, v in damaged.items()}, "observables_intact": observables_ok,
             "restart": restart, "continuable": continuable,
             "flushed_frame_counted": frames == recorded + 1,
+            "left_open": int(f.attrs.get(OPEN_MARK, 0)) == 1,
             "intact": not damaged and not bad_frames and frames >= recorded and continuable,
         }
 
@@ -122,6 +123,9 @@ def summary(r: dict) -> str:
     if r["flushed_frame_counted"]:
         lines.append(f"  frame {r['frames_recorded']} was written but its commit was cut off; its data and restart "
                      "state match, so it counts (appending commits it)")
+    if r.get("left_open"):
+        lines.append("  its writer did not close it (a killed run): appending first rewrites it from its complete "
+                     "frames and restart state")
     for name, problem in r["damaged_datasets"].items():
         lines.append(f"  damaged: {name}: {problem}")
     if r["damaged_frames"]:
