@@ -29,13 +29,25 @@ def test_spring_through_vertex():
     vertex (zero force there), then the slip after it; the reset's slip work."""
     kt, eta_t, v, dt = 3.0, 0.5, 0.2, 0.1
     spring_old, increment = 0.7, v * dt
-    base, trial, work = kernels.spring_through_vertex(1.0, spring_old, increment, eta_t, v, kt)
+    base, trial, work = kernels.spring_through_vertex(1.0, spring_old, increment, 0.01, eta_t, v, kt)
     assert (base, trial, work) == (spring_old, spring_old + increment, 0.0)
     theta = 0.25
-    base, trial, work = kernels.spring_through_vertex(theta, spring_old, increment, eta_t, v, kt)
+    base, trial, work = kernels.spring_through_vertex(theta, spring_old, increment, 0.01, eta_t, v, kt)
     assert kernels.trial_force_t(kt, base, eta_t, v) == pytest.approx(0.0, abs=1e-15)
-    assert trial == pytest.approx(base + (1 - theta) * increment, rel=1e-15)
+    assert trial == base + 0.01
     assert work == pytest.approx(0.5 * kt * (spring_old + base) * (spring_old + theta * increment - base), rel=1e-14)
+
+
+def test_slip_after_an_event_is_exact_for_a_linear_slip_velocity():
+    """The slip over [theta, 1] of a step whose slip velocity is linear in time (value v_half at the
+    middle, v_end at the end): exactly its integral, not the share (1 - theta) of the step's midpoint slip."""
+    dt, v_half, v_end = 0.1, 0.2, 0.5
+    rate = (v_end - v_half) / (0.5 * dt)
+    for theta in (0.0, 0.25, 0.5, 0.9, 1.0):
+        exact = (1 - theta) * dt * v_half + 0.5 * rate * ((0.5 * dt) ** 2 - ((theta - 0.5) * dt) ** 2)
+        assert kernels.slip_after(theta, v_half, v_end, dt) == pytest.approx(exact, rel=1e-13, abs=1e-16)
+    # the share of the midpoint slip misses theta (1 - theta) rate dt^2 / 2
+    assert kernels.slip_after(0.5, v_half, v_end, dt) - 0.5 * v_half * dt == pytest.approx(0.125 * rate * dt**2)
 
 
 def test_onset_spring_is_zero_unless_the_dashpot_exceeds_the_cap():
@@ -53,8 +65,9 @@ def test_onset_tangential_force_respects_the_table_cap():
         trial_spring, v, at_onset = rng.normal(size=3) * (1e-3, 1.0, 1.0)
         limit, onset_limit = rng.uniform(0.0, 2.0, size=2)
         kt, eta_t, h, theta = 2857.0, 13.5, rng.uniform(0, 10), rng.uniform(0, 1)
-        force, spring, sliding = kernels.onset_tangential_force(trial_spring, v, at_onset, limit, onset_limit, eta_t,
-                                                                kt, h, theta)
+        # half_dt = 0: the spring as given (the trapezoid of the slip after the onset has its own test)
+        force, spring, sliding, _ = kernels.onset_tangential_force(trial_spring, v, at_onset, limit, onset_limit,
+                                                                   eta_t, kt, h, theta, v, 0.0)
         assert abs(force) <= limit
         if sliding:
             # the implicit sticking velocity decides the direction, the capped force gives the velocity
@@ -81,21 +94,60 @@ def test_end_event_keeps_the_spring_force():
         assert -fit_slope(ratios, values) > 1.8, (q, values)
 
 
-#: one case per regime (angle, e, mu) and the lowest order accepted (e_t and omega', t_c/dt 100 -> 200):
-#: measured sticking 2.43 / 2.43, mixed 1.69 / 1.69, sliding 2.07 / 2.07. The mixed case (a slip at
-#: the onset, sticking, a long slide into the vertex, sticking to the end): the mixed regime of the
-#: scan (8 phases, t_c/dt 50 -> 200) converges at 1.88 / 2.05 (docs/accuracy.md section G).
+#: one case per regime (angle, e, mu) and the lowest order accepted (e_t and omega', the least-squares slope
+#: over t_c/dt 100, 200, 400): measured sticking 1.82 / 1.82, mixed 1.94 / 1.94, sliding 2.08 / 2.08 (without
+#: the vertex velocity of the step's own force and the onset trapezoid, kernels.vertex_velocity and
+#: kernels.onset_tangential_force, the sticking case gives 1.68). The slope between two step sizes alone
+#: jumps with where the events fall in the steps (sticking 1.45-2.65 for the same code between 50, 100, 200
+#: and 400: docs/accuracy.md section G). The mixed case (a slip at the onset, sticking, a long slide into the
+#: vertex, sticking to the end): the mixed regime of the scan converges at about 2 (docs/accuracy.md section G).
 REGIME_CASES = {"sticking": ((30, 0.5, 0.5), 1.8), "mixed": ((60, 0.5, 0.5), 1.5), "sliding": ((60, 0.9, 0.1), 1.8)}
 
 
 def test_order_in_every_regime():
-    """e_t and omega' of one case per regime, worst over 4 impact phases at t_c/dt 100 and 200,
+    """e_t and omega' of one case per regime, worst over 4 impact phases at t_c/dt 100, 200 and 400,
     against the resolved scheme at t_c/dt 2000."""
+    ratios = (100, 200, 400)
     for name, ((angle, e, mu), lowest) in REGIME_CASES.items():
         reference = oblique_collide(e, mu, angle, 2000, 0.0, RESOLVED)
         assert regime(reference.sliding_fraction) == name
         errors = [worst([rebound_error(oblique_collide(e, mu, angle, ratio, k / 4, RESOLVED)[:3], reference[:3])
-                         for k in range(4)]) for ratio in (100, 200)]
+                         for k in range(4)]) for ratio in ratios]
         for q in ("e_t", "omega"):
-            order = -fit_slope((100, 200), [x[q] for x in errors])
+            order = -fit_slope(ratios, [x[q] for x in errors])
             assert order >= lowest, (name, q, order, errors)
+
+
+def test_own_tangential_force_sees_the_slip_of_the_step_end():
+    """A persistent contact's tangential dashpot sees the slip velocity the closing half kick gives,
+    v = v~ + h_t (F_t,n+1 - F_t,n): a mass-spring-dashpot m_t (the slip of a pair with spins) stepped by
+    velocity Verlet with kernels.own_tangential_force. Sticking: F_t = -kt xi - eta_t v(t_n+1) to rounding,
+    every step, and the step is the damped oscillator's implicit-dashpot map (its free oscillation decays
+    with the continuous rate to O(dt^2)); sliding: the spring sits on the cone at that velocity."""
+    m_t, kt, eta_t, dt, steps = 1.0 / 6.0, 2857.0, 2.0, 5e-4, 800
+    h = 0.5 * dt / m_t
+    x, v, force = 0.0, 1.0, 0.0
+    for _ in range(steps):
+        v_half = v + h * force
+        x += dt * v_half
+        new, spring, sliding, trial = kernels.own_tangential_force(x, v_half + h * force, force, 1e9, eta_t, kt, h)
+        assert not sliding and spring == x and trial == new
+        v = v_half + h * new
+        assert new == pytest.approx(-kt * x - eta_t * v, rel=1e-12, abs=1e-12)
+        force = new
+    # the continuous oscillator from x = 0, v = 1: x = exp(-beta t) sin(w t) / w (omega dt = 0.065)
+    beta, t = eta_t / (2 * m_t), steps * dt
+    w = math.sqrt(kt / m_t - beta**2)
+    amplitude = math.exp(-beta * t) / w
+    assert abs(x - amplitude * math.sin(w * t)) < 1e-2 * amplitude
+    assert abs(v - amplitude * (w * math.cos(w * t) - beta * math.sin(w * t))) < 1e-2 * amplitude * w
+    # sliding: capped force, and the spring reset with the slip that force gives
+    f, spring, sliding, trial = kernels.own_tangential_force(1e-3, 0.5, 0.2, 0.1, eta_t, kt, h)
+    assert sliding and f == pytest.approx(-0.1) and abs(trial) > 0.1
+    assert kernels.trial_force_t(kt, spring, eta_t, 0.5 + h * (f - 0.2)) == pytest.approx(f, rel=1e-12)
+
+
+def test_tangential_inverse_mass_of_a_pair_and_a_wall():
+    """1/m_t = 1/m_eff + a_i^2/I_i + a_j^2/I_j; a wall particle (1/I = 0) adds nothing."""
+    assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 5.0) == pytest.approx(2.0 + 0.75 + 0.8)
+    assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 0.0) == pytest.approx(2.75)

@@ -281,7 +281,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
                     old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
-                    onset_v_t):
+                    onset_v_t, inv_inertia_i, inv_inertia_j):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -407,16 +407,22 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
                     # of spring_through_vertex's select (the plain increment) inline: the rare event branched
                     vertex = kernels.vertex_fraction(previous_n, f_n)
+                half_dt_over_mass_t = 0.0
+                if resolved and not started:
+                    half_dt_over_mass_t = half_dt * kernels.tangential_inverse_mass(inv_mass[k], a_i, a_j,
+                                                                                     inv_inertia_i[k], inv_inertia_j[k])
                 if resolved and vertex < 1.0:
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                        vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
+                        vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
+                        kernels.vertex_velocity(vertex, slip, vd_t, old_force_t[k],
+                                                kernels.coulomb_limit(friction, previous_n), half_dt_over_mass_t), kt)
                 else:
                     spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
                     if started:
                         vertex_work = onset_work
-                f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                 limit = kernels.coulomb_limit(friction, f_n)
                 xi = spring_trial
+                stick_trial = 0.0
                 if started:
                     # a new contact: tested against the cone of its onset-consistent normal force
                     onset_limit = kernels.coulomb_limit(friction, normal_force_of(
@@ -426,9 +432,15 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                             theta), clip_tension))
                     _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
                                                   clip_tension)
-                    f_t, xi, slides = kernels.onset_tangential_force(spring_trial, vd_t, at_onset, limit, onset_limit,
-                                                                     eta_t, kt, half_dt * inv_mass_t[k], theta)
+                    f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
+                        spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta, slip,
+                        half_dt)
+                elif resolved:
+                    # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
+                    f_t, xi, slides, stick_trial = kernels.own_tangential_force(
+                        spring_trial, vd_t, old_force_t[k], limit, eta_t, kt, half_dt_over_mass_t)
                 else:
+                    f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                     slides = kernels.is_sliding(f_t, limit)
                     if slides:
                         f_t = kernels.coulomb_capped_force(limit, f_t)
@@ -454,11 +466,10 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         start_theta[slot] = vertex
                         vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
                     else:
-                        trial = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
-                        cone = kernels.cone_fraction(previous_t, trial, previous_limit, limit)
+                        cone = kernels.cone_fraction(previous_t, stick_trial, previous_limit, limit)
                         start_theta[slot] = cone
-                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit, trial,
-                                                                     f_t)
+                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit,
+                                                                     stick_trial, f_t)
                     n_vertex += 1
                 # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
                 work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
@@ -592,7 +603,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
                 vertex = kernels.vertex_fraction(previous_n, dashpot)
                 _, spring_end, _ = kernels.spring_through_vertex(
-                    vertex, spring_old, increment, dashpot_t(before, eta_t_of[k]), v_t, kt)
+                    vertex, spring_old, increment, kernels.after_onset(increment, vertex), dashpot_t(before, eta_t_of[k]),
+                    v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
                 previous_t = old_force_t[k]
@@ -607,7 +619,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
-                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t):
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t, inv_inertia_i,
+                 inv_inertia_j):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
         False at the old ``contacts`` that no longer touch, True at the new ones), the events of
@@ -630,7 +643,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8])
+            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8], inv_inertia_i,
+            inv_inertia_j)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -888,7 +902,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
-        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
+        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
+        *((cache.inv_inertia_i, cache.inv_inertia_j) if (resolved and frictional) else (_EMPTY, _EMPTY)))
     if frictional:
         released = (released_i, released_j, energy)
     else:

@@ -133,6 +133,8 @@ class PairCache:
     contact). The contact history of the last force evaluation: touching (M,) bool, and
     where touching, its overlap, force_n and force_t; ``contacts`` the candidate rows that
     were touching (sorted). Springs and history are carried between builds by the pair key.
+    inv_inertia_i, inv_inertia_j (M,) :math:`1/I` of each partner (solid disks, 0 for a glued particle),
+    for the tangential inverse mass at the lever arms of the contact (:func:`refdem.engine.kernels.tangential_inverse_mass`).
     """
 
     pair_i: np.ndarray
@@ -148,6 +150,8 @@ class PairCache:
     force_t: np.ndarray = None
     contacts: np.ndarray = None
     inv_mass_t: np.ndarray = None
+    inv_inertia_i: np.ndarray = None
+    inv_inertia_j: np.ndarray = None
 
     def remember(self, touching, overlap, force_n, force_t):
         """Record the contacts of this evaluation (candidate rows ``touching``) as the history."""
@@ -191,6 +195,9 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, history=None, ids=None)
     with np.errstate(divide="ignore"):
         # R^2 / I = 2 / m for a solid disk; 0 for a glued (wall) particle
         cache.inv_mass_t = 1.0 / m_eff + np.where(np.isinf(m_i), 0.0, 2.0 / m_i) + np.where(np.isinf(m_j), 0.0, 2.0 / m_j)
+        # 1/I = 2/(m R^2) for a solid disk, 0 for a glued (wall) particle
+        cache.inv_inertia_i = np.where(np.isinf(m_i), 0.0, 2.0 / (m_i * radius[pair_i] ** 2))
+        cache.inv_inertia_j = np.where(np.isinf(m_j), 0.0, 2.0 / (m_j * radius[pair_j] ** 2))
     if history is not None and len(history[0]) and m:
         id_i, id_j, values = (np.asarray(a) for a in history)
         row_ids = np.arange(len(radius), dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
@@ -330,13 +337,26 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             # stick-slip event: where F_n changed sign inside the step the contact slid onto the
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
+            previous_t = np.where(was, take(cache.force_t, touching), 0.0)
+            half_dt_over_mass_t = 0.5 * dt * kernels.tangential_inverse_mass(
+                take(cache.inv_mass, touching), arm_i, arm_j, take(cache.inv_inertia_i, touching),
+                take(cache.inv_inertia_j, touching))
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
+                vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
+                kernels.vertex_velocity(vertex, slip, vd_t, previous_t,
+                                        kernels.coulomb_limit(law.friction, previous_n), half_dt_over_mass_t), kt)
             if onset_work is not None:
                 vertex_work[started] = onset_work
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
-        force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
+        if resolved:
+            # the own-contact implicit tangential dashpot (kernels.own_tangential_force); the rows of the
+            # contacts that started are replaced below (their own force acted only after the onset)
+            force_t, spring_t, sliding, stick_trial = kernels.own_tangential_force(
+                spring_trial, vd_t, previous_t, kernels.coulomb_limit(law.friction, force_n), eta_t, kt,
+                half_dt_over_mass_t)
+        else:
+            force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
         if onset_limit is not None:
             if spring_t is spring_trial:
                 spring_t = spring_trial.copy()
@@ -345,10 +365,11 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             at_onset = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
                                       force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                                       law.friction)
-            force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
-                spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
-                onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
-                start_fraction)
+            force_t[started], spring_t[started], sliding[started], spring_trial[started] = \
+                kernels.onset_tangential_force(
+                    spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
+                    onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
+                    start_fraction, slip[started], 0.5 * dt)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:
@@ -372,8 +393,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                 delta_rows[v] = kernels.vertex_correction(weight_a, weight_b, previous_t[v], force_t[rows[v]])
                 if len(c):
                     at = rows[c]
-                    trial = kernels.trial_force_t(kt if np.ndim(kt) == 0 else kt[at], spring_trial[at],
-                                                  eta_t if np.ndim(eta_t) == 0 else eta_t[at], vd_t[at])
+                    trial = stick_trial[at]
                     limit = kernels.coulomb_limit(law.friction, force_n[at])
                     theta_rows[c] = kernels.cone_fraction(previous_t[c], trial, previous_limit[c], limit)
                     delta_rows[c] = kernels.cone_correction(theta_rows[c], previous_t[c], previous_limit[c], limit,
@@ -561,7 +581,7 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, onset, eta_n, 
             increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
             vertex = kernels.vertex_fraction(previous_n, dashpot_n)
             _, spring_end, _ = kernels.spring_through_vertex(
-                vertex, ended_spring, increment, laws.dashpot_t(before, pair_eta_t), e_vt, kt)
+                vertex, ended_spring, increment, kernels.after_onset(increment, vertex), laws.dashpot_t(before, pair_eta_t), e_vt, kt)
             # the force at the end: spring and dashpot, capped at mu |F_theta,n|
             at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
                                             kernels.coulomb_limit(law.friction, dashpot_n))

@@ -223,7 +223,7 @@ def spring_after_slip(capped, eta_t, v_t, kt):
 
 @jitable
 def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_limit, eta_t, kt, half_dt_over_mass,
-                           theta):
+                           theta, slip, half_dt):
     r"""Tangential force and spring of a contact in the step it started at :math:`\theta`.
 
     Its own force acted only over :math:`[\theta\Delta t, \Delta t]`, from :math:`F_\theta` (``at_onset``)
@@ -233,15 +233,60 @@ def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_lim
     implicit while sticking, :math:`F_t = -k_t\xi^* - \eta_t v`; with the capped force while sliding.
     The test and the reset use the cone of the onset-consistent normal force (``onset_limit``,
     :func:`onset_contact_velocity`); the force is capped at the table's :math:`\mu|F_n|` (``limit``),
-    so :math:`|F_t| \le \mu|F_n|` holds. Returns (force, spring, sliding)."""
+    so :math:`|F_t| \le \mu|F_n|` holds.
+
+    The spring's slip after the onset is the trapezoid of that part of the step,
+    :math:`\xi^* = \xi_\theta + a(v_\theta + v)`, :math:`a = (1-\theta)\Delta t/2`, with the slip :math:`v_\theta` at the
+    onset (``slip``, the midpoint slip of the free flight before it) and the implicit one at the end, not
+    :math:`2a\,v_\theta` (``spring_trial`` :math:`= \xi_\theta + 2a\,v_\theta`): the own force changes the slip by
+    :math:`O((1-\theta)\Delta t)` after the onset, a lasting spring error :math:`O((1-\theta)^2\Delta t^2)`
+    otherwise. Sticking, both are solved together,
+    :math:`v = (\tilde v + h'(F_\theta - k_t(\xi^*_0)))/(1 + h'(\eta_t + k_t a))`,
+    :math:`\xi^*_0 = \xi_\theta + a v_\theta`, :math:`\xi^* = \xi^*_0 + a v`. Returns (force, spring, sliding,
+    trial spring :math:`\xi^*`)."""
     h = half_dt_over_mass * (1.0 - theta)
-    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, spring_trial))) / (1.0 + h * eta_t)
-    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
+    a = half_dt * (1.0 - theta)
+    start = spring_trial - a * slip
+    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, start))) / (1.0 + h * (eta_t + kt * a))
+    spring_stick = start + a * v_stick
+    trial = trial_force_t(kt, spring_stick, eta_t, v_stick)
     sliding = is_sliding(trial, onset_limit)
     capped = coulomb_capped_force(onset_limit, trial)
     v_slide = v_predicted + h * (at_onset + capped)
+    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_stick)
+    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding, spring_stick
+
+
+@jitable
+def tangential_inverse_mass(inv_mass, arm_i, arm_j, inv_inertia_i, inv_inertia_j):
+    r"""Inverse mass of a contact point's slip, :math:`1/m_t = 1/m_\mathrm{eff} + a_i^2/I_i + a_j^2/I_j`: a tangential
+    force :math:`F` on j (and :math:`-F` on i) changes :math:`v_t` at the rate :math:`F/m_t`, through both
+    translations and, by the torques :math:`-Fa_i`, :math:`-Fa_j`, both spins (``inv_inertia`` 0 for a wall
+    particle)."""
+    return inv_mass + (arm_i * arm_i * inv_inertia_i + arm_j * arm_j * inv_inertia_j)
+
+
+@jitable
+def own_tangential_force(spring_trial, v_predicted, previous_t, limit, eta_t, kt, half_dt_over_mass):
+    r"""Tangential force and spring of a persistent contact with its own-contact implicit dashpot (the
+    tangential analogue of :func:`own_contact_velocity`).
+
+    The predicted slip velocity :math:`\tilde v` holds the contact's own old force :math:`F_{t,n}`
+    (``previous_t``); the closing half kick replaces it by :math:`F_{t,n+1}`, so the slip at
+    :math:`t_{n+1}` is :math:`v = \tilde v + h_t(F_{t,n+1} - F_{t,n})`, :math:`h_t = \Delta t/(2m_t)`
+    (``half_dt_over_mass``, :func:`tangential_inverse_mass`). Sticking, :math:`F_t = -k_t\xi^* - \eta_t v`,
+    solved for v: :math:`v = (\tilde v + h_t(-k_t\xi^* - F_{t,n}))/(1 + h_t\eta_t)`; the Coulomb test
+    with that trial force; sliding, the capped force and the spring reset with the slip velocity it
+    gives, :math:`\tilde v + h_t(F_t - F_{t,n})`. For an isolated pair the dashpot then sees exactly the
+    slip velocity of :math:`t_{n+1}`. Returns (force, spring, sliding, trial)."""
+    v_stick = own_contact_velocity(v_predicted, spring_force_t(kt, spring_trial), previous_t, eta_t,
+                                   half_dt_over_mass)
+    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
+    sliding = is_sliding(trial, limit)
+    capped = coulomb_capped_force(limit, trial)
+    v_slide = v_predicted + half_dt_over_mass * (capped - previous_t)
     spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_trial)
-    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding
+    return select(sliding, capped, trial), spring, sliding, trial
 
 
 @jitable
@@ -337,10 +382,21 @@ def velocity_at(theta, v_half, v_end):
 
 
 @jitable
-def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
+def slip_after(theta, v_half, v_end, dt):
+    r"""Slip of the part :math:`[\theta, 1]` of a step by the midpoint rule of that part,
+    :math:`(1-\theta)\Delta t\,v_t(\tfrac{1+\theta}{2})` (:func:`velocity_at`). The share
+    :math:`(1-\theta)v_t(\tfrac12)\Delta t` of the whole step's midpoint slip is off by
+    :math:`\tfrac12\theta(1-\theta)\dot v_t\Delta t^2`: a spring error set at the event that then lasts
+    (second order, with a coefficient that jumps with the event's place in the step)."""
+    return (1.0 - theta) * dt * velocity_at(0.5 * (1.0 + theta), v_half, v_end)
+
+
+@jitable
+def spring_through_vertex(theta, spring_old, increment, after, eta_t, v_vertex, kt):
     r"""Stick-slip event at the cone's vertex: where :math:`F_n` changes sign at :math:`\theta < 1` the cap
     :math:`\mu|F_n|` is 0 there, so the contact slides and its spring is reset onto the vertex,
-    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it increments it.
+    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it (``after``, :func:`slip_after`)
+    increments it.
 
     Returns (spring the rest of the step starts from, trial spring at the end of the step, slip
     work of the reset at the vertex, :func:`slip_work`); without an event (:math:`\theta = 1`)
@@ -348,7 +404,7 @@ def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
     crosses = theta < 1.0
     vertex = spring_after_slip(0.0, eta_t, v_vertex, kt)
     base = select(crosses, vertex, spring_old)
-    trial = select(crosses, vertex + (1.0 - theta) * increment, spring_old + increment)
+    trial = select(crosses, vertex + after, spring_old + increment)
     work = select(crosses, slip_work(kt, spring_old, vertex, spring_old + theta * increment), 0.0)
     return base, trial, work
 
@@ -364,9 +420,42 @@ def vertex_weights(theta_v, previous_t, previous_limit):
     vertex, then linearly to :math:`F_b`: :math:`a = \theta_v(2 - r)`, :math:`b = 1 - \theta_v`. With
     :math:`r = 1` (sliding) the force falls linearly to the vertex; for :math:`\mu \to \infty` it jumps there."""
     crosses = theta_v < 1.0
-    positive = previous_limit > 0.0
-    ratio = select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+    ratio = cone_ratio(previous_t, previous_limit)
     return select(crosses, theta_v * (2.0 - ratio), 1.0), select(crosses, 1.0 - theta_v, 1.0)
+
+
+@jitable
+def cone_ratio(previous_t, previous_limit):
+    r""":math:`r = \min(|F_{t,n}|/(\mu|F_n^\mathrm{old}|), 1)` (1 where the cap is 0): how far up the cone a
+    contact was at the start of a step (1: sliding)."""
+    positive = previous_limit > 0.0
+    return select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+
+
+@jitable
+def vertex_force_deficit(x, start, theta_v):
+    r""":math:`g(x) = \int_0^x (1 - P(s))\,ds` for the shape :math:`P` of the force of a step that holds the
+    cone's vertex, relative to :math:`F_{t,n}` (:func:`vertex_weights`): 1 until it meets the cone at
+    ``start`` :math:`\theta_1`, linear to 0 at the vertex :math:`\theta_v`, 0 after it (the force after the
+    vertex, :math:`O(\Delta t)`, neglected)."""
+    span = theta_v - start
+    ramp = (x - start) * (x - start) / (2.0 * select(span > 0.0, span, 1.0))
+    return select(x <= start, 0.0, select(x <= theta_v, ramp, 0.5 * span + (x - theta_v)))
+
+
+@jitable
+def vertex_velocity(theta_v, v_half, v_end, previous_t, previous_limit, half_dt_over_mass_t):
+    r"""Slip velocity at the cone's vertex :math:`\theta_v`: :func:`velocity_at` (linear through the middle of
+    the step and the predicted end, whose slope holds the contact's own force :math:`F_{t,n}` all along the
+    step), with the own force of the step's shape instead (:func:`vertex_force_deficit`):
+    :math:`v_t(\theta_v) - 2h_tF_{t,n}(g(\theta_v) - g(\tfrac12))`, :math:`h_t = \Delta t/(2m_t)`,
+    :math:`\theta_1 = \theta_v(1 - r)` (:func:`cone_ratio`). With the slope of :math:`F_{t,n}` the velocity, and so
+    the spring reset onto the vertex, is off by :math:`O(F_{t,n}\Delta t/m_t)`, :math:`F_{t,n} = O(\theta_v\Delta t)`
+    (the shrinking cap): a lasting spring error of second order whose coefficient jumps with the phase
+    of the vertex in its step."""
+    start = theta_v * (1.0 - cone_ratio(previous_t, previous_limit))
+    deficit = vertex_force_deficit(theta_v, start, theta_v) - vertex_force_deficit(0.5, start, theta_v)
+    return velocity_at(theta_v, v_half, v_end) - 2.0 * half_dt_over_mass_t * previous_t * deficit
 
 
 @jitable
