@@ -67,7 +67,7 @@ def test_onset_tangential_force_respects_the_table_cap():
         kt, eta_t, h, theta = 2857.0, 13.5, rng.uniform(0, 10), rng.uniform(0, 1)
         # half_dt = 0: the spring as given (the trapezoid of the slip after the onset has its own test)
         force, spring, sliding, _ = kernels.onset_tangential_force(trial_spring, v, at_onset, limit, onset_limit,
-                                                                   eta_t, kt, h, theta, v, 0.0)
+                                                                   eta_t, kt, h, theta, v, 0.0, 0.0)
         assert abs(force) <= limit
         if sliding:
             # the implicit sticking velocity decides the direction, the capped force gives the velocity
@@ -151,3 +151,41 @@ def test_tangential_inverse_mass_of_a_pair_and_a_wall():
     """1/m_t = 1/m_eff + a_i^2/I_i + a_j^2/I_j; a wall particle (1/I = 0) adds nothing."""
     assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 5.0) == pytest.approx(2.0 + 0.75 + 0.8)
     assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 0.0) == pytest.approx(2.75)
+
+
+def test_vertex_velocity_integrates_the_steps_own_force():
+    """Without other forces (v~ = v_1/2 + h F_t,n, v_1/2 = v_n + h F_t,n) the slip velocity at the vertex is
+    v_n + 2h F_t,n times the integral of the force's shape over [0, theta_v]: F_t,n until the cone at
+    theta_1 = theta_v (1 - r), then linear to 0 at theta_v (velocity_at alone keeps F_t,n all along)."""
+    h, v_n = 0.3, 0.7
+    for force, limit, theta_v in ((0.2, 0.5, 0.3), (-0.4, 0.4, 0.8), (0.1, 1.0, 0.55), (0.0, 0.0, 0.1)):
+        v_half = v_n + h * force
+        r = kernels.cone_ratio(force, limit)
+        theta_1 = theta_v * (1 - r)
+        exact = v_n + 2 * h * force * (theta_1 + 0.5 * (theta_v - theta_1))
+        got = kernels.vertex_velocity(theta_v, v_half, v_half + h * force, force, limit, h)
+        assert got == pytest.approx(exact, rel=1e-14, abs=1e-15)
+        if force != 0.0 and r > 0.0:
+            assert kernels.velocity_at(theta_v, v_half, v_half + h * force) != pytest.approx(exact, rel=1e-6)
+
+
+def test_onset_spring_of_a_sticking_onset_is_the_trapezoid():
+    """A contact that sticks from its onset at theta: its spring at the end of the step is
+    xi_theta + a (v_theta + v), a = (1 - theta) dt / 2, with v the slip velocity its own force gives at the
+    end (v = v~ + h' (F_theta + F_t), F_t = -kt xi - eta_t v); one that slid at the onset (spring on the
+    cone) keeps the share 2 a v_theta."""
+    kt, eta_t, h, dt, theta, v_theta, at_onset = 2857.0, 13.5, 3.0, 1e-3, 0.3, 0.5, -6.75
+    a = 0.5 * dt * (1 - theta)
+    plain = 0.0 + 2 * a * v_theta
+    force, spring, sliding, trial = kernels.onset_tangential_force(plain, v_theta, at_onset, 1e9, 1e9, eta_t, kt, h,
+                                                                   theta, v_theta, 0.5 * dt, 0.0)
+    assert not sliding and trial == spring
+    v = v_theta + h * (1 - theta) * (at_onset + force)
+    assert spring == pytest.approx(a * (v_theta + v), rel=1e-12)
+    assert force == pytest.approx(-kt * spring - eta_t * v, rel=1e-12)
+    assert abs(spring - plain) > 1e-3 * abs(plain)
+    # slid at the onset: its spring xi_theta != 0 is incremented by the plain share
+    start = 1e-4
+    force, spring, sliding, trial = kernels.onset_tangential_force(start + plain, v_theta, at_onset, 1e9, 1e9, eta_t,
+                                                                   kt, h, theta, v_theta, 0.5 * dt, start)
+    assert not sliding and spring == start + plain

@@ -434,7 +434,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                                                   clip_tension)
                     f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
                         spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta, slip,
-                        half_dt)
+                        half_dt, spring_old)
                 elif resolved:
                     # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
                     f_t, xi, slides, stick_trial = kernels.own_tangential_force(

@@ -369,7 +369,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                 kernels.onset_tangential_force(
                     spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
                     onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
-                    start_fraction, slip[started], 0.5 * dt)
+                    start_fraction, slip[started], 0.5 * dt, start_spring)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:

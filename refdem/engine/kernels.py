@@ -223,7 +223,7 @@ def spring_after_slip(capped, eta_t, v_t, kt):
 
 @jitable
 def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_limit, eta_t, kt, half_dt_over_mass,
-                           theta, slip, half_dt):
+                           theta, slip, half_dt, spring_start):
     r"""Tangential force and spring of a contact in the step it started at :math:`\theta`.
 
     Its own force acted only over :math:`[\theta\Delta t, \Delta t]`, from :math:`F_\theta` (``at_onset``)
@@ -242,10 +242,12 @@ def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_lim
     :math:`O((1-\theta)\Delta t)` after the onset, a lasting spring error :math:`O((1-\theta)^2\Delta t^2)`
     otherwise. Sticking, both are solved together,
     :math:`v = (\tilde v + h'(F_\theta - k_t(\xi^*_0)))/(1 + h'(\eta_t + k_t a))`,
-    :math:`\xi^*_0 = \xi_\theta + a v_\theta`, :math:`\xi^* = \xi^*_0 + a v`. Returns (force, spring, sliding,
-    trial spring :math:`\xi^*`)."""
+    :math:`\xi^*_0 = \xi_\theta + a v_\theta`, :math:`\xi^* = \xi^*_0 + a v`. Only for a contact that sticks at its
+    onset (``spring_start`` :math:`\xi_\theta = 0`, :func:`onset_spring`); one that slides there (its spring starts on
+    the cone) keeps the share :math:`2a\,v_\theta` (with the trapezoid the mixed cases of docs/accuracy.md section G
+    came out 2-6 times less accurate). Returns (force, spring, sliding, trial spring :math:`\xi^*`)."""
     h = half_dt_over_mass * (1.0 - theta)
-    a = half_dt * (1.0 - theta)
+    a = select(spring_start == 0.0, half_dt * (1.0 - theta), 0.0)
     start = spring_trial - a * slip
     v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, start))) / (1.0 + h * (eta_t + kt * a))
     spring_stick = start + a * v_stick
@@ -433,29 +435,21 @@ def cone_ratio(previous_t, previous_limit):
 
 
 @jitable
-def vertex_force_deficit(x, start, theta_v):
-    r""":math:`g(x) = \int_0^x (1 - P(s))\,ds` for the shape :math:`P` of the force of a step that holds the
-    cone's vertex, relative to :math:`F_{t,n}` (:func:`vertex_weights`): 1 until it meets the cone at
-    ``start`` :math:`\theta_1`, linear to 0 at the vertex :math:`\theta_v`, 0 after it (the force after the
-    vertex, :math:`O(\Delta t)`, neglected)."""
-    span = theta_v - start
-    ramp = (x - start) * (x - start) / (2.0 * select(span > 0.0, span, 1.0))
-    return select(x <= start, 0.0, select(x <= theta_v, ramp, 0.5 * span + (x - theta_v)))
-
-
-@jitable
 def vertex_velocity(theta_v, v_half, v_end, previous_t, previous_limit, half_dt_over_mass_t):
-    r"""Slip velocity at the cone's vertex :math:`\theta_v`: :func:`velocity_at` (linear through the middle of
-    the step and the predicted end, whose slope holds the contact's own force :math:`F_{t,n}` all along the
-    step), with the own force of the step's shape instead (:func:`vertex_force_deficit`):
-    :math:`v_t(\theta_v) - 2h_tF_{t,n}(g(\theta_v) - g(\tfrac12))`, :math:`h_t = \Delta t/(2m_t)`,
-    :math:`\theta_1 = \theta_v(1 - r)` (:func:`cone_ratio`). With the slope of :math:`F_{t,n}` the velocity, and so
-    the spring reset onto the vertex, is off by :math:`O(F_{t,n}\Delta t/m_t)`, :math:`F_{t,n} = O(\theta_v\Delta t)`
-    (the shrinking cap): a lasting spring error of second order whose coefficient jumps with the phase
-    of the vertex in its step."""
-    start = theta_v * (1.0 - cone_ratio(previous_t, previous_limit))
-    deficit = vertex_force_deficit(theta_v, start, theta_v) - vertex_force_deficit(0.5, start, theta_v)
-    return velocity_at(theta_v, v_half, v_end) - 2.0 * half_dt_over_mass_t * previous_t * deficit
+    r"""Slip velocity at the cone's vertex :math:`\theta_v`, with the shape of the contact's own force in the
+    step (:func:`vertex_weights`): :math:`F_{t,n}` until it meets the cone at :math:`\theta_1 = \theta_v(1 - r)`
+    (:func:`cone_ratio`), then linearly to 0 at the vertex. :func:`velocity_at` is
+    :math:`v_{t,n} + 2\theta h_t(F_{t,n} + F_\mathrm{other})` (its slope holds :math:`F_{t,n}` all along the
+    step, :math:`h_t = \Delta t/(2m_t)`); the own force of the shape gives
+    :math:`2h_tF_{t,n}\int_0^{\theta_v}P = 2h_tF_{t,n}(\theta_v - \tfrac12(\theta_v - \theta_1))`, so
+
+    .. math:: v_t(\theta_v) = v_{1/2} + (2\theta_v - 1)(\tilde v - v_{1/2}) - h_tF_{t,n}\,\theta_v r .
+
+    Without the last term the velocity, and so the spring reset onto the vertex, is off by
+    :math:`h_tF_{t,n}\theta_v r`, :math:`F_{t,n} = O(\theta_v\Delta t)` on a shrinking cone: a lasting
+    spring error of second order whose coefficient jumps with the phase of the vertex in its step."""
+    return velocity_at(theta_v, v_half, v_end) - half_dt_over_mass_t * previous_t * (
+        theta_v * cone_ratio(previous_t, previous_limit))
 
 
 @jitable
