@@ -11,6 +11,7 @@ from bench.accuracy import rebound_error, regime, worst
 from bench.collisions import oblique_collide, sticking_reference
 from bench.report import fit_slope
 from refdem.engine import kernels
+from refdem.engine.contact import own_tangential_force
 
 RESOLVED = {"scheme": "resolved"}
 
@@ -121,7 +122,7 @@ def test_order_in_every_regime():
 def test_own_tangential_force_sees_the_slip_of_the_step_end():
     """A persistent contact's tangential dashpot sees the slip velocity the closing half kick gives,
     v = v~ + h_t (F_t,n+1 - F_t,n): a mass-spring-dashpot m_t (the slip of a pair with spins) stepped by
-    velocity Verlet with kernels.own_tangential_force. Sticking: F_t = -kt xi - eta_t v(t_n+1) to rounding,
+    velocity Verlet with contact.own_tangential_force (kernels.own_slip_velocity). Sticking: F_t = -kt xi - eta_t v(t_n+1) to rounding,
     every step, and the step is the damped oscillator's implicit-dashpot map (its free oscillation decays
     with the continuous rate to O(dt^2)); sliding: the spring sits on the cone at that velocity."""
     m_t, kt, eta_t, dt, steps = 1.0 / 6.0, 2857.0, 2.0, 5e-4, 800
@@ -130,7 +131,9 @@ def test_own_tangential_force_sees_the_slip_of_the_step_end():
     for _ in range(steps):
         v_half = v + h * force
         x += dt * v_half
-        new, spring, sliding, trial = kernels.own_tangential_force(x, v_half + h * force, force, 1e9, eta_t, kt, h)
+        new, spring, sliding, trial = (float(a[0]) for a in own_tangential_force(
+            np.array([x]), np.array([v_half + h * force]), np.array([force]), np.array([1e9]), kt, eta_t, 1.0,
+            np.array([h]), np.array([1.0 / (1.0 + h * eta_t)])))
         assert not sliding and spring == x and trial == new
         v = v_half + h * new
         assert new == pytest.approx(-kt * x - eta_t * v, rel=1e-12, abs=1e-12)
@@ -142,9 +145,17 @@ def test_own_tangential_force_sees_the_slip_of_the_step_end():
     assert abs(x - amplitude * math.sin(w * t)) < 1e-2 * amplitude
     assert abs(v - amplitude * (w * math.cos(w * t) - beta * math.sin(w * t))) < 1e-2 * amplitude * w
     # sliding: capped force, and the spring reset with the slip that force gives
-    f, spring, sliding, trial = kernels.own_tangential_force(1e-3, 0.5, 0.2, 0.1, eta_t, kt, h)
+    f, spring, sliding, trial = (float(a[0]) for a in own_tangential_force(
+        np.array([1e-3]), np.array([0.5]), np.array([0.2]), np.array([0.1]), kt, eta_t, 1.0, np.array([h]),
+        np.array([1.0 / (1.0 + h * eta_t)])))
     assert sliding and f == pytest.approx(-0.1) and abs(trial) > 0.1
     assert kernels.trial_force_t(kt, spring, eta_t, 0.5 + h * (f - 0.2)) == pytest.approx(f, rel=1e-12)
+
+
+def test_own_contact_inverses_with_one_division():
+    """The two implicit-dashpot factors 1/(1 + h eta) of a frictional contact, from one division."""
+    inverse_n, inverse_t = kernels.own_contact_inverses(0.3, 2.0, 0.5, 0.7)
+    assert inverse_n == pytest.approx(1 / 1.6, rel=1e-15) and inverse_t == pytest.approx(1 / 1.35, rel=1e-15)
 
 
 def test_tangential_inverse_mass_of_a_pair_and_a_wall():

@@ -355,13 +355,24 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             started = False
             theta = 0.0
             previous_n = 0.0
+            half_dt_over_mass_t = 0.0
+            inverse_t = 1.0
             predicted_n = vd_n
             on_v_n = v_n
             on_v_t = v_t
             if resolved:
                 was = was_touching[k]
                 previous_n = old_force_n[k] if was else 0.0
-                vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
+                if frictional:
+                    # both own-contact implicit dashpots, their factors with one division (forces.evaluate_contacts)
+                    half_dt_over_mass_t = half_dt * kernels.tangential_inverse_mass(inv_mass[k], a_i, a_j,
+                                                                                     inv_inertia_i[k], inv_inertia_j[k])
+                    inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
+                                                                        half_dt_over_mass_t,
+                                                                        dashpot_t(delta, eta_t_of[k]))
+                    vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt * inv_mass[k], inverse_n)
+                else:
+                    vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
                 if not was:
                     started = True
                     theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
@@ -407,10 +418,6 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
                     # of spring_through_vertex's select (the plain increment) inline: the rare event branched
                     vertex = kernels.vertex_fraction(previous_n, f_n)
-                half_dt_over_mass_t = 0.0
-                if resolved and not started:
-                    half_dt_over_mass_t = half_dt * kernels.tangential_inverse_mass(inv_mass[k], a_i, a_j,
-                                                                                     inv_inertia_i[k], inv_inertia_j[k])
                 if resolved and vertex < 1.0:
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
                         vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
@@ -437,8 +444,14 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         half_dt, spring_old)
                 elif resolved:
                     # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
-                    f_t, xi, slides, stick_trial = kernels.own_tangential_force(
-                        spring_trial, vd_t, old_force_t[k], limit, eta_t, kt, half_dt_over_mass_t)
+                    previous_t = old_force_t[k]
+                    f_t = kernels.trial_force_t(kt, spring_trial, eta_t, kernels.own_slip_velocity(
+                        vd_t, spring_trial, previous_t, kt, half_dt_over_mass_t, inverse_t))
+                    stick_trial = f_t
+                    slides = kernels.is_sliding(f_t, limit)
+                    if slides:
+                        f_t = kernels.coulomb_capped_force(limit, f_t)
+                        xi = kernels.own_spring_after_slip(f_t, eta_t, vd_t, previous_t, half_dt_over_mass_t, kt)
                 else:
                     f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                     slides = kernels.is_sliding(f_t, limit)

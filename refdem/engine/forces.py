@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels
 from .boundary import sheared_velocity_x
-from .contact import law_normal_force, lever_arms, relative_velocities, tangential_force
+from .contact import law_normal_force, lever_arms, own_tangential_force, relative_velocities, tangential_force
 
 
 @dataclass
@@ -291,7 +291,16 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         previous_n = np.where(was, take(cache.force_n, touching), 0.0)
         half_dt_over_mass = 0.5 * dt * take(cache.inv_mass, touching)
         predicted_n = vd_n
-        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
+        if frictional:
+            # both own-contact implicit dashpots, their factors with one division (kernels.own_contact_inverses)
+            eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
+            half_dt_over_mass_t = 0.5 * dt * kernels.tangential_inverse_mass(
+                take(cache.inv_mass, touching), arm_i, arm_j, take(cache.inv_inertia_i, touching),
+                take(cache.inv_inertia_j, touching))
+            inverse_n, inverse_t = kernels.own_contact_inverses(half_dt_over_mass, eta_n, half_dt_over_mass_t, eta_t)
+            vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt_over_mass, inverse_n)
+        else:
+            vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
         if len(started):
             start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
                                             take(reach, take(touching, started)), dt)
@@ -338,9 +347,6 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
             previous_t = np.where(was, take(cache.force_t, touching), 0.0)
-            half_dt_over_mass_t = 0.5 * dt * kernels.tangential_inverse_mass(
-                take(cache.inv_mass, touching), arm_i, arm_j, take(cache.inv_inertia_i, touching),
-                take(cache.inv_inertia_j, touching))
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
                 vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
                 kernels.vertex_velocity(vertex, slip, vd_t, previous_t,
@@ -350,11 +356,10 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         if resolved:
-            # the own-contact implicit tangential dashpot (kernels.own_tangential_force); the rows of the
+            # the own-contact implicit tangential dashpot (kernels.own_slip_velocity); the rows of the
             # contacts that started are replaced below (their own force acted only after the onset)
-            force_t, spring_t, sliding, stick_trial = kernels.own_tangential_force(
-                spring_trial, vd_t, previous_t, kernels.coulomb_limit(law.friction, force_n), eta_t, kt,
-                half_dt_over_mass_t)
+            force_t, spring_t, sliding, stick_trial = own_tangential_force(
+                spring_trial, vd_t, previous_t, force_n, kt, eta_t, law.friction, half_dt_over_mass_t, inverse_t)
         else:
             force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
         if onset_limit is not None:

@@ -269,26 +269,46 @@ def tangential_inverse_mass(inv_mass, arm_i, arm_j, inv_inertia_i, inv_inertia_j
 
 
 @jitable
-def own_tangential_force(spring_trial, v_predicted, previous_t, limit, eta_t, kt, half_dt_over_mass):
-    r"""Tangential force and spring of a persistent contact with its own-contact implicit dashpot (the
+def own_contact_inverses(half_dt_over_mass_n, eta_n, half_dt_over_mass_t, eta_t):
+    r"""The two factors :math:`1/(1 + h_n\eta_n)` and :math:`1/(1 + h_t\eta_t)` of the own-contact implicit
+    dashpots of a frictional contact (:func:`own_velocity`) with one division,
+    :math:`q = 1/((1 + h_n\eta_n)(1 + h_t\eta_t))`, :math:`(q(1 + h_t\eta_t), q(1 + h_n\eta_n))` (a division
+    costs several multiplications in the loop's dependency chain)."""
+    normal = 1.0 + half_dt_over_mass_n * eta_n
+    tangential = 1.0 + half_dt_over_mass_t * eta_t
+    q = 1.0 / (normal * tangential)
+    return q * tangential, q * normal
+
+
+@jitable
+def own_velocity(v_predicted, elastic, previous_force, half_dt_over_mass, inverse):
+    r""":func:`own_contact_velocity` with its factor :math:`1/(1 + h\eta)` given (``inverse``,
+    :func:`own_contact_inverses`): :math:`(\tilde v + h(F^e - F^\mathrm{old}))\cdot\mathrm{inverse}`."""
+    return (v_predicted + half_dt_over_mass * (elastic - previous_force)) * inverse
+
+
+@jitable
+def own_slip_velocity(v_predicted, spring_trial, previous_t, kt, half_dt_over_mass, inverse):
+    r"""Slip velocity of a persistent sticking contact with its own-contact implicit tangential dashpot (the
     tangential analogue of :func:`own_contact_velocity`).
 
     The predicted slip velocity :math:`\tilde v` holds the contact's own old force :math:`F_{t,n}`
     (``previous_t``); the closing half kick replaces it by :math:`F_{t,n+1}`, so the slip at
     :math:`t_{n+1}` is :math:`v = \tilde v + h_t(F_{t,n+1} - F_{t,n})`, :math:`h_t = \Delta t/(2m_t)`
     (``half_dt_over_mass``, :func:`tangential_inverse_mass`). Sticking, :math:`F_t = -k_t\xi^* - \eta_t v`,
-    solved for v: :math:`v = (\tilde v + h_t(-k_t\xi^* - F_{t,n}))/(1 + h_t\eta_t)`; the Coulomb test
-    with that trial force; sliding, the capped force and the spring reset with the slip velocity it
-    gives, :math:`\tilde v + h_t(F_t - F_{t,n})`. For an isolated pair the dashpot then sees exactly the
-    slip velocity of :math:`t_{n+1}`. Returns (force, spring, sliding, trial)."""
-    v_stick = own_contact_velocity(v_predicted, spring_force_t(kt, spring_trial), previous_t, eta_t,
-                                   half_dt_over_mass)
-    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
-    sliding = is_sliding(trial, limit)
-    capped = coulomb_capped_force(limit, trial)
-    v_slide = v_predicted + half_dt_over_mass * (capped - previous_t)
-    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_trial)
-    return select(sliding, capped, trial), spring, sliding, trial
+    solved for v: :math:`v = (\tilde v + h_t(-k_t\xi^* - F_{t,n}))/(1 + h_t\eta_t)`; the Coulomb test uses
+    :math:`F_t^* = -k_t\xi^* - \eta_t v`. For an isolated pair with a fixed normal the dashpot then sees
+    exactly the slip velocity of :math:`t_{n+1}`. ``inverse`` :math:`= 1/(1 + h_t\eta_t)`
+    (:func:`own_contact_inverses`)."""
+    return own_velocity(v_predicted, spring_force_t(kt, spring_trial), previous_t, half_dt_over_mass, inverse)
+
+
+@jitable
+def own_spring_after_slip(capped, eta_t, v_predicted, previous_t, half_dt_over_mass, kt):
+    r"""Spring reset of a persistent contact that slides (:func:`own_slip_velocity`): onto the cone with the
+    slip velocity its capped force gives at :math:`t_{n+1}`, :math:`\xi = -(F_t + \eta_t v)/k_t`,
+    :math:`v = \tilde v + h_t(F_t - F_{t,n})`."""
+    return spring_after_slip(capped, eta_t, v_predicted + half_dt_over_mass * (capped - previous_t), kt)
 
 
 @jitable
