@@ -226,7 +226,9 @@ def test_seed_spanning_shortcut_is_exact_on_wall_frames(shear_traj):
     with Trajectory(shear_traj) as traj:
         wall = traj.particle_array("wall")
         diameter = traj.particle_array("diameter")
-        for k in range(20, traj.n_frames, 6):
+        # every frame from 20: which frames hold spanning clusters depends on the trajectory's details
+        # (a change of the integrator moves them), and the check needs some
+        for k in range(20, traj.n_frames):
             c = traj.contacts(k)
             x = traj.position(k)
             graph = network.contact_graph(wall.size, c["i"], c["j"], overlap=c["overlap"])
