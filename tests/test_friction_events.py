@@ -122,7 +122,7 @@ def test_order_in_every_regime():
 def test_own_tangential_force_sees_the_slip_of_the_step_end():
     """A persistent contact's tangential dashpot sees the slip velocity the closing half kick gives,
     v = v~ + h_t (F_t,n+1 - F_t,n): a mass-spring-dashpot m_t (the slip of a pair with spins) stepped by
-    velocity Verlet with contact.own_tangential_force (kernels.own_slip_velocity). Sticking: F_t = -kt xi - eta_t v(t_n+1) to rounding,
+    velocity Verlet with contact.own_tangential_force (kernels.own_trial_force). Sticking: F_t = -kt xi - eta_t v(t_n+1) to rounding,
     every step, and the step is the damped oscillator's implicit-dashpot map (its free oscillation decays
     with the continuous rate to O(dt^2)); sliding: the spring sits on the cone at that velocity."""
     m_t, kt, eta_t, dt, steps = 1.0 / 6.0, 2857.0, 2.0, 5e-4, 800
@@ -131,9 +131,10 @@ def test_own_tangential_force_sees_the_slip_of_the_step_end():
     for _ in range(steps):
         v_half = v + h * force
         x += dt * v_half
+        v_free = kernels.own_free_slip(v_half + h * force, force, h)
         new, spring, sliding, trial = (float(a[0]) for a in own_tangential_force(
-            np.array([x]), np.array([v_half + h * force]), np.array([force]), np.array([1e9]), kt, eta_t, 1.0,
-            np.array([h]), np.array([1.0 / (1.0 + h * eta_t)])))
+            np.array([x]), np.array([v_free]), np.array([1e9]), kt, eta_t, 1.0, np.array([h]),
+            np.array([1.0 / (1.0 + h * eta_t)])))
         assert not sliding and spring == x and trial == new
         v = v_half + h * new
         assert new == pytest.approx(-kt * x - eta_t * v, rel=1e-12, abs=1e-12)
@@ -146,8 +147,8 @@ def test_own_tangential_force_sees_the_slip_of_the_step_end():
     assert abs(v - amplitude * (w * math.cos(w * t) - beta * math.sin(w * t))) < 1e-2 * amplitude * w
     # sliding: capped force, and the spring reset with the slip that force gives
     f, spring, sliding, trial = (float(a[0]) for a in own_tangential_force(
-        np.array([1e-3]), np.array([0.5]), np.array([0.2]), np.array([0.1]), kt, eta_t, 1.0, np.array([h]),
-        np.array([1.0 / (1.0 + h * eta_t)])))
+        np.array([1e-3]), np.array([kernels.own_free_slip(0.5, 0.2, h)]), np.array([0.1]), kt, eta_t, 1.0,
+        np.array([h]), np.array([1.0 / (1.0 + h * eta_t)])))
     assert sliding and f == pytest.approx(-0.1) and abs(trial) > 0.1
     assert kernels.trial_force_t(kt, spring, eta_t, 0.5 + h * (f - 0.2)) == pytest.approx(f, rel=1e-12)
 
@@ -159,44 +160,14 @@ def test_own_contact_inverses_with_one_division():
 
 
 def test_tangential_inverse_mass_of_a_pair_and_a_wall():
-    """1/m_t = 1/m_eff + a_i^2/I_i + a_j^2/I_j; a wall particle (1/I = 0) adds nothing."""
-    assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 5.0) == pytest.approx(2.0 + 0.75 + 0.8)
-    assert kernels.tangential_inverse_mass(2.0, 0.5, 0.4, 3.0, 0.0) == pytest.approx(2.75)
+    """PairCache.inv_mass_t = 1/m_eff + R_i^2/I_i + R_j^2/I_j (solid disks: R^2/I = 2/m), the inverse mass of
+    the implicit tangential dashpot; a glued (wall) partner adds nothing."""
+    from refdem.engine import forces
+    from refdem.engine.laws.linear import LinearLaw
 
-
-def test_vertex_velocity_integrates_the_steps_own_force():
-    """Without other forces (v~ = v_1/2 + h F_t,n, v_1/2 = v_n + h F_t,n) the slip velocity at the vertex is
-    v_n + 2h F_t,n times the integral of the force's shape over [0, theta_v]: F_t,n until the cone at
-    theta_1 = theta_v (1 - r), then linear to 0 at theta_v (velocity_at alone keeps F_t,n all along)."""
-    h, v_n = 0.3, 0.7
-    for force, limit, theta_v in ((0.2, 0.5, 0.3), (-0.4, 0.4, 0.8), (0.1, 1.0, 0.55), (0.0, 0.0, 0.1)):
-        v_half = v_n + h * force
-        r = kernels.cone_ratio(force, limit)
-        theta_1 = theta_v * (1 - r)
-        exact = v_n + 2 * h * force * (theta_1 + 0.5 * (theta_v - theta_1))
-        got = kernels.vertex_velocity(theta_v, v_half, v_half + h * force, force, limit, h)
-        assert got == pytest.approx(exact, rel=1e-14, abs=1e-15)
-        if force != 0.0 and r > 0.0:
-            assert kernels.velocity_at(theta_v, v_half, v_half + h * force) != pytest.approx(exact, rel=1e-6)
-
-
-def test_onset_spring_of_a_sticking_onset_is_the_trapezoid():
-    """A contact that sticks from its onset at theta: its spring at the end of the step is
-    xi_theta + a (v_theta + v), a = (1 - theta) dt / 2, with v the slip velocity its own force gives at the
-    end (v = v~ + h' (F_theta + F_t), F_t = -kt xi - eta_t v); one that slid at the onset (spring on the
-    cone) keeps the share 2 a v_theta."""
-    kt, eta_t, h, dt, theta, v_theta, at_onset = 2857.0, 13.5, 3.0, 1e-3, 0.3, 0.5, -6.75
-    a = 0.5 * dt * (1 - theta)
-    plain = 0.0 + 2 * a * v_theta
-    force, spring, sliding, trial = kernels.onset_tangential_force(plain, v_theta, at_onset, 1e9, 1e9, eta_t, kt, h,
-                                                                   theta, v_theta, 0.5 * dt, 0.0)
-    assert not sliding and trial == spring
-    v = v_theta + h * (1 - theta) * (at_onset + force)
-    assert spring == pytest.approx(a * (v_theta + v), rel=1e-12)
-    assert force == pytest.approx(-kt * spring - eta_t * v, rel=1e-12)
-    assert abs(spring - plain) > 1e-3 * abs(plain)
-    # slid at the onset: its spring xi_theta != 0 is incremented by the plain share
-    start = 1e-4
-    force, spring, sliding, trial = kernels.onset_tangential_force(start + plain, v_theta, at_onset, 1e9, 1e9, eta_t,
-                                                                   kt, h, theta, v_theta, 0.5 * dt, start)
-    assert not sliding and spring == start + plain
+    law = LinearLaw(kn=1e4, kt=1e4 * 2 / 7, friction=0.5, restitution=0.7, gamma_n=None, tangential_damping=0.5,
+                    clip_tension=False)
+    radius, mass = np.array([0.5, 0.3, 0.4]), np.array([1.0, 2.0, 3.0])
+    cache = forces.pair_cache(np.array([0, 0]), np.array([1, 2]), radius, mass, np.array([False, False, True]), law)
+    assert cache.inv_mass_t[0] == pytest.approx(1 / 1.0 + 1 / 2.0 + 2 / 1.0 + 2 / 2.0, rel=1e-15)
+    assert cache.inv_mass_t[1] == pytest.approx(1 / 1.0 + 2 / 1.0, rel=1e-15)

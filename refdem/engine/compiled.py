@@ -281,7 +281,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
                     old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
-                    onset_v_t, inv_inertia_i, inv_inertia_j):
+                    onset_v_t):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -365,8 +365,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 previous_n = old_force_n[k] if was else 0.0
                 if frictional:
                     # both own-contact implicit dashpots, their factors with one division (forces.evaluate_contacts)
-                    half_dt_over_mass_t = half_dt * kernels.tangential_inverse_mass(inv_mass[k], a_i, a_j,
-                                                                                     inv_inertia_i[k], inv_inertia_j[k])
+                    half_dt_over_mass_t = half_dt * inv_mass_t[k]
                     inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
                                                                         half_dt_over_mass_t,
                                                                         dashpot_t(delta, eta_t_of[k]))
@@ -444,14 +443,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         half_dt, spring_old)
                 elif resolved:
                     # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
-                    previous_t = old_force_t[k]
-                    f_t = kernels.trial_force_t(kt, spring_trial, eta_t, kernels.own_slip_velocity(
-                        vd_t, spring_trial, previous_t, kt, half_dt_over_mass_t, inverse_t))
+                    v_free = kernels.own_free_slip(vd_t, old_force_t[k], half_dt_over_mass_t)
+                    f_t = kernels.own_trial_force(kt, spring_trial, eta_t, v_free, inverse_t)
                     stick_trial = f_t
                     slides = kernels.is_sliding(f_t, limit)
                     if slides:
                         f_t = kernels.coulomb_capped_force(limit, f_t)
-                        xi = kernels.own_spring_after_slip(f_t, eta_t, vd_t, previous_t, half_dt_over_mass_t, kt)
+                        xi = kernels.own_spring_after_slip(f_t, eta_t, v_free, half_dt_over_mass_t, kt)
                 else:
                     f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                     slides = kernels.is_sliding(f_t, limit)
@@ -632,8 +630,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
-                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t, inv_inertia_i,
-                 inv_inertia_j):
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
         False at the old ``contacts`` that no longer touch, True at the new ones), the events of
@@ -656,8 +653,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8], inv_inertia_i,
-            inv_inertia_j)
+            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8])
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -915,8 +911,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
-        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
-        *((cache.inv_inertia_i, cache.inv_inertia_j) if (resolved and frictional) else (_EMPTY, _EMPTY)))
+        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
     if frictional:
         released = (released_i, released_j, energy)
     else:

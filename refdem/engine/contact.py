@@ -125,15 +125,13 @@ def tangential_force(spring_t, v_t, force_n, kt, eta_t, friction):
     return force_t, spring_t, sliding
 
 
-def own_tangential_force(spring_t, v_predicted, previous_t, force_n, kt, eta_t, friction, half_dt_over_mass,
-                         inverse):
+def own_tangential_force(spring_t, v_free, force_n, kt, eta_t, friction, half_dt_over_mass, inverse):
     r"""Tangential force of persistent contacts with the own-contact implicit dashpot of the resolved scheme
-    (:func:`refdem.engine.kernels.own_slip_velocity`; ``half_dt_over_mass`` :math:`\Delta t/(2m_t)`,
-    ``previous_t`` the contacts' force of the last step, ``inverse`` :math:`1/(1 + h_t\eta_t)`:
-    :func:`refdem.engine.kernels.own_contact_inverses`). Returns (force_t, spring_t, sliding, trial), the
-    trial force the sticking slip gives (the Coulomb test's)."""
-    v_stick = kernels.own_slip_velocity(v_predicted, spring_t, previous_t, kt, half_dt_over_mass, inverse)
-    trial = kernels.trial_force_t(kt, spring_t, eta_t, v_stick)
+    (:func:`refdem.engine.kernels.own_trial_force`; ``v_free`` the predicted slip without the contact's own old
+    force, :func:`refdem.engine.kernels.own_free_slip`; ``half_dt_over_mass`` :math:`\Delta t/(2m_t)`,
+    ``inverse`` :math:`1/(1 + h_t\eta_t)`: :func:`refdem.engine.kernels.own_contact_inverses`). Returns
+    (force_t, spring_t, sliding, trial), the trial force the sticking slip gives (the Coulomb test's)."""
+    trial = kernels.own_trial_force(kt, spring_t, eta_t, v_free, inverse)
     limit = kernels.coulomb_limit(friction, force_n)
     sliding = kernels.is_sliding(trial, limit)
     force_t, spring_t = trial.copy(), spring_t.copy()
@@ -141,8 +139,8 @@ def own_tangential_force(spring_t, v_predicted, previous_t, force_n, kt, eta_t, 
     if slide.size:
         capped = kernels.coulomb_capped_force(limit[slide], trial[slide])
         force_t[slide] = capped
-        spring_t[slide] = kernels.own_spring_after_slip(capped, _rows(eta_t, slide), v_predicted[slide],
-                                                        previous_t[slide], half_dt_over_mass[slide], _rows(kt, slide))
+        spring_t[slide] = kernels.own_spring_after_slip(capped, _rows(eta_t, slide), v_free[slide],
+                                                        half_dt_over_mass[slide], _rows(kt, slide))
     return force_t, spring_t, sliding, trial
 
 

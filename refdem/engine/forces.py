@@ -133,8 +133,6 @@ class PairCache:
     contact). The contact history of the last force evaluation: touching (M,) bool, and
     where touching, its overlap, force_n and force_t; ``contacts`` the candidate rows that
     were touching (sorted). Springs and history are carried between builds by the pair key.
-    inv_inertia_i, inv_inertia_j (M,) :math:`1/I` of each partner (solid disks, 0 for a glued particle),
-    for the tangential inverse mass at the lever arms of the contact (:func:`refdem.engine.kernels.tangential_inverse_mass`).
     """
 
     pair_i: np.ndarray
@@ -150,8 +148,6 @@ class PairCache:
     force_t: np.ndarray = None
     contacts: np.ndarray = None
     inv_mass_t: np.ndarray = None
-    inv_inertia_i: np.ndarray = None
-    inv_inertia_j: np.ndarray = None
 
     def remember(self, touching, overlap, force_n, force_t):
         """Record the contacts of this evaluation (candidate rows ``touching``) as the history."""
@@ -195,9 +191,6 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, history=None, ids=None)
     with np.errstate(divide="ignore"):
         # R^2 / I = 2 / m for a solid disk; 0 for a glued (wall) particle
         cache.inv_mass_t = 1.0 / m_eff + np.where(np.isinf(m_i), 0.0, 2.0 / m_i) + np.where(np.isinf(m_j), 0.0, 2.0 / m_j)
-        # 1/I = 2/(m R^2) for a solid disk, 0 for a glued (wall) particle
-        cache.inv_inertia_i = np.where(np.isinf(m_i), 0.0, 2.0 / (m_i * radius[pair_i] ** 2))
-        cache.inv_inertia_j = np.where(np.isinf(m_j), 0.0, 2.0 / (m_j * radius[pair_j] ** 2))
     if history is not None and len(history[0]) and m:
         id_i, id_j, values = (np.asarray(a) for a in history)
         row_ids = np.arange(len(radius), dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
@@ -294,9 +287,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         if frictional:
             # both own-contact implicit dashpots, their factors with one division (kernels.own_contact_inverses)
             eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
-            half_dt_over_mass_t = 0.5 * dt * kernels.tangential_inverse_mass(
-                take(cache.inv_mass, touching), arm_i, arm_j, take(cache.inv_inertia_i, touching),
-                take(cache.inv_inertia_j, touching))
+            half_dt_over_mass_t = 0.5 * dt * take(cache.inv_mass_t, touching)
             inverse_n, inverse_t = kernels.own_contact_inverses(half_dt_over_mass, eta_n, half_dt_over_mass_t, eta_t)
             vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt_over_mass, inverse_n)
         else:
@@ -356,10 +347,11 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
         if resolved:
-            # the own-contact implicit tangential dashpot (kernels.own_slip_velocity); the rows of the
+            # the own-contact implicit tangential dashpot (kernels.own_trial_force); the rows of the
             # contacts that started are replaced below (their own force acted only after the onset)
             force_t, spring_t, sliding, stick_trial = own_tangential_force(
-                spring_trial, vd_t, previous_t, force_n, kt, eta_t, law.friction, half_dt_over_mass_t, inverse_t)
+                spring_trial, kernels.own_free_slip(vd_t, previous_t, half_dt_over_mass_t), force_n, kt, eta_t,
+                law.friction, half_dt_over_mass_t, inverse_t)
         else:
             force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
         if onset_limit is not None:

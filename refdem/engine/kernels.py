@@ -260,15 +260,6 @@ def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_lim
 
 
 @jitable
-def tangential_inverse_mass(inv_mass, arm_i, arm_j, inv_inertia_i, inv_inertia_j):
-    r"""Inverse mass of a contact point's slip, :math:`1/m_t = 1/m_\mathrm{eff} + a_i^2/I_i + a_j^2/I_j`: a tangential
-    force :math:`F` on j (and :math:`-F` on i) changes :math:`v_t` at the rate :math:`F/m_t`, through both
-    translations and, by the torques :math:`-Fa_i`, :math:`-Fa_j`, both spins (``inv_inertia`` 0 for a wall
-    particle)."""
-    return inv_mass + (arm_i * arm_i * inv_inertia_i + arm_j * arm_j * inv_inertia_j)
-
-
-@jitable
 def own_contact_inverses(half_dt_over_mass_n, eta_n, half_dt_over_mass_t, eta_t):
     r"""The two factors :math:`1/(1 + h_n\eta_n)` and :math:`1/(1 + h_t\eta_t)` of the own-contact implicit
     dashpots of a frictional contact (:func:`own_velocity`) with one division,
@@ -288,27 +279,36 @@ def own_velocity(v_predicted, elastic, previous_force, half_dt_over_mass, invers
 
 
 @jitable
-def own_slip_velocity(v_predicted, spring_trial, previous_t, kt, half_dt_over_mass, inverse):
-    r"""Slip velocity of a persistent sticking contact with its own-contact implicit tangential dashpot (the
-    tangential analogue of :func:`own_contact_velocity`).
-
-    The predicted slip velocity :math:`\tilde v` holds the contact's own old force :math:`F_{t,n}`
-    (``previous_t``); the closing half kick replaces it by :math:`F_{t,n+1}`, so the slip at
-    :math:`t_{n+1}` is :math:`v = \tilde v + h_t(F_{t,n+1} - F_{t,n})`, :math:`h_t = \Delta t/(2m_t)`
-    (``half_dt_over_mass``, :func:`tangential_inverse_mass`). Sticking, :math:`F_t = -k_t\xi^* - \eta_t v`,
-    solved for v: :math:`v = (\tilde v + h_t(-k_t\xi^* - F_{t,n}))/(1 + h_t\eta_t)`; the Coulomb test uses
-    :math:`F_t^* = -k_t\xi^* - \eta_t v`. For an isolated pair with a fixed normal the dashpot then sees
-    exactly the slip velocity of :math:`t_{n+1}`. ``inverse`` :math:`= 1/(1 + h_t\eta_t)`
-    (:func:`own_contact_inverses`)."""
-    return own_velocity(v_predicted, spring_force_t(kt, spring_trial), previous_t, half_dt_over_mass, inverse)
+def own_free_slip(v_predicted, previous_t, half_dt_over_mass):
+    r"""The predicted slip velocity without the contact's own old tangential force,
+    :math:`\tilde v^\circ = \tilde v - h_tF_{t,n}` (:func:`own_trial_force`)."""
+    return v_predicted - half_dt_over_mass * previous_t
 
 
 @jitable
-def own_spring_after_slip(capped, eta_t, v_predicted, previous_t, half_dt_over_mass, kt):
-    r"""Spring reset of a persistent contact that slides (:func:`own_slip_velocity`): onto the cone with the
-    slip velocity its capped force gives at :math:`t_{n+1}`, :math:`\xi = -(F_t + \eta_t v)/k_t`,
-    :math:`v = \tilde v + h_t(F_t - F_{t,n})`."""
-    return spring_after_slip(capped, eta_t, v_predicted + half_dt_over_mass * (capped - previous_t), kt)
+def own_trial_force(kt, spring_trial, eta_t, v_free, inverse):
+    r"""Trial force of a persistent contact with its own-contact implicit tangential dashpot (the tangential
+    analogue of :func:`own_contact_velocity`).
+
+    The predicted slip velocity :math:`\tilde v` holds the contact's own old force :math:`F_{t,n}`; the closing
+    half kick replaces it by :math:`F_{t,n+1}`, so the slip at :math:`t_{n+1}` is
+    :math:`v = \tilde v^\circ + h_tF_{t,n+1}`, :math:`\tilde v^\circ = \tilde v - h_tF_{t,n}` (``v_free``,
+    :func:`own_free_slip`), :math:`h_t = \Delta t/(2m_t)`, :math:`1/m_t = 1/m_\mathrm{eff} + R_i^2/I_i + R_j^2/I_j`
+    (``PairCache.inv_mass_t``, the lever arms at zero overlap as at the onset: a tangential force :math:`F` on j
+    changes the slip at the rate :math:`F/m_t` through both translations and, by its torques, both spins).
+    Sticking, :math:`F^* = -k_t\xi^* - \eta_t v` solved for :math:`F^*`:
+    :math:`F^* = (-k_t\xi^* - \eta_t\tilde v^\circ)/(1 + h_t\eta_t)` (``inverse`` :math:`= 1/(1 + h_t\eta_t)`,
+    :func:`own_contact_inverses`), the slip :math:`v = (\tilde v^\circ + h_t(-k_t\xi^*))/(1 + h_t\eta_t)`. For an
+    isolated pair with a fixed normal the dashpot then sees exactly the slip velocity of :math:`t_{n+1}`."""
+    return inverse * trial_force_t(kt, spring_trial, eta_t, v_free)
+
+
+@jitable
+def own_spring_after_slip(capped, eta_t, v_free, half_dt_over_mass, kt):
+    r"""Spring reset of a persistent contact that slides (:func:`own_trial_force`): onto the cone with the slip
+    velocity its capped force gives at :math:`t_{n+1}`, :math:`\xi = -(F_t + \eta_t v)/k_t`,
+    :math:`v = \tilde v^\circ + h_tF_t`."""
+    return spring_after_slip(capped, eta_t, v_free + half_dt_over_mass * capped, kt)
 
 
 @jitable
