@@ -357,13 +357,23 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             started = False
             theta = 0.0
             previous_n = 0.0
+            half_dt_over_mass_t = 0.0
+            inverse_t = 1.0
             predicted_n = vd_n
             on_v_n = v_n
             on_v_t = v_t
             if resolved:
                 was = was_touching[k]
                 previous_n = old_force_n[k] if was else 0.0
-                vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
+                if frictional:
+                    # both own-contact implicit dashpots, their factors with one division (forces.evaluate_contacts)
+                    half_dt_over_mass_t = half_dt * inv_mass_t[k]
+                    inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
+                                                                        half_dt_over_mass_t,
+                                                                        dashpot_t(delta, eta_t_of[k]))
+                    vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt * inv_mass[k], inverse_n)
+                else:
+                    vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
                 if not was:
                     started = True
                     theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
@@ -411,14 +421,16 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     vertex = kernels.vertex_fraction(previous_n, f_n)
                 if resolved and vertex < 1.0:
                     spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                        vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
+                        vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
+                        kernels.vertex_velocity(vertex, slip, vd_t, old_force_t[k],
+                                                kernels.coulomb_limit(friction, previous_n), half_dt_over_mass_t), kt)
                 else:
                     spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
                     if started:
                         vertex_work = onset_work
-                f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                 limit = kernels.coulomb_limit(friction, f_n)
                 xi = spring_trial
+                stick_trial = 0.0
                 if started:
                     # a new contact: tested against the cone of its onset-consistent normal force
                     onset_limit = kernels.coulomb_limit(friction, normal_force_of(
@@ -428,9 +440,20 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                             theta), clip_tension))
                     _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
                                                   clip_tension)
-                    f_t, xi, slides = kernels.onset_tangential_force(spring_trial, vd_t, at_onset, limit, onset_limit,
-                                                                     eta_t, kt, half_dt * inv_mass_t[k], theta)
+                    f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
+                        spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta, slip,
+                        half_dt, spring_old)
+                elif resolved:
+                    # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
+                    v_free = kernels.own_free_slip(vd_t, old_force_t[k], half_dt_over_mass_t)
+                    f_t = kernels.own_trial_force(kt, spring_trial, eta_t, v_free, inverse_t)
+                    stick_trial = f_t
+                    slides = kernels.is_sliding(f_t, limit)
+                    if slides:
+                        f_t = kernels.coulomb_capped_force(limit, f_t)
+                        xi = kernels.own_spring_after_slip(f_t, eta_t, v_free, half_dt_over_mass_t, kt)
                 else:
+                    f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
                     slides = kernels.is_sliding(f_t, limit)
                     if slides:
                         f_t = kernels.coulomb_capped_force(limit, f_t)
@@ -456,11 +479,10 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         start_theta[slot] = vertex
                         vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
                     else:
-                        trial = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
-                        cone = kernels.cone_fraction(previous_t, trial, previous_limit, limit)
+                        cone = kernels.cone_fraction(previous_t, stick_trial, previous_limit, limit)
                         start_theta[slot] = cone
-                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit, trial,
-                                                                     f_t)
+                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit,
+                                                                     stick_trial, f_t)
                     n_vertex += 1
                 # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
                 work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
@@ -594,7 +616,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
                 vertex = kernels.vertex_fraction(previous_n, dashpot)
                 _, spring_end, _ = kernels.spring_through_vertex(
-                    vertex, spring_old, increment, dashpot_t(before, eta_t_of[k]), v_t, kt)
+                    vertex, spring_old, increment, kernels.after_onset(increment, vertex), dashpot_t(before, eta_t_of[k]),
+                    v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
                 previous_t = old_force_t[k]

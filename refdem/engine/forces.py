@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels
 from .boundary import sheared_velocity_x
-from .contact import law_normal_force, lever_arms, relative_velocities, tangential_force
+from .contact import law_normal_force, lever_arms, own_tangential_force, relative_velocities, tangential_force
 
 
 @dataclass
@@ -284,7 +284,14 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         previous_n = np.where(was, take(cache.force_n, touching), 0.0)
         half_dt_over_mass = 0.5 * dt * take(cache.inv_mass, touching)
         predicted_n = vd_n
-        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
+        if frictional:
+            # both own-contact implicit dashpots, their factors with one division (kernels.own_contact_inverses)
+            eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
+            half_dt_over_mass_t = 0.5 * dt * take(cache.inv_mass_t, touching)
+            inverse_n, inverse_t = kernels.own_contact_inverses(half_dt_over_mass, eta_n, half_dt_over_mass_t, eta_t)
+            vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt_over_mass, inverse_n)
+        else:
+            vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
         if len(started):
             start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
                                             take(reach, take(touching, started)), dt)
@@ -330,13 +337,23 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             # stick-slip event: where F_n changed sign inside the step the contact slid onto the
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
+            previous_t = np.where(was, take(cache.force_t, touching), 0.0)
             spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                vertex, spring_old, increment, eta_t, kernels.velocity_at(vertex, slip, vd_t), kt)
+                vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
+                kernels.vertex_velocity(vertex, slip, vd_t, previous_t,
+                                        kernels.coulomb_limit(law.friction, previous_n), half_dt_over_mass_t), kt)
             if onset_work is not None:
                 vertex_work[started] = onset_work
         else:
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
-        force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
+        if resolved:
+            # the own-contact implicit tangential dashpot (kernels.own_trial_force); the rows of the
+            # contacts that started are replaced below (their own force acted only after the onset)
+            force_t, spring_t, sliding, stick_trial = own_tangential_force(
+                spring_trial, kernels.own_free_slip(vd_t, previous_t, half_dt_over_mass_t), force_n, kt, eta_t,
+                law.friction, half_dt_over_mass_t, inverse_t)
+        else:
+            force_t, spring_t, sliding = tangential_force(spring_trial, vd_t, force_n, kt, eta_t, law.friction)
         if onset_limit is not None:
             if spring_t is spring_trial:
                 spring_t = spring_trial.copy()
@@ -345,10 +362,11 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             at_onset = capped_dashpot(onset_v_t, laws.dashpot_t(0.0, take(cache.eta_t, touching[started])),
                                       force_at_zero_overlap(law, onset_v_n, take(cache.eta_n, touching[started])),
                                       law.friction)
-            force_t[started], spring_t[started], sliding[started] = kernels.onset_tangential_force(
-                spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
-                onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
-                start_fraction)
+            force_t[started], spring_t[started], sliding[started], spring_trial[started] = \
+                kernels.onset_tangential_force(
+                    spring_trial[started], vd_t[started], at_onset, kernels.coulomb_limit(law.friction, force_n[started]),
+                    onset_limit, eta_started, kt_started, 0.5 * dt * take(cache.inv_mass_t, touching[started]),
+                    start_fraction, slip[started], 0.5 * dt, start_spring)
         # slip work of a Coulomb reset with the step-averaged spring force: zero while sticking
         loss += kernels.slip_work(kt, spring_base, spring_t, spring_trial)
         if resolved:
@@ -372,8 +390,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
                 delta_rows[v] = kernels.vertex_correction(weight_a, weight_b, previous_t[v], force_t[rows[v]])
                 if len(c):
                     at = rows[c]
-                    trial = kernels.trial_force_t(kt if np.ndim(kt) == 0 else kt[at], spring_trial[at],
-                                                  eta_t if np.ndim(eta_t) == 0 else eta_t[at], vd_t[at])
+                    trial = stick_trial[at]
                     limit = kernels.coulomb_limit(law.friction, force_n[at])
                     theta_rows[c] = kernels.cone_fraction(previous_t[c], trial, previous_limit[c], limit)
                     delta_rows[c] = kernels.cone_correction(theta_rows[c], previous_t[c], previous_limit[c], limit,
@@ -561,7 +578,7 @@ def contact_events(table, rel, started, start_fraction, v_n, v_t, onset, eta_n, 
             increment = kernels.before_end(kernels.spring_increment(e_vt, dt), theta)
             vertex = kernels.vertex_fraction(previous_n, dashpot_n)
             _, spring_end, _ = kernels.spring_through_vertex(
-                vertex, ended_spring, increment, laws.dashpot_t(before, pair_eta_t), e_vt, kt)
+                vertex, ended_spring, increment, kernels.after_onset(increment, vertex), laws.dashpot_t(before, pair_eta_t), e_vt, kt)
             # the force at the end: spring and dashpot, capped at mu |F_theta,n|
             at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, e_vt),
                                             kernels.coulomb_limit(law.friction, dashpot_n))

@@ -223,7 +223,7 @@ def spring_after_slip(capped, eta_t, v_t, kt):
 
 @jitable
 def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_limit, eta_t, kt, half_dt_over_mass,
-                           theta):
+                           theta, slip, half_dt, spring_start):
     r"""Tangential force and spring of a contact in the step it started at :math:`\theta`.
 
     Its own force acted only over :math:`[\theta\Delta t, \Delta t]`, from :math:`F_\theta` (``at_onset``)
@@ -233,15 +233,82 @@ def onset_tangential_force(spring_trial, v_predicted, at_onset, limit, onset_lim
     implicit while sticking, :math:`F_t = -k_t\xi^* - \eta_t v`; with the capped force while sliding.
     The test and the reset use the cone of the onset-consistent normal force (``onset_limit``,
     :func:`onset_contact_velocity`); the force is capped at the table's :math:`\mu|F_n|` (``limit``),
-    so :math:`|F_t| \le \mu|F_n|` holds. Returns (force, spring, sliding)."""
+    so :math:`|F_t| \le \mu|F_n|` holds.
+
+    The spring's slip after the onset is the trapezoid of that part of the step,
+    :math:`\xi^* = \xi_\theta + a(v_\theta + v)`, :math:`a = (1-\theta)\Delta t/2`, with the slip :math:`v_\theta` at the
+    onset (``slip``, the midpoint slip of the free flight before it) and the implicit one at the end, not
+    :math:`2a\,v_\theta` (``spring_trial`` :math:`= \xi_\theta + 2a\,v_\theta`): the own force changes the slip by
+    :math:`O((1-\theta)\Delta t)` after the onset, a lasting spring error :math:`O((1-\theta)^2\Delta t^2)`
+    otherwise. Sticking, both are solved together,
+    :math:`v = (\tilde v + h'(F_\theta - k_t(\xi^*_0)))/(1 + h'(\eta_t + k_t a))`,
+    :math:`\xi^*_0 = \xi_\theta + a v_\theta`, :math:`\xi^* = \xi^*_0 + a v`. Only for a contact that sticks at its
+    onset (``spring_start`` :math:`\xi_\theta = 0`, :func:`onset_spring`); one that slides there (its spring starts on
+    the cone) keeps the share :math:`2a\,v_\theta` (with the trapezoid the mixed cases of docs/accuracy.md section G
+    came out 2-6 times less accurate). Returns (force, spring, sliding, trial spring :math:`\xi^*`)."""
     h = half_dt_over_mass * (1.0 - theta)
-    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, spring_trial))) / (1.0 + h * eta_t)
-    trial = trial_force_t(kt, spring_trial, eta_t, v_stick)
+    a = select(spring_start == 0.0, half_dt * (1.0 - theta), 0.0)
+    start = spring_trial - a * slip
+    v_stick = (v_predicted + h * (at_onset + spring_force_t(kt, start))) / (1.0 + h * (eta_t + kt * a))
+    spring_stick = start + a * v_stick
+    trial = trial_force_t(kt, spring_stick, eta_t, v_stick)
     sliding = is_sliding(trial, onset_limit)
     capped = coulomb_capped_force(onset_limit, trial)
     v_slide = v_predicted + h * (at_onset + capped)
-    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_trial)
-    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding
+    spring = select(sliding, spring_after_slip(capped, eta_t, v_slide, kt), spring_stick)
+    return capped_dashpot(select(sliding, capped, trial), limit), spring, sliding, spring_stick
+
+
+@jitable
+def own_contact_inverses(half_dt_over_mass_n, eta_n, half_dt_over_mass_t, eta_t):
+    r"""The two factors :math:`1/(1 + h_n\eta_n)` and :math:`1/(1 + h_t\eta_t)` of the own-contact implicit
+    dashpots of a frictional contact (:func:`own_velocity`) with one division,
+    :math:`q = 1/((1 + h_n\eta_n)(1 + h_t\eta_t))`, :math:`(q(1 + h_t\eta_t), q(1 + h_n\eta_n))` (a division
+    costs several multiplications in the loop's dependency chain)."""
+    normal = 1.0 + half_dt_over_mass_n * eta_n
+    tangential = 1.0 + half_dt_over_mass_t * eta_t
+    q = 1.0 / (normal * tangential)
+    return q * tangential, q * normal
+
+
+@jitable
+def own_velocity(v_predicted, elastic, previous_force, half_dt_over_mass, inverse):
+    r""":func:`own_contact_velocity` with its factor :math:`1/(1 + h\eta)` given (``inverse``,
+    :func:`own_contact_inverses`): :math:`(\tilde v + h(F^e - F^\mathrm{old}))\cdot\mathrm{inverse}`."""
+    return (v_predicted + half_dt_over_mass * (elastic - previous_force)) * inverse
+
+
+@jitable
+def own_free_slip(v_predicted, previous_t, half_dt_over_mass):
+    r"""The predicted slip velocity without the contact's own old tangential force,
+    :math:`\tilde v^\circ = \tilde v - h_tF_{t,n}` (:func:`own_trial_force`)."""
+    return v_predicted - half_dt_over_mass * previous_t
+
+
+@jitable
+def own_trial_force(kt, spring_trial, eta_t, v_free, inverse):
+    r"""Trial force of a persistent contact with its own-contact implicit tangential dashpot (the tangential
+    analogue of :func:`own_contact_velocity`).
+
+    The predicted slip velocity :math:`\tilde v` holds the contact's own old force :math:`F_{t,n}`; the closing
+    half kick replaces it by :math:`F_{t,n+1}`, so the slip at :math:`t_{n+1}` is
+    :math:`v = \tilde v^\circ + h_tF_{t,n+1}`, :math:`\tilde v^\circ = \tilde v - h_tF_{t,n}` (``v_free``,
+    :func:`own_free_slip`), :math:`h_t = \Delta t/(2m_t)`, :math:`1/m_t = 1/m_\mathrm{eff} + R_i^2/I_i + R_j^2/I_j`
+    (``PairCache.inv_mass_t``, the lever arms at zero overlap as at the onset: a tangential force :math:`F` on j
+    changes the slip at the rate :math:`F/m_t` through both translations and, by its torques, both spins).
+    Sticking, :math:`F^* = -k_t\xi^* - \eta_t v` solved for :math:`F^*`:
+    :math:`F^* = (-k_t\xi^* - \eta_t\tilde v^\circ)/(1 + h_t\eta_t)` (``inverse`` :math:`= 1/(1 + h_t\eta_t)`,
+    :func:`own_contact_inverses`), the slip :math:`v = (\tilde v^\circ + h_t(-k_t\xi^*))/(1 + h_t\eta_t)`. For an
+    isolated pair with a fixed normal the dashpot then sees exactly the slip velocity of :math:`t_{n+1}`."""
+    return inverse * trial_force_t(kt, spring_trial, eta_t, v_free)
+
+
+@jitable
+def own_spring_after_slip(capped, eta_t, v_free, half_dt_over_mass, kt):
+    r"""Spring reset of a persistent contact that slides (:func:`own_trial_force`): onto the cone with the slip
+    velocity its capped force gives at :math:`t_{n+1}`, :math:`\xi = -(F_t + \eta_t v)/k_t`,
+    :math:`v = \tilde v^\circ + h_tF_t`."""
+    return spring_after_slip(capped, eta_t, v_free + half_dt_over_mass * capped, kt)
 
 
 @jitable
@@ -337,10 +404,21 @@ def velocity_at(theta, v_half, v_end):
 
 
 @jitable
-def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
+def slip_after(theta, v_half, v_end, dt):
+    r"""Slip of the part :math:`[\theta, 1]` of a step by the midpoint rule of that part,
+    :math:`(1-\theta)\Delta t\,v_t(\tfrac{1+\theta}{2})` (:func:`velocity_at`). The share
+    :math:`(1-\theta)v_t(\tfrac12)\Delta t` of the whole step's midpoint slip is off by
+    :math:`\tfrac12\theta(1-\theta)\dot v_t\Delta t^2`: a spring error set at the event that then lasts
+    (second order, with a coefficient that jumps with the event's place in the step)."""
+    return (1.0 - theta) * dt * velocity_at(0.5 * (1.0 + theta), v_half, v_end)
+
+
+@jitable
+def spring_through_vertex(theta, spring_old, increment, after, eta_t, v_vertex, kt):
     r"""Stick-slip event at the cone's vertex: where :math:`F_n` changes sign at :math:`\theta < 1` the cap
     :math:`\mu|F_n|` is 0 there, so the contact slides and its spring is reset onto the vertex,
-    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it increments it.
+    :math:`\xi_v = -\eta_t v_t(\theta)/k_t` (zero force); the slip after it (``after``, :func:`slip_after`)
+    increments it.
 
     Returns (spring the rest of the step starts from, trial spring at the end of the step, slip
     work of the reset at the vertex, :func:`slip_work`); without an event (:math:`\theta = 1`)
@@ -348,7 +426,7 @@ def spring_through_vertex(theta, spring_old, increment, eta_t, v_vertex, kt):
     crosses = theta < 1.0
     vertex = spring_after_slip(0.0, eta_t, v_vertex, kt)
     base = select(crosses, vertex, spring_old)
-    trial = select(crosses, vertex + (1.0 - theta) * increment, spring_old + increment)
+    trial = select(crosses, vertex + after, spring_old + increment)
     work = select(crosses, slip_work(kt, spring_old, vertex, spring_old + theta * increment), 0.0)
     return base, trial, work
 
@@ -364,9 +442,34 @@ def vertex_weights(theta_v, previous_t, previous_limit):
     vertex, then linearly to :math:`F_b`: :math:`a = \theta_v(2 - r)`, :math:`b = 1 - \theta_v`. With
     :math:`r = 1` (sliding) the force falls linearly to the vertex; for :math:`\mu \to \infty` it jumps there."""
     crosses = theta_v < 1.0
-    positive = previous_limit > 0.0
-    ratio = select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+    ratio = cone_ratio(previous_t, previous_limit)
     return select(crosses, theta_v * (2.0 - ratio), 1.0), select(crosses, 1.0 - theta_v, 1.0)
+
+
+@jitable
+def cone_ratio(previous_t, previous_limit):
+    r""":math:`r = \min(|F_{t,n}|/(\mu|F_n^\mathrm{old}|), 1)` (1 where the cap is 0): how far up the cone a
+    contact was at the start of a step (1: sliding)."""
+    positive = previous_limit > 0.0
+    return select(positive, minimum(np.abs(previous_t) / select(positive, previous_limit, 1.0), 1.0), 1.0)
+
+
+@jitable
+def vertex_velocity(theta_v, v_half, v_end, previous_t, previous_limit, half_dt_over_mass_t):
+    r"""Slip velocity at the cone's vertex :math:`\theta_v`, with the shape of the contact's own force in the
+    step (:func:`vertex_weights`): :math:`F_{t,n}` until it meets the cone at :math:`\theta_1 = \theta_v(1 - r)`
+    (:func:`cone_ratio`), then linearly to 0 at the vertex. :func:`velocity_at` is
+    :math:`v_{t,n} + 2\theta h_t(F_{t,n} + F_\mathrm{other})` (its slope holds :math:`F_{t,n}` all along the
+    step, :math:`h_t = \Delta t/(2m_t)`); the own force of the shape gives
+    :math:`2h_tF_{t,n}\int_0^{\theta_v}P = 2h_tF_{t,n}(\theta_v - \tfrac12(\theta_v - \theta_1))`, so
+
+    .. math:: v_t(\theta_v) = v_{1/2} + (2\theta_v - 1)(\tilde v - v_{1/2}) - h_tF_{t,n}\,\theta_v r .
+
+    Without the last term the velocity, and so the spring reset onto the vertex, is off by
+    :math:`h_tF_{t,n}\theta_v r`, :math:`F_{t,n} = O(\theta_v\Delta t)` on a shrinking cone: a lasting
+    spring error of second order whose coefficient jumps with the phase of the vertex in its step."""
+    return velocity_at(theta_v, v_half, v_end) - half_dt_over_mass_t * previous_t * (
+        theta_v * cone_ratio(previous_t, previous_limit))
 
 
 @jitable
