@@ -241,3 +241,20 @@ def test_a_file_held_by_a_running_job_is_neither_rebuilt_nor_appended_to(scene_f
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "another process" in err, err
     assert out.read_bytes() == before and not out.with_name(out.name + ".rebuild").exists()
+
+
+def test_progress_makes_no_estimate_from_the_first_steps():
+    """The first steps of a run carry its start-up (a first compile): the bar gives no time left
+    before 1 % of the steps, and the steps' own rate after."""
+    import io
+
+    from refdem.io.progress import ProgressBar
+
+    out = io.StringIO()
+    bar = ProgressBar(1000, 10, label="t", delay=0.0, stream=out)
+    bar(1)
+    bar.start -= 100.0  # 100 s more have passed
+    bar(500)
+    first, second = out.getvalue().splitlines()
+    assert "estimating time left" in first and "s left" not in first.replace("time left", "")
+    assert second.endswith(" s left") and float(second.split(",")[-1].split()[0]) == pytest.approx(100.0, rel=0.01)

@@ -52,9 +52,10 @@ class ProgressBar:
         fraction = done / self.total
         width = 30
         bar = "#" * int(width * fraction) + "-" * (width - int(width * fraction))
-        remaining = elapsed * (1 - fraction) / fraction if fraction > 0 else float("inf")
+        # the first steps carry the start-up (a first compile of the kernels): no estimate before 1 %
+        left = f"{elapsed * (1 - fraction) / fraction:5.0f} s left" if fraction >= 0.01 else "estimating time left"
         self.stream.write(
             f"{self.label} [{bar}] {100 * fraction:5.1f}% {done}/{self.total} "
-            f"{self.rate(done) / 1e6:6.2f} M particle-steps/s, {remaining:5.0f} s left{end}"
+            f"{self.rate(done) / 1e6:6.2f} M particle-steps/s, {left}{end}"
         )
         self.stream.flush()
