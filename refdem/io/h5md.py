@@ -714,6 +714,17 @@ def _left_open(path) -> bool:
         return False  # the append itself reports what is wrong with the file
 
 
+def _raise_rebuild_error(guard, path, part, frames):
+    """A :class:`WriteError` if a write of the rebuild failed (a full disk)."""
+    exc = guard.error
+    if exc is not None:
+        reason = exc.strerror or str(exc)
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            reason += " (free space or raise the quota)"
+        raise WriteError(f"cannot rewrite {str(path)!r} (left open by a killed run) before appending to it: "
+                         f"{str(part)!r}: {reason}; {str(path)!r} is unchanged", path=path, frames=frames) from None
+
+
 def rebuild_trajectory(path, block_frames=64):
     """Rewrite a trajectory left open by a killed run from what it holds that counts: its layout
     made anew (:func:`create_layout`), its complete frames, observable rows and contact rows, and
@@ -770,14 +781,14 @@ def rebuild_trajectory(path, block_frames=64):
             new.attrs["observable_rows"] = rows
             new.attrs[OPEN_MARK] = 0
             new.flush()
-            if guard.error is not None:
-                exc = guard.error
-                raise WriteError(f"cannot rebuild {str(path)!r} (it was left open by a killed run) in {str(part)!r}: "
-                                 f"{exc.strerror or exc}; {str(path)!r} is unchanged", path=path, frames=frames)
-        except BaseException:
+            _raise_rebuild_error(guard, path, part, frames)
+        except BaseException as exc:
             new.close()
             guard.close()
             part.unlink(missing_ok=True)
+            if not isinstance(exc, WriteError):
+                # after a dropped write HDF5 may read back what never reached the disk: the write failure is the cause
+                _raise_rebuild_error(guard, path, part, frames)
             raise
         new.close()
         guard.close()
