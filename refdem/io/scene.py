@@ -39,7 +39,7 @@ import numpy as np
 from refdem.engine.boundary import Box
 from refdem.engine.contact import ContactLaw, effective_mass
 from refdem.engine.laws import DEFAULT_LAW, LAWS
-from refdem.engine.neighbours import layer_numbering, pairs_closer_than
+from refdem.engine.neighbours import cell_grid, layer_numbering, most_cells, pairs_closer_than
 from refdem.errors import InputError
 from refdem.engine.state import State, disk_state
 
@@ -697,13 +697,21 @@ class _PlacedGrid:
 
     def __init__(self, box: Box, cutoff, n):
         self.periodic = box.periodic
-        cap = max(1, int(math.sqrt(4.0 * n + 16.0)))
-        self.count = [max(1, min(int(length // cutoff), cap)) for length in box.size]
-        self.side = [length / count for length, count in zip(box.size, self.count)]
+        # cells on [0, L) along both axes (the trial points lie in the box), as the cell lists lay them
+        grids = [cell_grid(0.0, length, cutoff, length, True, most_cells(n)) for length in box.size]
+        self.side = [side for _, side, _ in grids]
+        self.count = [count for _, _, count in grids]
         self.rows = [[] for _ in range(self.count[0] * self.count[1])]
 
     def _cell(self, point):
         return [min(max(int(point[axis] // self.side[axis]), 0), self.count[axis] - 1) for axis in (0, 1)]
+
+    def _around(self, cell, axis):
+        """The cells next to ``cell`` along ``axis``, itself included (wrapped if the axis is periodic)."""
+        count = self.count[axis]
+        if self.periodic[axis]:
+            return [(cell + step) % count for step in (-1, 0, 1)]
+        return [c for c in (cell - 1, cell, cell + 1) if 0 <= c < count]
 
     def add(self, row, point):
         cx, cy = self._cell(point)
@@ -714,22 +722,11 @@ class _PlacedGrid:
         trial, rows = [], []
         for t, point in enumerate(points):
             cx, cy = self._cell(point)
-            for dx in (-1, 0, 1):
-                x = cx + dx
-                if self.periodic[0]:
-                    x %= self.count[0]
-                elif not 0 <= x < self.count[0]:
-                    continue
-                for dy in (-1, 0, 1):
-                    y = cy + dy
-                    if self.periodic[1]:
-                        y %= self.count[1]
-                    elif not 0 <= y < self.count[1]:
-                        continue
+            for x in self._around(cx, 0):
+                for y in self._around(cy, 1):
                     cell = self.rows[x * self.count[1] + y]
-                    if cell:
-                        rows.extend(cell)
-                        trial.extend([t] * len(cell))
+                    rows.extend(cell)
+                    trial.extend([t] * len(cell))
         return np.array(trial, dtype=np.int64), np.array(rows, dtype=np.int64)
 
 
