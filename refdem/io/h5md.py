@@ -180,6 +180,14 @@ class GuardedFile:
         self.raw.close()
 
 
+def _failure_reason(exc) -> str:
+    """What a failed write (an ``OSError`` kept by :class:`GuardedFile`) tells the user."""
+    reason = exc.strerror or str(exc)
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        reason += " (free space or raise the quota)"
+    return reason
+
+
 def open_guarded(path, mode):
     """(h5py.File, GuardedFile) for writing: mode "w" (create) or "r+" (append; a lost tail is padded)."""
     size, eoa = 0, None
@@ -472,12 +480,9 @@ class TrajectoryWriter:
         """Flush; raise :class:`WriteError` if any write since the last check failed."""
         self.file.flush()
         if self.guard is not None and self.guard.error is not None:
-            exc = self.guard.error
-            reason = exc.strerror or str(exc)
-            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-                reason += " (free space or raise the quota)"
-            raise WriteError(f"cannot write {what} to {str(self.path)!r}: {reason}; the file keeps its "
-                             f"{self.committed} complete frames", path=self.path, frames=self.committed)
+            raise WriteError(f"cannot write {what} to {str(self.path)!r}: {_failure_reason(self.guard.error)}; "
+                             f"the file keeps its {self.committed} complete frames", path=self.path,
+                             frames=self.committed)
 
     def write_observables(self, sim, observables: dict, flush=False):
         """Add one row of every observable (between frames: cheap time series); written with the next frame."""
@@ -716,13 +721,10 @@ def _left_open(path) -> bool:
 
 def _raise_rebuild_error(guard, path, part, frames):
     """A :class:`WriteError` if a write of the rebuild failed (a full disk)."""
-    exc = guard.error
-    if exc is not None:
-        reason = exc.strerror or str(exc)
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            reason += " (free space or raise the quota)"
+    if guard.error is not None:
         raise WriteError(f"cannot rewrite {str(path)!r} (left open by a killed run) before appending to it: "
-                         f"{str(part)!r}: {reason}; {str(path)!r} is unchanged", path=path, frames=frames) from None
+                         f"{str(part)!r}: {_failure_reason(guard.error)}; {str(path)!r} is unchanged", path=path,
+                         frames=frames) from None
 
 
 def rebuild_trajectory(path, block_frames=64):
@@ -850,15 +852,7 @@ class Trajectory:
             except OSError:
                 self.file = self._open_truncated()
         try:
-            try:
-                self._check_layout()
-            except InputError:
-                eoa = superblock_eoa(self.path)
-                if self._guard is not None or eoa is None or self.path.stat().st_size <= eoa:
-                    raise
-                self.file.close()  # objects beyond a stale end of allocation: read through the guard
-                self.file = self._open_truncated()
-                self._check_layout()
+            self._check_layout()
         except BaseException:
             self.close()
             raise
