@@ -160,8 +160,10 @@ def cmd_accuracy(args):
                          f"{err['shear_stress_error']:.2e}", f"{run['cpu_s']:.2f}"))
             done += 1
             bar(done, total)
-        order_x = -fit_slope([r["tc_over_dt"] for r in runs], [r["rms_position_error"] for r in runs])
-        results["shear_cell"][label] = {"keys": keys, "runs": runs, "order_position": order_x}
+        ratios = [r["tc_over_dt"] for r in runs]
+        order_x = -fit_slope(ratios, [r["rms_position_error"] for r in runs])
+        order_s = -fit_slope(ratios, [r["shear_stress_error"] for r in runs])
+        results["shear_cell"][label] = {"keys": keys, "runs": runs, "order_position": order_x, "order_stress": order_s}
     results["shear_cell_setup"] = {
         "n": probe.n, "free": int(np.count_nonzero(probe.initial.wall == 0)), "box": list(probe.box.size),
         "inertial_number": spec["inertial_number"], "tc": tc, "horizon_tc": spec["horizon_tc"],
@@ -174,8 +176,8 @@ def cmd_accuracy(args):
           f"errors against {reference_label} at t_c/dt = {spec['reference_ratio']}: RMS position error (final, in "
           f"small diameters) and RMS wall shear-stress error over {spec['samples']} samples / RMS stress")
     print(markdown_table(("scheme", "t_c/dt", "steps", "RMS position error", "shear-stress error", "CPU s"), rows))
-    print("\nfitted order of the RMS position error: " + "; ".join(
-        f"{label}: {r['order_position']:.2f}" for label, r in results["shear_cell"].items()))
+    print("\nfitted orders of the RMS position error and of the shear-stress error: " + "; ".join(
+        f"{label}: {r['order_position']:.2f}, {r['order_stress']:.2f}" for label, r in results["shear_cell"].items()))
     results["equal_accuracy"] = equal_accuracy(results["collisions"], spec, args.cache)
     if args.plot:
         plot_accuracy(results, args.plot)

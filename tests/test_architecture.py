@@ -31,6 +31,9 @@ class Recorder(Boundary):
     def drift(self, dt):
         self.calls.append("drift")
 
+    def predict(self, velocity):
+        self.calls.append("predict")
+
     def place(self, position, velocity):
         self.calls.append("place")
 
@@ -53,7 +56,7 @@ def test_an_added_boundary_is_called_at_the_fixed_points_and_changes_nothing(tmp
     for _ in range(20):
         plain.step()
         recorded.step()
-    assert recorder.calls == ["kick", "drift", "place", "wrap", "kick", "place"] * 20
+    assert recorder.calls == ["kick", "drift", "place", "wrap", "predict", "kick", "place"] * 20
     for name in ("position", "velocity", "omega", "force"):
         assert getattr(plain.state, name).tobytes() == getattr(recorded.state, name).tobytes()
 

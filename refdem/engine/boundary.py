@@ -43,6 +43,11 @@ class Boundary:
     def drift(self, dt: float):
         """Move the boundary's rigid bodies by ``dt`` with their half-step velocities."""
 
+    def predict(self, velocity):
+        r"""Set the predicted full-step velocities of the rows the boundary constrains in ``velocity`` (in
+        place; the velocities the dashpots see, :mod:`refdem.engine.integrate`): their bodies'
+        :math:`\tilde V_{n+1} = V_{n+1/2} + \tfrac{\Delta t}{2}\dot V_n`, as for a free disk."""
+
     def place(self, position, velocity):
         """Set the rows the boundary constrains (wall disks) from its bodies, in place."""
 

@@ -130,6 +130,7 @@ class StageDriver:
             warnings.warn(reason, stacklevel=4)
         if self.sim.scene.shear is not None:
             self.start_shear()
+            self.sim.refresh_forces()  # the walls' speed (or the mean profile) is new: F(x_n, v_n) again
         else:
             self.stage = "done"
             self.stage_start_step = self.sim.state.step

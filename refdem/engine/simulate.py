@@ -175,6 +175,10 @@ class Simulation:
         else:
             self._seed_history(contacts)
             self.contacts = contacts
+            if state is None:
+                # a prepared packing: its springs carry over; its forces are those of its own last
+                # step, before the shear set the walls' speed (or the mean profile): F(x_0, v_0) again
+                self._compute_forces(initial=True)
         if decomposition is not None:
             decomposition.distribute(self)
 
@@ -317,21 +321,42 @@ class Simulation:
                                 history=(table.i, table.j, history_of(table)), ids=s.id)
 
     def _evaluate(self, initial=False):
+        r"""One force evaluation of the step (``initial`` False): :math:`\mathbf F_{n+1}` at the drifted positions,
+        the springs incremented by the step's slip, the dashpots seeing the predicted velocities (the
+        particles' and the boundaries' bodies', :meth:`Boundary.predict`).
+
+        ``initial``: the forces at the current instant, :math:`\mathbf F(\mathbf x_n, \mathbf v_n)`, as a step
+        of length 0 (the dashpots see the state's velocities, the springs are not incremented, no sub-step
+        events): at the start of a run, and where the boundaries changed the velocities (the shear
+        switched on). With the forces of the step before, or a predicted velocity, the first half kick
+        would be off by :math:`O(\Delta t)` there: a first-order error of the whole run."""
         s = self.state
         omega = s.omega if self.frictional else None
         dashpot_v = dashpot_w = None
-        if self.scene.time.dashpot_velocity == "predicted":
+        if self.scene.time.dashpot_velocity == "predicted" and not initial:
             dashpot_v = self.loops.predicted_velocity(s.velocity, s.force, self.half_dt_over_mass)
+            for boundary in self.boundaries:
+                boundary.predict(dashpot_v)
             if self.frictional:
                 dashpot_w = self.loops.predicted_omega(s.omega, s.torque, self.half_dt_over_inertia)
         return self.forces.evaluate_contacts(self.box, s.position, s.velocity, omega, s.radius, self.cache, self.law,
-                                             self.dt, s.time, dashpot_v, dashpot_w,
+                                             0.0 if initial else self.dt, s.time, dashpot_v, dashpot_w,
                                              resolved=self.resolved and not initial)
 
-    def _compute_forces(self, initial=False):
+    def refresh_forces(self):
+        r"""The forces again at the current instant (:meth:`_evaluate` ``initial``), after the boundaries changed
+        the velocities between two steps (the shear switched on after the preparation). A spring reset onto
+        the Coulomb cone there is booked as dissipated: its slip work
+        :math:`\tfrac12 k_t(\xi_\mathrm{old}^2 - \xi_\mathrm{new}^2)` (:func:`~refdem.engine.kernels.slip_work`)."""
+        self._compute_forces(initial=True, book=True)
+
+    def _compute_forces(self, initial=False, book=False):
         s = self.state
         table = self._evaluate(initial)
-        if initial:
+        if initial and book:
+            s.dissipated += self.forces.particle_dissipation(table, s.n)
+            table.loss[:] = 0.0
+        elif initial:
             table.loss[:] = 0.0  # nothing has been dissipated before the first step
             table.released = None
         force, torque = self.forces.particle_sums(table, s.radius, s.n, self.frictional)

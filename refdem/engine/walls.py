@@ -10,7 +10,8 @@ the imposed speed :math:`U` and along y by Newton's equation with the normal str
 where :math:`F_y` is the y force of the particles on the top-wall disks, summed exactly
 (:func:`math.fsum`, the same on any number of ranks), and :math:`M` the wall mass
 (default: the total mass of its disks). The wall is integrated by velocity Verlet together
-with the particles. Wall disk positions are set from the wall's displacement
+with the particles; the dashpots of its disks' contacts see its predicted full-step velocity
+(:meth:`Walls.predict`), as those of free disks do. Wall disk positions are set from the wall's displacement
 :math:`(X, Y)` every step, never accumulated per disk, so the wall stays rigid to the bit.
 
 The gap :math:`H` is the distance between the centre lines of the two rows; stresses and
@@ -93,6 +94,8 @@ class Walls(Boundary):
         self.x_top = 0.0
         self.y_top = 0.0
         self.v_top = 0.0
+        #: the increment of V in the last half kick (:meth:`predict`)
+        self.last_kick = 0.0
         self.speed = 0.0
         self.strain = 0.0
 
@@ -129,8 +132,17 @@ class Walls(Boundary):
 
     # --------------------------------------------------------------- dynamics
     def kick(self, force, half_dt, total=math.fsum):
-        r"""Half kick of the top wall: :math:`V \mathrel{+}= \tfrac{\Delta t}{2} (F_y - P L_x) / M`."""
-        self.v_top += half_dt * (self.load(force, total) - self.spec.pressure * self.length_x) / self.mass
+        r"""Half kick of the top wall: :math:`V \mathrel{+}= \tfrac{\Delta t}{2} (F_y - P L_x) / M` (the
+        increment is kept for :meth:`predict`)."""
+        self.last_kick = half_dt * (self.load(force, total) - self.spec.pressure * self.length_x) / self.mass
+        self.v_top += self.last_kick
+
+    def predict(self, velocity):
+        r"""The top-wall disks' predicted y velocity, :math:`\tilde V = V_{n+1/2} + \tfrac{\Delta t}{2}(F_{y,n} -
+        PL_x)/M` (the increment of the step's first half kick). With the half-step :math:`V_{n+1/2}` the
+        dashpots of the wall's contacts would lag by :math:`\tfrac{\Delta t}{2}\dot V`: a first-order error of
+        the shear cell (docs/accuracy.md section B)."""
+        velocity[self.top, 1] = self.v_top + self.last_kick
 
     def drift(self, dt):
         self.strain += self.speed * dt / self.gap
