@@ -1,6 +1,7 @@
 """Check a sheared shear-cell trajectory against the shear-cell issue's claims; print (and write) JSON.
 
     python bench/validate_shear_cell.py SHEAR.h5 [--skip-strain 0.5] [--json OUT.json] [--wall-seconds S]
+                                        [--packing PACKING.h5]
 
 Reports, over the steady state (strain above --skip-strain):
 * time-averaged bulk area fraction (target 0.80 +- 0.01 for the default parameters),
@@ -8,8 +9,11 @@ Reports, over the steady state (strain above --skip-strain):
 * mu = tau / P, coordination, rattler fraction, inertial number,
 * Pearson r between shear stress and elastic energy (levels and increments),
 * slip events (refdem.analysis.stickslip) and the kinetic-energy peak ratio inside slips,
+* slip events also at 3 and 2 times the robust spread (``slip_events_by_threshold``),
 * with --wall-seconds (the wall time of the shear stage), the time per unit strain and
-  particle-steps per second.
+  particle-steps per second,
+* with --packing (the prepared packing the shear started from), its preparation steps and, in its
+  last row, the bulk area fraction, the top-wall load over P and the virial normal stress.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ def main(argv=None):
     parser.add_argument("--skip-strain", type=float, default=0.5)
     parser.add_argument("--json")
     parser.add_argument("--wall-seconds", type=float)
+    parser.add_argument("--packing")
     args = parser.parse_args(argv)
     with Trajectory(args.trajectory) as traj:
         step, time, strain = traj.observable("strain")
@@ -75,8 +80,21 @@ def main(argv=None):
         "slip_events": len(catalogue.events),
         "stick_fraction": float(catalogue.stick_fraction),
         "slip_ke_peak_ratio_median": float(np.median(ke_ratios)) if ke_ratios else None,
+        "slip_events_by_threshold": {},
         "particles": n_free,
     }
+    for scale in (4.0, 3.0, 2.0):
+        found = stickslip.slip_events(t, get["elastic_energy"], get["shear_stress_wall"], get["kinetic_energy_fluct"],
+                                      threshold_scale=scale)
+        ratios = [e.ke_peak_ratio for e in found.events]
+        report["slip_events_by_threshold"][f"{scale:g}"] = {
+            "events": len(found.events), "ke_peak_ratio_median": float(np.median(ratios)) if ratios else None}
+    if args.packing:
+        with Trajectory(args.packing) as packing:
+            last = {name: float(packing.observable(name)[2][-1]) for name in (
+                "area_fraction_bulk", "normal_stress_top", "normal_stress")}
+            last["preparation_steps"] = int(packing.observable("normal_stress_top")[0][-1])
+        report["packing"] = last
     if args.wall_seconds:
         # the shear stage: from the first row with strain > 0 to the end
         sheared = strain > 0
