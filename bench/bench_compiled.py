@@ -8,7 +8,8 @@ frictional (mu = 0.5) and frictionless, and both integration schemes (``[time] s
 refdem's default "resolved" first, then "plain"; both with the predicted dashpot
 velocity), two simulations of the same scene run side by side: ``Simulation(scene)`` with
 refdem's numpy functions and ``Simulation(scene, engine="compiled")`` with those of
-:mod:`refdem.engine.compiled`.
+:mod:`refdem.engine.compiled`, one ``Simulation.step`` at a time (``whole_steps = False``: the
+steps in one compiled call are timed by ``bench/bench_whole_step.py``).
 
 After ``--warmup`` steps each (which also compiles or loads the kernels), the two are timed
 in alternating chunks of ``Simulation.run`` (``--repeats`` chunks each, CPU time of the
@@ -190,6 +191,7 @@ def measure(scene, steps, warmup, repeats, profile_steps):
     ref = refdem.Simulation(scene, engine="reference")
     t0 = time.process_time()
     fast = refdem.Simulation(scene, engine="compiled")
+    fast.whole_steps = False  # the force functions one step at a time (bench/bench_whole_step.py: whole steps)
     first_call = time.process_time() - t0  # includes compiling or loading the kernels on first use
     timed(ref, warmup)
     timed(fast, warmup)

@@ -100,6 +100,7 @@ def main(argv=None):
     for name, loops in variants.items():
         sim = refdem.Simulation(scene, engine="compiled")
         sim.loops = loops()
+        sim.whole_steps = False  # this benchmark is about the lines of Simulation.step (whole steps: bench_whole_step.py)
         sim.run(args.warmup)
         sims[name] = sim
     times = {name: [] for name in variants}

@@ -61,12 +61,15 @@ def wall_cell(n, spec, cache, engine="reference"):
     return tiled_cell(base, max(1, round(n / spec["cell_n"])))
 
 
-def rate_of(scene, spec, steps=None, step=None, patch=None, engine="reference"):
+def rate_of(scene, spec, steps=None, step=None, patch=None, engine="reference", whole_steps=True):
     """Best-of-3 CPU seconds per step of ``scene`` after warm-up (``patch(sim)`` applied first;
-    ``step(sim, k)`` runs k steps, default ``sim.run``), and particle-steps/s of the free disks."""
+    ``step(sim, k)`` runs k steps, default ``sim.run``), and particle-steps/s of the free disks.
+    ``whole_steps`` False: one ``Simulation.step`` at a time (``sim.whole_steps``; the patches of the
+    skip comparisons replace methods of the step, which a whole-step call does not go through)."""
     from refdem.engine.simulate import Simulation
 
     sim = Simulation(scene, engine=engine)
+    sim.whole_steps = whole_steps
     if patch is not None:
         patch(sim)
     n_free = int(np.count_nonzero(scene.initial.wall == 0))
@@ -147,7 +150,7 @@ def cmd_throughput(args):
             sim.run(1)
 
     def rate(scene, **options):
-        return rate_of(scene, spec, engine=engine, **options)
+        return rate_of(scene, spec, engine=engine, whole_steps=False, **options)
 
     def rebuild_every_step(sim):
         sim.rebuild_due = lambda growing: True
@@ -169,7 +172,8 @@ def cmd_throughput(args):
             lambda: writer_rate(small, 100, spec, engine))
     results["skips"] = skips
     print(f"\nskipping what a scene does not need (shear cell, {cell.initial.n} particles; the frame-writing row "
-          f"{small.initial.n}): CPU time per step of each variant, measured in this run")
+          f"{small.initial.n}): CPU time per step of each variant, measured in this run, one Simulation.step at a "
+          "time (the writer row: Simulation.run)")
     print(markdown_table(("what is skipped", "slow variant", "ms/step", "fast variant", "ms/step", "speed-up"),
                          [(s["what"], s["slow"], f"{1e3 * s['slow_result']['cpu_s_per_step']:.3f}", s["fast"],
                            f"{1e3 * s['fast_result']['cpu_s_per_step']:.3f}", f"{s['speedup']:.2f}x") for s in skips]))
@@ -320,6 +324,10 @@ VS_LAMMPS = {
     "quick": dict(sizes=(200,), steps=200, particle_steps=4e4, min_steps=100, pairs=1, cell_n=40, cell_width=8.0,
                   cell_prepare_steps=2000),
 }
+#: steps of the short runs that measure the first run and the start-up: from the third step on
+#: ``Simulation.run`` runs whole steps (refdem.engine.compiled_run), so three steps compile (first run)
+#: and load (start-up) every kernel the timed runs use
+SHORT_RUN = 3
 #: the jammed periodic packing of the comparison (bench/bench_core.py's "jammed" state)
 JAMMED = dict(area_fraction=0.85, friction=0.5, speed=0.01)
 
@@ -440,8 +448,8 @@ def kernel_files(folder) -> set:
 def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
     """Export one scene with ``refdem export lammps`` and time both codes on it.
 
-    Order: a 1-step run of each (the first run: numba compiles the kernels into the empty
-    cache), a second 1-step run of each (start-up with cached kernels), then ``pairs`` pairs of
+    Order: a short run of each (:data:`SHORT_RUN` steps; the first run: numba compiles the kernels
+    into the empty cache), a second short run of each (start-up with cached kernels), then ``pairs`` pairs of
     full runs, refdem then LAMMPS. Both codes write a frame at the start and one near the end
     (the last multiple of ``[output].observe_every``); the shear cell also writes the scene's
     observable rows (refdem's observables; LAMMPS's wall stresses and gap, ``walls.dat``)."""
@@ -458,7 +466,7 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
         export = export_lammps(scene_path, out_dir, steps=steps, every=max(observe, steps // observe * observe),
                                engine=engine)
     script = export.files["in.lmp"].read_text()
-    (out_dir / "in1.lmp").write_text(re.sub(r"^run\s+\d+\s*$", "run             1", script, flags=re.M))
+    (out_dir / "in1.lmp").write_text(re.sub(r"^run\s+\d+\s*$", f"run             {SHORT_RUN}", script, flags=re.M))
     twin = "twin.toml"
     if spec.get("scheme") == "default":  # refdem's default time stepping instead of LAMMPS's
         twin = "twin-default.toml"
@@ -475,8 +483,8 @@ def same_work(label, kind, scene_path, out_dir, spec, engine, lmp, env):
         result["loop_s"] = lammps_loop_time(out_dir / "log.lammps")
         return result
 
-    first = {"refdem": refdem_run(1), "lammps": lammps_run("in1.lmp")}
-    startup = {"refdem": refdem_run(1), "lammps": lammps_run("in1.lmp")}
+    first = {"refdem": refdem_run(SHORT_RUN), "lammps": lammps_run("in1.lmp")}
+    startup = {"refdem": refdem_run(SHORT_RUN), "lammps": lammps_run("in1.lmp")}
     runs = {"refdem": [], "lammps": []}
     for k in range(spec["pairs"]):
         runs["refdem"].append(refdem_run(steps))
@@ -562,7 +570,8 @@ def print_vs_lammps(results, engine):
     print(markdown_table(("system", "N free", "steps", "refdem wall s", "LAMMPS wall s", "ratio (wall)",
                           "ratio (CPU)", "refdem M particle-steps/s", "LAMMPS M particle-steps/s",
                           "ratio without start-up", "final RMS difference (d)"), rows))
-    print("\nstart-up (a 1-step run with cached kernels) and the first run (a 1-step run into an empty kernel cache), "
+    print(f"\nstart-up (a {SHORT_RUN}-step run with cached kernels) and the first run (a {SHORT_RUN}-step run into an "
+          "empty kernel cache), "
           "wall seconds; kernels numba compiled in the first run and in each timed run")
     rows = [(c["system"], f"{c['refdem']['first_run_wall_s']:.2f}", f"{c['refdem']['startup_wall_s']:.2f}",
              f"{c['refdem']['first_run_extra_wall_s']:.2f}", c["refdem"]["kernels_compiled_first_run"],

@@ -724,21 +724,35 @@ _evaluator = _Variants(_make_evaluator)
 
 @_kernel
 def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, frictional, work):
-    r"""Per-particle force and torque, one accumulator per ``np.bincount`` of the reference.
+    """Per-particle force (n, 2) and torque (n,) (or (0,) without friction) in new arrays
+    (:func:`_particle_sums_into`)."""
+    force = np.empty((n, 2))
+    torque = np.empty(n if frictional else 0)
+    _particle_sums_into(force, torque, i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, frictional, work)
+    return force, torque
+
+
+@_kernel
+def _particle_sums_into(force, torque, i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, frictional, work):
+    r"""Per-particle force and torque into ``force`` (n, 2) and ``torque`` (n,), one accumulator per
+    ``np.bincount`` of the reference.
 
     :func:`refdem.engine.kernels.contact_force` per contact; the force on a particle is (sum over
     the contacts where it is j) - (sum where it is i), each sum in table order from 0.0; the
     torque :math:`-(\sum_i F_t a_i + \sum_j F_t a_j)`. The sums over j (and the torque sum
-    over i) are kept in the returned arrays, the others in the rows of the work array
-    ``work`` (3, >= n), zeroed here.
+    over i) are kept in ``force`` and ``torque``, the others in the rows of the work array
+    ``work`` (3, >= n); all are zeroed here.
     """
-    force = np.zeros((n, 2))
-    torque = np.zeros(n if frictional else 0)
+    n = force.shape[0]
     sum_i_x, sum_i_y, torque_j = work[0], work[1], work[2]
     for p in range(n):
+        force[p, 0] = 0.0
+        force[p, 1] = 0.0
         sum_i_x[p] = 0.0
         sum_i_y[p] = 0.0
         torque_j[p] = 0.0
+        if frictional:
+            torque[p] = 0.0
     for c in range(len(i)):
         p_row = i[c]
         q_row = j[c]
@@ -760,7 +774,6 @@ def _particle_sums(i, j, force_n, force_t, normal_x, normal_y, arm_i, arm_j, n, 
     if frictional:
         for p in range(n):
             torque[p] = -(torque[p] + torque_j[p])
-    return force, torque
 
 
 def _make_dashpot_work(law_name):
@@ -902,8 +915,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     size = max(len(pair_i), 0 if contacts is None else len(contacts)) + 1
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
-    (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-     arm_i, arm_j, released_i, released_j, energy, events) = _evaluator(frictional, lees_edwards, law.name)(
+    out = _evaluator(frictional, lees_edwards, law.name)(
         pair_i, cache.pair_j, position, cache.reach_sq, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
         radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
         size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
@@ -914,23 +926,33 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
+    table = contact_table_of(out, frictional, lees_edwards, resolved)
+    touching = out[0]
+    if history:
+        cache.contacts = touching  # the rest of PairCache.remember was done by the kernel
+    else:
+        remember = getattr(cache, "remember", None)
+        if remember is not None:
+            remember(touching, table.overlap, table.force_n, table.force_t)
+    return table
+
+
+def contact_table_of(out, frictional, lees_edwards, resolved):
+    """The ContactTable (with ``resolved``: its events) of what an evaluation kernel returned,
+    with the reference's fields: without friction one array of zeros for ``force_t`` and ``spring_t``
+    and None for the lever arms and the released springs; without Lees-Edwards no images."""
+    (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
+     arm_i, arm_j, released_i, released_j, energy, events) = out
     if frictional:
         released = (released_i, released_j, energy)
     else:
         arm_i = arm_j = released = None
-        # the reference uses one array of zeros for both fields
         force_t = spring_t = np.zeros(len(touching))
         sliding = np.zeros(len(touching), dtype=bool)
     table = ContactTable(ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
                          released, image if lees_edwards else None, arm_i, arm_j)
     if resolved:
         table.events = _event_table(events, frictional, lees_edwards)
-    if history:
-        cache.contacts = touching  # the rest of PairCache.remember was done by the kernel
-    else:
-        remember = getattr(cache, "remember", None)
-        if remember is not None:
-            remember(touching, overlap, force_n, force_t)
     return table
 
 

@@ -142,8 +142,19 @@ class StageDriver:
         prep = self.sim.scene.prepare
         if prep.drag > 0:
             self.apply_drag()
-        if (self.sim.state.step - self.stage_start_step) % prep.check_every == 0:
+        self.check_if_due()
+
+    def check_if_due(self):
+        """The end-of-preparation check, at every ``[prepare].check_every`` steps of the stage (the
+        second half of :meth:`after_step`; :mod:`refdem.engine.compiled_run` runs the first)."""
+        if (self.sim.state.step - self.stage_start_step) % self.sim.scene.prepare.check_every == 0:
             self.check_prepared()
+
+    def growing_next(self) -> bool:
+        """Whether the disks grow in the next step (:meth:`grow_step` of that step will grow them)."""
+        prep = self.sim.scene.prepare
+        return (self.stage == "prepare" and prep.area_fraction is not None
+                and self.sim.state.step + 1 - self.stage_start_step <= prep.growth_steps)
 
     # ------------------------------------------------------------------ shear
     def start_shear(self):
@@ -210,11 +221,23 @@ class RunDriver:
         preparation runs until its stage driver ends it)."""
         sim = self.sim
         every, observe_every = sim.scene.output.every, sim.scene.output.observe_every
-        for k in range(int(steps)):
+        steps = int(steps)
+        whole = _whole_steps(sim) if sim.whole_steps else None
+        k = 0
+        while k < steps:
+            # with the compiled engine, the steps up to the next one that is checked or written run
+            # in one compiled call (refdem.engine.compiled_run, the same bytes as sim.step())
+            count = 1
+            if whole is not None and whole.applies(sim):
+                count = self.steps_to_next_output(k, steps, check_every, writer)
             try:
-                sim.step()
+                if count > 1:
+                    whole.advance(sim, count)
+                else:
+                    sim.step()
             except SimulationError as exc:  # e.g. found non-finite at a neighbour-list rebuild
                 self.stop(exc, writer)
+            k += count - 1
             step = sim.state.step
             last = k == steps - 1 or (until is not None and until())
             frame = writer is not None and (step % every == 0 or (final_frame and last))
@@ -231,6 +254,23 @@ class RunDriver:
                 progress(k + 1, steps)
             if last:
                 break
+            k += 1
+
+    def steps_to_next_output(self, k, steps, check_every, writer):
+        """How many steps from loop index ``k`` on (that one included) up to the next one after which
+        :meth:`run` checks the state or writes: a multiple of ``check_every`` of the index, the last
+        one, a step number that is a multiple of ``[output].every`` or ``observe_every`` (with a writer)."""
+        sim = self.sim
+        step = sim.state.step
+        every, observe_every = sim.scene.output.every, sim.scene.output.observe_every
+        end = min(steps - 1, (k // check_every + 1) * check_every if k % check_every else k)
+        after = step + 1  # the step number after loop index k
+        if writer is not None:
+            for period in (every, observe_every):
+                end = min(end, k + (-after) % period)
+        if sim.stage == "prepare":  # the stage driver's checks (they may end the stage: ``until``)
+            end = min(end, k + (-(after - sim.stage_start_step)) % sim.scene.prepare.check_every)
+        return end - k + 1
 
     def check_or_stop(self, writer, keep=True):
         """``check_finite``; keep a copy of the good state (``keep``: at the regular checks), and
@@ -257,3 +297,13 @@ class RunDriver:
         sim = self.sim
         return {"state": sim.state.copy(), "contacts": sim.contacts, "owned": sim.owned.copy(),
                 "boundaries": tuple(copy.copy(boundary) for boundary in sim.boundaries)}
+
+
+def _whole_steps(sim):
+    """:mod:`refdem.engine.compiled_run` where it can run the steps of ``sim`` (the compiled engine;
+    imported only then: the reference engine does not import numba), else None."""
+    if sim.engine != "compiled":
+        return None
+    from . import compiled_run
+
+    return compiled_run if compiled_run.applies(sim) else None

@@ -154,6 +154,9 @@ class Simulation:
         self.kick_force = self.kick_torque = None
         #: dashpot work needs a second pass over the contacts; skipped when the scene asks so
         self.track_dissipation = scene.output.dissipation
+        #: run the steps between two outputs in one compiled call where the compiled engine can
+        #: (:mod:`refdem.engine.compiled_run`); False: one :meth:`step` at a time (the same bytes)
+        self.whole_steps = True
         walls = () if scene.walls is None else (Walls(scene.walls, self.state, scene.box.size[0]),)
         #: the boundary objects, in the order the step calls them: the walls (if any), then the box
         self.boundaries = walls + (scene.box,)
