@@ -52,7 +52,12 @@ def same_run(a, b):
     assert a.nlist.builds == b.nlist.builds
 
 
-@pytest.mark.parametrize("name", list(VARIANTS))
+#: the variants the default test run checks (each other one compiles a kernel of its own, about 10 s: slow)
+DEFAULT_VARIANTS = ("walls", "lees-edwards")
+
+
+@pytest.mark.parametrize("name", [pytest.param(name, marks=[] if name in DEFAULT_VARIANTS else [pytest.mark.slow])
+                                  for name in VARIANTS])
 def test_whole_steps_give_the_bytes_of_one_step_at_a_time(name, tmp_path):
     scene = scene_of(name, tmp_path)
     whole = Simulation(scene, engine="compiled")
@@ -107,7 +112,7 @@ def prepared_scene(boundary):
     return refdem.scene_from_text(text)
 
 
-@pytest.mark.parametrize("boundary", ["walls", "lees-edwards"])
+@pytest.mark.parametrize("boundary", ["walls", pytest.param("lees-edwards", marks=pytest.mark.slow)])
 def test_the_preparation_runs_in_whole_steps_with_the_same_bytes(boundary):
     """The drag of the preparation is in the loop; its checks end a call, and the one that ends the
     stage (the shear starts, the forces are evaluated again) comes at the same step. While the disks
