@@ -113,10 +113,10 @@ def prepared_scene(boundary):
 
 
 @pytest.mark.parametrize("boundary", ["walls", pytest.param("lees-edwards", marks=pytest.mark.slow)])
-def test_the_preparation_runs_in_whole_steps_with_the_same_bytes(boundary):
+def test_the_preparation_runs_in_whole_steps_with_the_same_bytes(boundary, monkeypatch):
     """The drag of the preparation is in the loop; its checks end a call, and the one that ends the
     stage (the shear starts, the forces are evaluated again) comes at the same step. While the disks
-    grow, one step at a time."""
+    grow, one step at a time; after that, whole steps within the same run."""
     from refdem.engine import compiled_run
 
     scene = prepared_scene(boundary)
@@ -124,10 +124,16 @@ def test_the_preparation_runs_in_whole_steps_with_the_same_bytes(boundary):
     single.whole_steps = False
     assert whole.stage == "prepare"
     assert compiled_run.applies(whole) == (boundary == "walls")  # Lees-Edwards: growing
+    calls = []
+    advance = compiled_run.advance
+    monkeypatch.setattr(compiled_run, "advance", lambda sim, count: (calls.append((sim.stage, sim.state.step)),
+                                                                      advance(sim, count)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for sim in (whole, single):
             sim.run_scene()
+    preparing = [step for stage, step in calls if stage == "prepare"]
+    assert preparing and min(preparing) >= (scene.prepare.growth_steps if boundary == "lees-edwards" else 0)
     assert whole.shear_start_step == single.shear_start_step is not None
     same_run(whole, single)
 

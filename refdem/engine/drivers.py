@@ -300,10 +300,12 @@ class RunDriver:
 
 
 def _whole_steps(sim):
-    """:mod:`refdem.engine.compiled_run` where it can run the steps of ``sim`` (the compiled engine;
-    imported only then: the reference engine does not import numba), else None."""
+    """:mod:`refdem.engine.compiled_run` with the compiled engine (imported only then: the reference
+    engine does not import numba), else None. Whether it can run the next steps is asked before each
+    call (:func:`~refdem.engine.compiled_run.applies`): a preparation grows its disks first, one step
+    at a time, and goes on in whole steps."""
     if sim.engine != "compiled":
         return None
     from . import compiled_run
 
-    return compiled_run if compiled_run.applies(sim) else None
+    return compiled_run
