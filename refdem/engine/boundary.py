@@ -110,6 +110,18 @@ class ShearedLayer:
 from .kernels import jitable, jitable_as, select
 
 
+@jitable
+def image_offset_of(shear_rate, size_y, elapsed, size_x):
+    r"""Lees-Edwards shift :math:`\dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)` (``elapsed`` :math:`t - t_0`)."""
+    return np.mod(shear_rate * size_y * elapsed, size_x)
+
+
+@jitable
+def skin_slide_of(shear_rate, size_y, elapsed):
+    r"""The part of the skin the sliding images use up in ``elapsed``, :math:`\tfrac12|\dot\gamma L_y\,\Delta t|`."""
+    return 0.5 * abs(shear_rate * size_y * elapsed)
+
+
 def _image_count_scalar(d, size):
     """The compiled ``image_count``: where :math:`|d| < L/2` the exact quotient is below 1/2 in
     magnitude, its rounded value at most 1/2 and its rint (half to even) a zero with the sign
@@ -340,11 +352,11 @@ class LeesEdwardsBox(Box):
         r"""A pair across the sheared boundary approaches by up to the sum of the two
         displacements plus the slide of the images,
         :math:`\tfrac12|\dot\gamma L_y (t - t_\mathrm{build})|` per particle."""
-        return 0.5 * abs(self.shear_rate * self.size[1] * elapsed)
+        return skin_slide_of(self.shear_rate, self.size[1], elapsed)
 
     def image_offset(self, time: float) -> float:
         r"""Lees-Edwards shift :math:`\Delta x = \dot\gamma L_y (t - t_0)` reduced to :math:`[0, L_x)`."""
-        return float(np.mod(self.shear_rate * self.size[1] * (time - self.shear_start), self.size[0]))
+        return float(image_offset_of(self.shear_rate, self.size[1], time - self.shear_start, self.size[0]))
 
     def wrap(self, position, velocity=None, time=0.0):
         """As :meth:`Box.wrap`, after moving the particles that crossed the top or the bottom

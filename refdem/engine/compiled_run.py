@@ -15,8 +15,9 @@ for many steps inside one compiled function, ``steps`` of :func:`_make_stepper`:
 
 The compiled function calls the very kernels the step calls (:mod:`refdem.engine.compiled`,
 :mod:`refdem.engine.compiled_step`) with the same arguments, in the same order, and does the
-few lines of Python arithmetic of the step (the wall's kick and drift, the sums of the
-resolved scheme's kick) with the same operations. So it gives the same bits as
+wall's kick and drift, the image offset and the skin test through the same functions as the step
+(:func:`~refdem.engine.walls.wall_kick_increment`, :func:`~refdem.engine.walls.wall_drift`,
+:func:`~refdem.engine.boundary.image_offset_of`, :func:`~refdem.engine.neighbours.skin_excess`). So it gives the same bits as
 ``Simulation.step``, and as the reference engine (``tests/test_compiled_run.py`` compares
 every array after runs with rebuilds, walls, Lees-Edwards, both schemes, with and without
 friction and the dissipation bookkeeping). There is no second copy of an equation: the
@@ -37,9 +38,10 @@ import math
 import numpy as np
 
 from . import compiled, compiled_step
-from .boundary import Box, LeesEdwardsBox
+from .boundary import Box, LeesEdwardsBox, image_offset_of, skin_slide_of
 from .decomposition import SerialDecomposition
-from .walls import Walls
+from .neighbours import skin_excess
+from .walls import Walls, wall_drift, wall_gap, wall_kick_increment
 
 numba = compiled.numba
 
@@ -74,8 +76,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
         """Walls.kick: V += half_dt (F_y - P L_x) / M, F_y the exact sum over the top-wall disks."""
         for k in range(top.shape[0]):
             load_values[k] = force[top[k], 1]
-        load = exact_sum(load_values[:top.shape[0]], partials)
-        wall[4] = half_dt * (load - pressure_load) / mass
+        wall[4] = wall_kick_increment(half_dt, exact_sum(load_values[:top.shape[0]], partials), pressure_load, mass)
         wall[2] += wall[4]
 
     @compiled._inline
@@ -103,7 +104,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
         while True:
             # ---- the closing half of the step: Simulation._compute_forces, kick, place, _account_dissipation
             time = step * dt
-            offset = np.mod(shear_rate * size_y * (time - shear_start), size_x) if lees_edwards else 0.0
+            offset = image_offset_of(shear_rate, size_y, time - shear_start, size_x) if lees_edwards else 0.0
             if predicted:
                 predicted_velocity(predicted_v, velocity, force, half_dt_over_mass)
                 if with_walls:
@@ -178,12 +179,11 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                 wall_kick(force, top, wall, half_dt, pressure_load, mass, load_values, partials)
             drift(position, velocity, dt)
             if with_walls:
-                wall[3] += speed * dt / (y_base_top + wall[1] - y_bottom)
-                wall[0] += speed * dt
-                wall[1] += wall[2] * dt
+                wall[0], wall[1], wall[3] = wall_drift(wall[0], wall[1], wall[2], wall[3], speed, dt,
+                                                       wall_gap(y_base_top, wall[1], y_bottom))
             step += 1
             time = step * dt
-            offset = np.mod(shear_rate * size_y * (time - shear_start), size_x) if lees_edwards else 0.0
+            offset = image_offset_of(shear_rate, size_y, time - shear_start, size_x) if lees_edwards else 0.0
             if with_walls:
                 place(position, velocity, top, bottom, base_top, wall, speed, length_x)
             if periodic:
@@ -191,10 +191,8 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                      shear_rate)
             d_sq = largest_squared_displacement(position, reference_x, reference_y, size_x, size_y, periodic_x,
                                                 periodic_y, lees_edwards, offset)
-            limit = half_skin
-            if lees_edwards:
-                limit -= 0.5 * abs(shear_rate * size_y * (time - reference_time))
-            if limit <= 0.0 or np.sqrt(d_sq) - limit > 0.0:
+            slide = skin_slide_of(shear_rate, size_y, time - reference_time) if lees_edwards else 0.0
+            if skin_excess(d_sq, half_skin, 0.0, slide) > 0.0:  # VerletList.needs_rebuild
                 rebuild = True
                 break
         return done, step, rebuild, out

@@ -139,6 +139,16 @@ def layer_numbering(position, diameter, width=LAYER_WIDTH) -> np.ndarray:
     return np.lexsort((position[:, 0], layer)).astype(np.int64)
 
 
+@jitable
+def skin_excess(d_sq, half_skin, grown, slide):
+    r""":math:`\sqrt{d^2} - (s/2 - \Delta R - \mathrm{slide})`, or infinity where that limit is not positive
+    (:meth:`VerletList.excess`; ``grown`` is 0 for disks that do not grow)."""
+    limit = half_skin - grown - slide
+    if limit <= 0:
+        return math.inf
+    return math.sqrt(d_sq) - limit
+
+
 class VerletList:
     """Candidate contact pairs with a skin, rebuilt on demand.
 
@@ -194,13 +204,7 @@ class VerletList:
         grown = float(np.max(radius - self.radius, initial=0.0)) if growing else 0.0
         if maximum is not None:
             d_sq, grown = maximum([d_sq, grown]).tolist()
-        limit = 0.5 * self.skin
-        if growing:
-            limit -= grown
-        limit -= self.box.skin_slide(time - self.reference_time)
-        if limit <= 0:
-            return np.inf
-        return math.sqrt(d_sq) - limit
+        return skin_excess(d_sq, 0.5 * self.skin, grown, self.box.skin_slide(time - self.reference_time))
 
     def build(self, position, time=0.0, radius=None):
         """Rebuild the candidate list from ``position`` (N, 2) (and the current ``radius``, if disks grow)."""

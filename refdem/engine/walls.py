@@ -70,6 +70,25 @@ def wall_x(x, length_x):
     return select(x >= length_x, x - length_x, x)
 
 
+@jitable
+def wall_kick_increment(half_dt, load, pressure_load, mass):
+    r"""The top wall's half kick, :math:`\tfrac{\Delta t}{2}(F_y - PL_x)/M` (``pressure_load`` :math:`PL_x`)."""
+    return half_dt * (load - pressure_load) / mass
+
+
+@jitable
+def wall_gap(y_base_top, y_top, y_bottom):
+    r"""The gap :math:`H` between the centre lines of the wall rows, :math:`y^0_\mathrm{top} + Y - y_\mathrm{bottom}`."""
+    return y_base_top + y_top - y_bottom
+
+
+@jitable
+def wall_drift(x_top, y_top, v_top, strain, speed, dt, gap):
+    r"""The top wall's drift: :math:`X + U\Delta t`, :math:`Y + V\Delta t` and the strain
+    :math:`\gamma + U\Delta t/H` (``gap`` :math:`H` before the drift); returns (X, Y, strain)."""
+    return x_top + speed * dt, y_top + v_top * dt, strain + speed * dt / gap
+
+
 class Walls(Boundary):
     """The rigid-body state of the walls and its velocity-Verlet updates (a :class:`~refdem.engine.boundary.Boundary`).
 
@@ -119,7 +138,7 @@ class Walls(Boundary):
     @property
     def gap(self) -> float:
         """Distance H between the centre lines of the two wall rows."""
-        return float(self.y_base_top + self.y_top - self.y_bottom)
+        return float(wall_gap(self.y_base_top, self.y_top, self.y_bottom))
 
     @property
     def area(self) -> float:
@@ -134,7 +153,8 @@ class Walls(Boundary):
     def kick(self, force, half_dt, total=math.fsum):
         r"""Half kick of the top wall: :math:`V \mathrel{+}= \tfrac{\Delta t}{2} (F_y - P L_x) / M` (the
         increment is kept for :meth:`predict`)."""
-        self.last_kick = half_dt * (self.load(force, total) - self.spec.pressure * self.length_x) / self.mass
+        self.last_kick = wall_kick_increment(half_dt, self.load(force, total), self.spec.pressure * self.length_x,
+                                             self.mass)
         self.v_top += self.last_kick
 
     def predict(self, velocity):
@@ -145,9 +165,8 @@ class Walls(Boundary):
         velocity[self.top, 1] = self.v_top + self.last_kick
 
     def drift(self, dt):
-        self.strain += self.speed * dt / self.gap
-        self.x_top += self.speed * dt
-        self.y_top += self.v_top * dt
+        self.x_top, self.y_top, self.strain = wall_drift(self.x_top, self.y_top, self.v_top, self.strain, self.speed,
+                                                         dt, self.gap)
 
     def place(self, position, velocity):
         """Set the wall disks' positions and velocities from the wall state (in place)."""
