@@ -184,10 +184,13 @@ def cmd_throughput(args):
 # =============================================================================== --sweep
 #: the N sweep (``--sweep``) and ``--sweep --quick``: sizes (``--sizes`` replaces them), the cached packing
 #: tiled to make them (``tile`` disks at ``area_fraction``), timed work per size (at most
-#: ``particle_steps``, at least ``min_steps`` steps, in 3 chunks) and warm-up steps (traced for memory)
+#: ``particle_steps``, at least ``min_steps`` steps, in 3 chunks) and warm-up steps (traced for memory).
+#: A full chunk is at least 100 steps, the interval of ``Simulation.run``'s checks: each ``run`` call
+#: has costs of its own (its first step taken alone, the check, the buffers of a whole-step call),
+#: which chunks of 10 steps at 10^6 disks had counted ten times as often as a run does
 SWEEP = {
     "full": dict(sizes=(1_000, 10_000, 100_000, 1_000_000), tile=1000, area_fraction=0.85, particle_steps=3e7,
-                 min_steps=15, warmup=5, fit=(1e4, 1e6)),
+                 min_steps=300, warmup=5, fit=(1e4, 1e6)),
     "quick": dict(sizes=(100, 400), tile=100, area_fraction=0.85, particle_steps=4e4, min_steps=6, warmup=3,
                   fit=(100, 400)),
 }
@@ -401,12 +404,17 @@ def vs_lammps_scenes(spec, cache, folder, engine):
 
 def child_environment(kernel_cache):
     """The environment of the timed processes: one thread each, this refdem and bench first on
-    PYTHONPATH, numba's kernel cache in a folder of its own (empty at the start)."""
+    PYTHONPATH, numba's kernel cache in a folder of its own (empty at the start), and Python's
+    bytecode caches written and read as a default Python does (without PYTHONDONTWRITEBYTECODE,
+    which some shells set: refdem's modules were then compiled from source by every run, about
+    0.08 s of its start-up)."""
     import refdem
 
     root = str(Path(refdem.__file__).resolve().parents[1])
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
-    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=path, NUMBA_CACHE_DIR=str(kernel_cache))
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=path, NUMBA_CACHE_DIR=str(kernel_cache))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
 
 
 def lammps_version(lmp) -> str:

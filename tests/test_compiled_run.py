@@ -140,3 +140,54 @@ def test_the_preparation_runs_in_whole_steps_with_the_same_bytes(boundary, monke
 
 def test_the_reference_engine_takes_one_step_at_a_time(tmp_path):
     assert drivers._whole_steps(Simulation(scene_of("walls", tmp_path), engine="reference")) is None
+
+
+def test_contacts_that_outgrow_the_buffers_of_a_call_give_the_same_bytes(tmp_path, monkeypatch):
+    """The table buffers of a call hold 1.05 C + 64 contacts (C those of the step before); with no
+    margin at all every step that gains a contact makes new, longer ones inside the call, and the
+    steps after it go on in them: the bytes stay those of one step at a time."""
+    from refdem.engine import compiled_run
+
+    monkeypatch.setattr(compiled_run, "_TABLE_MARGIN", 1.0)
+    monkeypatch.setattr(compiled_run, "_TABLE_SLACK", 0)
+    made, outgrown = [], []
+    table_buffers, take = compiled_run._table_buffers, compiled_run._take
+
+    def recorded_buffers(pair_i, contacts):
+        made.append(table_buffers(pair_i, contacts))
+        return made[-1]
+
+    def recorded_take(sim, out):  # did the last step of the call write its table elsewhere?
+        outgrown.append(not np.shares_memory(out[3], made[-1][3]))
+        take(sim, out)
+
+    monkeypatch.setattr(compiled_run, "_table_buffers", recorded_buffers)
+    monkeypatch.setattr(compiled_run, "_take", recorded_take)
+    scene = scene_of("walls", tmp_path)
+    whole = Simulation(scene, engine="compiled")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole.run(400)
+        single = Simulation(scene, engine="compiled")
+        single.whole_steps = False
+        single.run(400)
+    assert any(outgrown) and not all(outgrown)  # some calls outgrew their buffers
+    same_run(whole, single)
+
+
+def test_a_table_handed_out_is_never_written_again(tmp_path):
+    """``sim.contacts`` after a call views that call's buffers; the next calls write new ones (a
+    kept table, such as RunDriver.snapshot's last good state, keeps its values)."""
+    sim = Simulation(scene_of("walls", tmp_path), engine="compiled")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim.run(150)
+        kept = sim.contacts
+        copies = {name: value.copy() for name, value in vars(kept).items() if isinstance(value, np.ndarray)}
+        rows = sim.cache.contacts.copy()
+        kept_rows = sim.cache.contacts
+        sim.run(300)
+    assert sim.contacts is not kept and len(copies) > 10
+    for name, value in copies.items():
+        assert getattr(kept, name).tobytes() == value.tobytes(), name
+    assert kept_rows.tobytes() == rows.tobytes()

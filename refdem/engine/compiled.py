@@ -251,6 +251,10 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
     return c, g
 
 
+#: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, image, overlap, normal_x,
+#: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, and a last row for the dashpot work
+OUTPUT_ROWS = 13
+
 def _make_evaluator(frictional, lees_edwards, law_name):
     """The kernel of one force evaluation for one variant (frictional or not, Lees-Edwards or
     not, one contact law): the flags are closure constants, which numba types as literals, and
@@ -283,7 +287,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
                     old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
-                    onset_v_t):
+                    onset_v_t, out_touching, out_pairs, out_real, out_flags):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
@@ -294,29 +298,45 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         that started go to the work arrays ``start_*``, their velocities at the onset
         (``forces.onset_velocities``) to ``onset_v_n``, ``onset_v_t``.
 
+        The columns are the first ``count`` entries of the rows of ``out_touching`` (>= C,) int64,
+        ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:data:`OUTPUT_ROWS`,
+        >= C) float64 and ``out_flags`` (>= C,) bool: buffers of the caller, reused from step to
+        step by a whole-step run (nothing is allocated then); when one is shorter than C (the
+        drop-in function passes empty ones) the columns get new ones of exactly C, returned last.
+
         Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
-        output another (C,) array allocated below, written at ``c`` and added to the returned
-        tuple; a per-ended-contact quantity belongs to pass 1 or to ``contact_events``.
+        output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more), written at ``c`` and
+        added to the returned tuple; a per-ended-contact quantity belongs to pass 1 or to
+        ``contact_events``.
         """
-        touching = np.empty(count, np.int64)
-        ci = np.empty(count, pair_i.dtype)
-        cj = np.empty(count, pair_j.dtype)
-        sep_x = np.empty(count)
-        sep_y = np.empty(count)
-        image = np.empty(count if lees_edwards else 0)
-        overlap = np.empty(count)
-        normal_x = np.empty(count)
-        normal_y = np.empty(count)
-        force_n = np.empty(count)
+        if out_touching.shape[0] < count or out_pairs.shape[1] < count or out_real.shape[1] < count or \
+                out_flags.shape[0] < count:
+            out_touching = np.empty(count, np.int64)
+            out_pairs = np.empty((2, count), pair_i.dtype)
+            out_real = np.empty((OUTPUT_ROWS, count))
+            out_flags = np.empty(count, np.bool_)
+        touching = out_touching[:count]
+        ci = out_pairs[0, :count]
+        cj = out_pairs[1, :count]
+        sep_x = out_real[0, :count]
+        sep_y = out_real[1, :count]
+        image = out_real[2, :count if lees_edwards else 0]
+        overlap = out_real[3, :count]
+        normal_x = out_real[4, :count]
+        normal_y = out_real[5, :count]
+        force_n = out_real[6, :count]
         # with friction every entry is written below; without, the loss stays 0 (the other
         # tangential columns are empty: the wrapper gives the reference's zeros)
-        loss = np.empty(count) if frictional else np.zeros(count)
+        loss = out_real[7, :count]
+        if not frictional:
+            for c in range(count):
+                loss[c] = 0.0
         n_friction = count if frictional else 0
-        force_t = np.empty(n_friction)
-        spring_t = np.empty(n_friction)
-        sliding = np.empty(n_friction, np.bool_)
-        arm_i = np.empty(n_friction)
-        arm_j = np.empty(n_friction)
+        force_t = out_real[8, :n_friction]
+        spring_t = out_real[9, :n_friction]
+        sliding = out_flags[:n_friction]
+        arm_i = out_real[10, :n_friction]
+        arm_j = out_real[11, :n_friction]
         s = 0
         n_vertex = 0
         last = len(start_c) - 1
@@ -496,7 +516,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 old_force_n[k] = f_n
                 old_force_t[k] = f_t
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding,
-                loss, image, arm_i, arm_j, s, n_vertex)
+                loss, image, arm_i, arm_j, s, n_vertex, (out_touching, out_pairs, out_real, out_flags))
 
     @jitable
     def contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
@@ -632,7 +652,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
     def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
-                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t):
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t, out_touching,
+                 out_pairs, out_real, out_flags):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
         False at the old ``contacts`` that no longer touch, True at the new ones), the events of
@@ -640,10 +661,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         last overlap of the history taken, then set to 0.
 
         ``work_rows`` (3, >= M + 1) int64, ``work_real`` (9, >= M + 1) float64 and ``now``
-        (>= M,) bool are work arrays, reused between calls (their content does not matter).
+        (>= M,) bool are work arrays, reused between calls (their content does not matter);
+        ``out_touching``, ``out_pairs``, ``out_real``, ``out_flags`` the buffers of the contact
+        table's columns (``contact_law``: empty ones for a table of its own).
 
         Returns the columns of the contact table, the (rows i, rows j, energy) of the released
-        springs, and the event blocks of ``contact_events`` (empty unless ``resolved``)."""
+        springs, the event blocks of ``contact_events`` (empty unless ``resolved``), and the
+        buffers the columns are in (the ``out_*`` given, or the new block when those were too short)."""
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
         sep_x_work, sep_y_work, image_work = work_real[0], work_real[1], work_real[2]
         start_theta, start_v_n, start_v_t = work_real[4], work_real[5], work_real[6]
@@ -651,11 +675,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                                         periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work, sep_y_work,
                                         image_work, gone, now)
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-         arm_i, arm_j, n_start, n_vertex) = contact_law(
+         arm_i, arm_j, n_start, n_vertex, blocks) = contact_law(
             count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8])
+            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8], out_touching,
+            out_pairs, out_real, out_flags)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -693,7 +718,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             released_energy[g] = kernels.spring_energy(stiffness_t(old_overlap[k], parameters), spring[k])
             spring[k] = 0.0
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
-                image, arm_i, arm_j, released_i, released_j, released_energy, events)
+                image, arm_i, arm_j, released_i, released_j, released_energy, events, blocks)
 
     # a name of its own per variant: numba names a compiled function (and its environment of
     # constants) and its cache file by the qualified name, and two variants under one name
@@ -782,9 +807,12 @@ def _make_dashpot_work(law_name):
     elastic_force_n, stiffness_t = law.elastic_force_n, law.stiffness_t
 
     def dashpot_work_loop(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image,
-                          velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt):
+                          velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt, out):
+        """The loss of each contact, written to ``out[:M]`` (new if ``out`` is shorter) and returned."""
         count = len(i)
-        work = np.empty(count)
+        if out.shape[0] < count:
+            out = np.empty(count)
+        work = out[:count]
         for c in range(count):
             p = _row(i[c])
             q = _row(j[c])
@@ -814,11 +842,16 @@ _dashpot_work = _Variants(_make_dashpot_work)
 
 
 @_kernel
-def _particle_dissipation(i, loss, end_i, energy, n, with_released, work):
+def _particle_dissipation(i, loss, end_i, energy, n, with_released, work, out):
     """Losses booked on particle i (``sum_by(i, loss)``), plus, as a separate sum added
     afterwards, the released spring energies (``sum_by(end_i, energy)``, in the work array
-    ``work`` (>= n,), zeroed here)."""
-    dissipated = np.zeros(n)
+    ``work`` (>= n,), zeroed here); written to ``out[:n]`` (new if ``out`` is shorter), zeroed
+    first, and returned."""
+    if out.shape[0] < n:
+        out = np.empty(n)
+    dissipated = out[:n]
+    for p in range(n):
+        dissipated[p] = 0.0
     for c in range(len(i)):
         p = i[c]
         if p < 0 or p >= n:
@@ -860,6 +893,7 @@ def _event_work(i, j, normal_x, normal_y, image, arm_i, arm_j, damping_n, dampin
 _EMPTY = np.zeros(0)
 _EMPTY_ROWS = np.zeros(0, np.int64)
 _EMPTY_FLAGS = np.zeros(0, np.bool_)
+_EMPTY_BLOCK = np.zeros((OUTPUT_ROWS, 0))
 
 
 def _box_arguments(box, time):
@@ -925,7 +959,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
-        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY)
+        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
+        _EMPTY_ROWS, np.zeros((2, 0), pair_i.dtype), _EMPTY_BLOCK, _EMPTY_FLAGS)  # the table's columns: a block of their own
     table = contact_table_of(out, frictional, lees_edwards, resolved)
     touching = out[0]
     if history:
@@ -942,7 +977,7 @@ def contact_table_of(out, frictional, lees_edwards, resolved):
     with the reference's fields: without friction one array of zeros for ``force_t`` and ``spring_t``
     and None for the lever arms and the released springs; without Lees-Edwards no images."""
     (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-     arm_i, arm_j, released_i, released_j, energy, events) = out
+     arm_i, arm_j, released_i, released_j, energy, events, _) = out
     if frictional:
         released = (released_i, released_j, energy)
     else:
@@ -1000,7 +1035,7 @@ def dashpot_work(table, box, velocity, omega, law, dt):
                                    table.force_t, table.spring_t, table.arm_i if frictional else _EMPTY,
                                    table.arm_j if frictional else _EMPTY, table.image if lees_edwards else _EMPTY,
                                    velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
-                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt))
+                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt), _EMPTY)
 
 
 def particle_dissipation(table, n):
@@ -1011,7 +1046,7 @@ def particle_dissipation(table, n):
     end_i, energy = (released[0], released[2]) if with_released else (table.i[:0], _EMPTY)
     n = int(n)
     return _particle_dissipation(table.i, table.loss, end_i, energy, n, with_released,
-                                 _WORK.get("dissipation", 0, n, np.float64))
+                                 _WORK.get("dissipation", 0, n, np.float64), _EMPTY)
 
 
 def event_work(events, box, velocity, omega, dt):

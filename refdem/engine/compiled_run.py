@@ -92,15 +92,21 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
               shear_rate, shear_start, parameters, friction, clip_tension, reference_x, reference_y, reference_time,
               half_skin, top, bottom, base_top, wall, speed, y_base_top, y_bottom, mass, pressure_load, length_x,
               load_values, partials, drag_factor, particle_mass, inertia, glued, omega_all, kick_force_buffer,
-              kick_torque_buffer):
+              kick_torque_buffer, out_touching_a, out_touching_b, out_pairs, out_real, out_flags, dissipation_out):
         """``count`` closings of steps and the openings between them (see :func:`advance`); returns
         (closings done, the step counter, True if the step opened last needs a neighbour-list
-        rebuild before its closing, the last evaluation's outputs)."""
+        rebuild before its closing, the last evaluation's outputs). The contact tables are written
+        to the buffers ``out_*`` (the touching rows to ``out_touching_a`` and ``_b`` in turn: a
+        step reads the rows of the step before), the losses to ``out_real[12]`` and
+        ``dissipation_out``; a step with more contacts than the buffers hold gets longer ones,
+        which the steps after it use. Nothing else is allocated per step but the event rows of
+        the resolved scheme and the released springs (a few per step)."""
         n = position.shape[0]
         half_dt = 0.5 * dt
         jump_rate = shear_rate * size_y
         done = 0
         rebuild = False
+        touching_buffer, other_buffer = out_touching_a, out_touching_b
         while True:
             # ---- the closing half of the step: Simulation._compute_forces, kick, place, _account_dissipation
             time = step * dt
@@ -118,12 +124,18 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
             out = evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n, eta_t, spring, radius, velocity, omega,
                            seen_v, seen_w, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
                            friction, clip_tension, dt, resolved, True, inv_mass, touching, old_overlap, old_force_n,
-                           old_force_t, contacts, True, work_rows, work_real, now, inv_mass_t)
+                           old_force_t, contacts, True, work_rows, work_real, now, inv_mass_t, touching_buffer,
+                           out_pairs, out_real, out_flags)
             (touched, ci, cj, overlap, normal_x, normal_y, _, _, force_n, force_t, spring_t, _, loss, image, arm_i,
-             arm_j, released_i, _, energy, events) = out
+             arm_j, released_i, _, energy, events, blocks) = out
             contacts = touched
+            # the buffers the table is in (new and longer if the contacts outgrew the old ones)
+            touching_buffer, out_pairs, out_real, out_flags = blocks
+            touching_buffer, other_buffer = other_buffer, touching_buffer
             if not frictional:  # the table's force_t and spring_t: one array of zeros (evaluate_contacts)
-                force_t = np.zeros(len(touched))
+                force_t = out_real[8, :len(touched)]
+                for c in range(len(touched)):
+                    force_t[c] = 0.0
                 spring_t = force_t
             particle_sums_into(force, torque, ci, cj, force_n, force_t, normal_x, normal_y, arm_i, arm_j, frictional,
                                sums_work)
@@ -147,12 +159,14 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                 place(position, velocity, top, bottom, base_top, wall, speed, length_x)
             if dissipation:
                 work = dashpot_work(ci, cj, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j,
-                                    image, velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt)
+                                    image, velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt,
+                                    out_real[12])
                 for c in range(len(loss)):
                     loss[c] = loss[c] + work[c]
                 with_released = frictional and len(released_i) > 0
                 booked = particle_dissipation(ci, loss, released_i if with_released else ci[:0],
-                                              energy if with_released else _EMPTY, n, with_released, dissipation_work)
+                                              energy if with_released else _EMPTY, n, with_released, dissipation_work,
+                                              dissipation_out)
                 for p in range(n):
                     dissipated[p] = dissipated[p] + booked[p]
                 if resolved and ev_index.shape[1] > 0:
@@ -160,7 +174,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                                             ev_real[5], ev_real[10], ev_real[11], ev_real[6], ev_real[7], velocity,
                                             omega, frictional, lees_edwards, jump_rate, dt)
                     booked = particle_dissipation(ev_index[0], event_loss, ev_index[0][:0], _EMPTY, n, False,
-                                                  dissipation_work)
+                                                  dissipation_work, dissipation_out)
                     for p in range(n):
                         dissipated[p] = dissipated[p] + booked[p]
             if with_drag:  # StageDriver.apply_drag: the preparation's drag, the wall's, then place
@@ -307,13 +321,31 @@ def _run(sim, count):
         wall, speed, y_base_top, y_bottom, mass, pressure_load, length_x, work.get("load", 0, len(top) + 1, np.float64),
         compiled._PARTIALS, float(drag_factor), s.mass, s.inertia, sim.glued, s.omega,
         _kick_buffer(work, "kick_force", (n, 2)),
-        _kick_buffer(work, "kick_torque", (n if frictional else 0,)))
+        _kick_buffer(work, "kick_torque", (n if frictional else 0,)),
+        *_table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts)),
+        np.empty(n if sim.track_dissipation else 0))
     s.step = int(step)
     s.time = s.step * dt
     if walls is not None:
         for name, value in zip(_WALL_STATE, wall.tolist()):
             setattr(walls, name, value)
     return done, rebuild, out
+
+
+#: the contact-table buffers of a stepper call hold this many times the contacts of the step before
+#: (and :data:`_TABLE_SLACK` more): the last table lives on in them (``sim.contacts``)
+_TABLE_MARGIN = 1.05
+_TABLE_SLACK = 64
+
+
+def _table_buffers(pair_i, contacts):
+    """The buffers of one stepper call's contact tables (``out_touching_a``, ``_b``, ``out_pairs``,
+    ``out_real``, ``out_flags``), for a few more than ``contacts`` contacts (at most one per
+    candidate pair). New in every call: the last table of a call is the views of them that
+    ``sim.contacts`` keeps (a step never writes into an array an earlier table holds)."""
+    size = min(len(pair_i), int(_TABLE_MARGIN * contacts) + _TABLE_SLACK) + 1
+    return (np.empty(size, np.int64), np.empty(size, np.int64), np.empty((2, size), pair_i.dtype),
+            np.empty((compiled.OUTPUT_ROWS, size)), np.empty(size, np.bool_))
 
 
 def _kick_buffer(work, name, shape):
@@ -326,6 +358,7 @@ def _kick_buffer(work, name, shape):
 
 def _take(sim, out):
     """``sim.contacts`` and ``cache.contacts`` from the last evaluation of a stepper call (as
-    :func:`refdem.engine.compiled.evaluate_contacts` makes them)."""
+    :func:`refdem.engine.compiled.evaluate_contacts` makes them: its columns are views of the
+    call's buffers, which no later step writes)."""
     sim.contacts = compiled.contact_table_of(out, sim.frictional, bool(sim.box.lees_edwards), sim.resolved)
     sim.cache.contacts = out[0]
