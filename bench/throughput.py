@@ -33,10 +33,11 @@ from .report import fit_slope, log, markdown_table
 from .scenes import cell_scene, dense_packing, dense_scene, prepared_cell, tile_periodic, tiled_cell
 from .timing import cpu, peak_memory, timed_chunks
 
-#: the sizes and work of the full run and of ``--quick`` (writer_steps: timed steps of the frame-writing rows)
+#: the sizes and work of the full run and of ``--quick`` (writer_steps: timed steps of the frame-writing rows);
+#: as in the sweep (:data:`SWEEP`), a full chunk is at least 100 steps, the interval of the run's checks
 THROUGHPUT = {
     "full": dict(sizes=(1_000, 10_000, 100_000), cell_n=256, cell_width=27.0, cell_prepare_steps=None,
-                 le_tile=1000, particle_steps=1e7, min_steps=150, warmup=100, skip_n=10_000, writer_n=1_000,
+                 le_tile=1000, particle_steps=1e7, min_steps=300, warmup=100, skip_n=10_000, writer_n=1_000,
                  writer_steps=300),
     "quick": dict(sizes=(100, 400), cell_n=40, cell_width=8.0, cell_prepare_steps=2000,
                   le_tile=100, particle_steps=4e4, min_steps=60, warmup=20, skip_n=400, writer_n=100,

@@ -1,7 +1,5 @@
 """``python -m refdem`` is the same as the ``refdem`` command."""
 
-import sys
+from refdem.cli.main import entry
 
-from refdem.cli.main import main
-
-sys.exit(main())
+entry()

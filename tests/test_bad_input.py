@@ -144,3 +144,16 @@ def test_step_beyond_the_damped_limit_one_line(tmp_path, capsys):
     assert not (tmp_path / "out.h5").exists()
     path.write_text(scene_text(contact="kn = 1000.0\nrestitution = 0.05", time="dt_over_tc = 0.145\nsteps = 10"))
     assert main(["run", str(path), "-o", str(tmp_path / "out.h5"), "--quiet"]) == 0
+
+
+def test_the_command_ends_after_its_exit_handlers_and_with_its_output_flushed(tmp_path):
+    """``refdem`` (refdem.cli.main.entry) ends its process without the interpreter's module teardown:
+    the exit status is main's, the exit handlers have run and what they print (buffered, into a
+    pipe) comes out."""
+    code = ("import atexit; atexit.register(lambda: print('the exit handler ran')); "
+            "from refdem.cli.main import entry; entry(['run', 'missing.toml', '-o', 'out.h5'])")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stdout == "the exit handler ran\n"
+    assert proc.stderr.startswith("refdem: error: ") and proc.stderr.count("\n") == 1
+    assert not (tmp_path / "out.h5").exists()

@@ -176,3 +176,26 @@ def test_throughput_sweep_quick(tmp_path, cache, capsys):
         assert point["steps"] >= 6 and point["maxrss_growth_bytes"] >= 0
     assert "fitted exponent of the cost per step" in capsys.readouterr().out
     assert main(["bench", "throughput", "--sweep", "--steps", "3"]) == 2  # --steps: only --vs-lammps
+
+
+def test_startup_times_the_phases_of_a_fresh_run(tmp_path):
+    """bench/startup.py: the phases of a fresh ``refdem run`` (reference engine: no numba phases),
+    each timed, and the table of their medians."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests.tools_scenes import small_walls_scene
+
+    scene = small_walls_scene(tmp_path)
+    out = tmp_path / "startup.json"
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(root / "bench" / "startup.py"), str(scene), "--engine", "reference",
+                           "--repeats", "1", "--steps", "2", "--json", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    run = result["runs"][0]
+    assert run["numba"] == 0.0 and run["numba's first kernel"] == 0.0
+    assert all(run[key] > 0 for key in ("interpreter", "numpy", "h5py", "refdem command line", "the run"))
+    assert run["whole process"] > run["the run"] and result["median"] == run
+    assert "| the run |" in done.stdout and (tmp_path / "startup.json").exists()

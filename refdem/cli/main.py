@@ -222,6 +222,35 @@ def main(argv=None) -> int:
             return 2
 
 
+def entry(argv=None):
+    """The ``refdem`` command (and ``python -m refdem``): :func:`main`, then :func:`end_process`."""
+    end_process(main(argv))
+
+
+def end_process(status: int):
+    """End the process with exit status ``status`` as a normal exit does, without the teardown of
+    the interpreter's modules.
+
+    The exit handlers (``atexit``) run and the standard streams are flushed, as at any exit; then
+    ``os._exit``. What is skipped is the teardown that frees every object of every module one by
+    one: once numba has loaded a kernel that took 0.25-0.3 s (numba's and LLVM's objects), a third
+    of the start-up of a short run (docs/performance.md, section 5). Everything refdem writes is
+    closed before :func:`main` returns. With another thread still running (none of refdem's
+    commands starts one) the interpreter exits as usual, waiting for it."""
+    import atexit
+    import threading
+
+    if threading.active_count() > 1:
+        sys.exit(status)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can be said there
+            pass
+    os._exit(int(status))
+
+
 def _from_h5py(exc) -> bool:
     """Whether an exception was raised inside h5py (a damaged file the readers did not catch)."""
     tb = exc.__traceback__
