@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
 from bench.provenance import machine  # noqa: E402
-from bench.report import markdown_table  # noqa: E402
+from bench.report import identical, markdown_table  # noqa: E402
 from bench.scenes import dense_packing, dense_scene  # noqa: E402
 from refdem.engine import compiled  # noqa: E402
 
@@ -55,30 +55,6 @@ SCHEMES = ("resolved", "plain")
 def with_scheme(scene, scheme):
     """The scene with ``[time] scheme`` set."""
     return replace(scene, time=replace(scene.time, scheme=scheme))
-
-
-def _same(a, b):
-    if a is None or b is None:
-        return a is None and b is None
-    if isinstance(a, np.ndarray):
-        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
-    if isinstance(a, tuple):
-        return isinstance(b, tuple) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if hasattr(a, "__dataclass_fields__"):
-        return type(a) is type(b) and all(_same(v, getattr(b, k)) for k, v in vars(a).items())
-    return a == b
-
-
-def identical(a, b):
-    """Whether two simulations hold the same bits: state, forces, contact table (every field,
-    the sub-step events included) and the arrays of the pair cache."""
-    for name in ("position", "velocity", "omega", "force", "torque", "dissipated"):
-        if not _same(getattr(a.state, name), getattr(b.state, name)):
-            return False
-    if not _same(a.contacts, b.contacts):
-        return False
-    return all(_same(value, getattr(b.cache, name)) for name, value in vars(a.cache).items()
-               if isinstance(value, np.ndarray))
 
 
 def timed(sim, steps):

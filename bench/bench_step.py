@@ -14,9 +14,10 @@ simulations with the compiled force functions side by side:
 
 After ``--warmup`` steps each, they are timed in alternating chunks (CPU time of the
 process, ``time.process_time``), ``--repeats`` chunks each; the best chunk of each gives
-particle-steps/s and the ratio after/before. Then the two must be bit-identical (state,
-contact table); and one more chunk of each runs under cProfile: milliseconds per step of
-each line of ``Simulation.step`` (cumulative times; cProfile adds its own cost per Python call).
+particle-steps/s and the ratio after/before. Then the two must be bit-identical (state, forces,
+contact table, pair cache: ``bench.report.identical``); and one more chunk of each runs under
+cProfile: milliseconds per step of each line of ``Simulation.step`` (cumulative times; cProfile
+adds its own cost per Python call).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
 from bench.provenance import machine  # noqa: E402
-from bench.report import json_default, markdown_table  # noqa: E402
+from bench.report import identical, json_default, markdown_table  # noqa: E402
 from bench.scenes import dense_packing, dense_scene  # noqa: E402
 from refdem.engine.compiled_step import CompiledLoops  # noqa: E402
 from refdem.engine.simulate import ReferenceLoops  # noqa: E402
@@ -110,16 +111,13 @@ def main(argv=None):
     n = scene.initial.n
     best = {name: min(t) / args.steps for name, t in times.items()}
     a, b = sims["before"], sims["after"]
-    identical = all(getattr(a.state, f).tobytes() == getattr(b.state, f).tobytes()
-                    for f in ("position", "velocity", "omega", "force", "torque", "dissipated"))
-    identical &= all(getattr(a.contacts, f).tobytes() == getattr(b.contacts, f).tobytes()
-                     for f in ("i", "j", "overlap", "force_n", "force_t", "spring_t", "loss"))
+    same = identical(a, b)
     profiles = {name: profile(sim, args.profile_steps) for name, sim in sims.items()}
     results = {
         "n": n, "steps_per_chunk": args.steps, "repeats": args.repeats, "warmup": args.warmup,
         "contacts_per_particle": len(b.contacts) / n, "rebuilds": {k: s.nlist.builds for k, s in sims.items()},
         "cpu_s_per_step": best, "particle_steps_per_s": {k: n / v for k, v in best.items()},
-        "speedup": best["before"] / best["after"], "bit_identical": bool(identical),
+        "speedup": best["before"] / best["after"], "bit_identical": bool(same),
         "profile_ms_per_step": {k: {"total": p[0], "rows": p[1]} for k, p in profiles.items()},
         "command": "python bench/bench_step.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": machine(),
@@ -129,7 +127,7 @@ def main(argv=None):
     print(markdown_table(("per-step loops", "ms/step", "M particle-steps/s"),
                          [(f"{k} ({variants[k].__name__})", f"{1e3 * v:.4f}", f"{n / v / 1e6:.2f}")
                           for k, v in best.items()]))
-    print(f"\nratio after/before (speed-up): {results['speedup']:.3f}; bit-identical: {identical}")
+    print(f"\nratio after/before (speed-up): {results['speedup']:.3f}; bit-identical: {same}")
     print(f"\nprofile (cProfile, {args.profile_steps} steps each, ms per step, cumulative):")
     labels = [label for label in profiles["before"][1]]
     print(markdown_table(("line of the step", "before", "after"),
@@ -139,7 +137,7 @@ def main(argv=None):
                              f"{profiles['after'][0]:.4f}")]))
     if args.json:
         args.json.write_text(json.dumps(results, indent=1, default=json_default))
-    return 0 if identical else 1
+    return 0 if same else 1
 
 
 if __name__ == "__main__":

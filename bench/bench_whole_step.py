@@ -10,7 +10,8 @@ simulations with the compiled engine side by side: ``whole_steps = False`` (one
 the steps of ``Simulation.run`` between outputs in one compiled call,
 :mod:`refdem.engine.compiled_run`). After ``--warmup`` steps each (the first compiles the
 kernels), alternating chunks of ``Simulation.run(--steps)``, CPU time; the best chunk of each
-gives ms per step and the ratio. Then the two must be bit-identical (state and contact table).
+gives ms per step and the ratio. Then the two must be bit-identical (state, forces, contact
+table, pair cache: ``bench.report.identical``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
 from bench.provenance import machine  # noqa: E402
-from bench.report import json_default, markdown_table  # noqa: E402
+from bench.report import identical, json_default, markdown_table  # noqa: E402
 from bench.scenes import dense_packing, dense_scene  # noqa: E402
 
 #: the jammed packing of --vs-lammps (bench/throughput.py JAMMED)
@@ -37,13 +38,6 @@ def timed(sim, steps):
     t0 = time.process_time()
     sim.run(steps)
     return time.process_time() - t0
-
-
-def identical(a, b) -> bool:
-    same = all(getattr(a.state, f).tobytes() == getattr(b.state, f).tobytes()
-               for f in ("position", "velocity", "omega", "force", "torque", "dissipated"))
-    return same and all(getattr(a.contacts, f).tobytes() == getattr(b.contacts, f).tobytes()
-                        for f in ("i", "j", "overlap", "force_n", "force_t", "spring_t", "loss"))
 
 
 def measure(n, args):

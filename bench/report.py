@@ -58,3 +58,28 @@ def json_default(value):
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         return value.item()
     return str(value)
+
+
+def _same(a, b):
+    if a is None or b is None:
+        return a is None and b is None
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    if isinstance(a, tuple):
+        return isinstance(b, tuple) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if hasattr(a, "__dataclass_fields__"):
+        return type(a) is type(b) and all(_same(v, getattr(b, k)) for k, v in vars(a).items())
+    return a == b
+
+
+def identical(a, b):
+    """Whether two simulations hold the same bits: state, forces, contact table (every field,
+    the sub-step events included) and the arrays of the pair cache (the check of every benchmark
+    that times two ways of computing the same run)."""
+    for name in ("position", "velocity", "omega", "force", "torque", "dissipated"):
+        if not _same(getattr(a.state, name), getattr(b.state, name)):
+            return False
+    if not _same(a.contacts, b.contacts):
+        return False
+    return all(_same(value, getattr(b.cache, name)) for name, value in vars(a.cache).items()
+               if isinstance(value, np.ndarray))
