@@ -328,7 +328,7 @@ VS_LAMMPS = {
     "quick": dict(sizes=(200,), steps=200, particle_steps=4e4, min_steps=100, pairs=1, cell_n=40, cell_width=8.0,
                   cell_prepare_steps=2000),
 }
-#: steps of the short runs that measure the first run and the start-up: from the third step on
+#: steps of the short runs that measure the first run and the start-up: from the second step on
 #: ``Simulation.run`` runs whole steps (refdem.engine.compiled_run), so three steps compile (first run)
 #: and load (start-up) every kernel the timed runs use
 SHORT_RUN = 3
