@@ -1,6 +1,7 @@
 """Where the start-up of ``refdem run`` goes: phase by phase, in fresh processes (wall seconds).
 
-    PYTHONPATH=. python bench/startup.py SCENE.toml [--steps 3] [--engine compiled] [--repeats 5] [--json FILE]
+    PYTHONPATH=. python bench/startup.py SCENE.toml [--steps 3] [--engine compiled] [--repeats 5] [--normal-exit]
+                                         [--json FILE]
 
 Each repeat runs two child processes with the environment of the timed runs of
 ``refdem bench throughput --vs-lammps`` (one thread, Python's bytecode caches written and read):
@@ -17,7 +18,8 @@ Each repeat runs two child processes with the environment of the timed runs of
 The kernels must be in numba's cache (``NUMBA_CACHE_DIR``; a first run fills it: its extra time
 is the first-run JIT cost that ``--vs-lammps`` reports). "The rest" is the whole process's time
 less the interpreter's start and the phases: the process's end, as the ``refdem`` command ends
-(``refdem.cli.main.end_process``: the exit handlers, without the teardown of the modules).
+(``refdem.cli.main.end_process``: the exit handlers, without the teardown of the modules; with
+``--normal-exit``, ``sys.exit`` and the teardown).
 Prints the median of every phase; ``--json`` writes them (seconds) with the machine description.
 """
 
@@ -57,6 +59,8 @@ else:
 status = main(["run", sys.argv[1], "-o", sys.argv[2], "--steps", sys.argv[3], "--quiet", "--force", "--engine", engine])
 t.append(time.perf_counter())
 print(" ".join(repr(b - a) for a, b in zip(t, t[1:])))
+if sys.argv[5] == "normal":
+    sys.exit(status)  # the interpreter's own exit, with the teardown of its modules
 from refdem.cli.main import end_process
 end_process(status)  # as the refdem command ends
 """
@@ -87,6 +91,9 @@ def main(argv=None):
     parser.add_argument("--engine", default="compiled", choices=("compiled", "reference"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--normal-exit", action="store_true",
+                        help="end the timed process with sys.exit (the interpreter's teardown of its modules) "
+                             "instead of as the refdem command ends")
     args = parser.parse_args(argv)
     if not args.scene.is_file():
         sys.exit(f"bench/startup.py: {args.scene}: no such scene file")
@@ -95,7 +102,8 @@ def main(argv=None):
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         out = str(Path(folder) / "startup.h5")
-        command = [sys.executable, "-c", CHILD, str(scene), out, str(args.steps), args.engine]
+        command = [sys.executable, "-c", CHILD, str(scene), out, str(args.steps), args.engine,
+                   "normal" if args.normal_exit else "refdem"]
         wall(command, env, scene.parent)  # fills the bytecode caches (and the kernel cache if empty)
         for _ in range(args.repeats):
             interpreter, _ = wall([sys.executable, "-c", "pass"], env, scene.parent)
@@ -114,8 +122,8 @@ def main(argv=None):
         from bench.provenance import machine
 
         args.json.write_text(json.dumps({"bench": "startup", "command": " ".join(sys.argv), "scene": str(args.scene),
-                                         "steps": args.steps, "engine": args.engine, "runs": rows, "median": median,
-                                         "machine": machine()}, indent=1))
+                                         "steps": args.steps, "engine": args.engine, "normal_exit": args.normal_exit,
+                                         "runs": rows, "median": median, "machine": machine()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -198,4 +198,9 @@ def test_startup_times_the_phases_of_a_fresh_run(tmp_path):
     assert run["numba"] == 0.0 and run["numba's first kernel"] == 0.0
     assert all(run[key] > 0 for key in ("interpreter", "numpy", "h5py", "refdem command line", "the run"))
     assert run["whole process"] > run["the run"] and result["median"] == run
-    assert "| the run |" in done.stdout and (tmp_path / "startup.json").exists()
+    assert "| the run |" in done.stdout and result["normal_exit"] is False
+    again = subprocess.run([sys.executable, str(root / "bench" / "startup.py"), str(scene), "--engine", "reference",
+                            "--repeats", "1", "--steps", "2", "--normal-exit", "--json", str(out)],
+                           capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert json.loads(out.read_text())["normal_exit"] is True

@@ -233,8 +233,8 @@ def end_process(status: int):
 
     The exit handlers (``atexit``) run and the standard streams are flushed, as at any exit; then
     ``os._exit``. What is skipped is the teardown that frees every object of every module one by
-    one: once numba has loaded a kernel that took 0.25-0.3 s (numba's and LLVM's objects), a third
-    of the start-up of a short run (docs/performance.md, section 5). Everything refdem writes is
+    one: once numba has loaded a kernel that takes 0.1-0.3 s (numba's and LLVM's objects), up to a
+    third of the start-up of a short run (docs/performance.md, section 5). Everything refdem writes is
     closed before :func:`main` returns. With another thread still running (none of refdem's
     commands starts one) the interpreter exits as usual, waiting for it."""
     import atexit
