@@ -254,6 +254,11 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
 #: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, image, overlap, normal_x,
 #: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, and a last row for the dashpot work
 OUTPUT_ROWS = 13
+#: the rows of that block a whole-step run uses beyond the table: force_t (the zeros of a frictionless
+#: table) and the dashpot work (:mod:`refdem.engine.compiled_run`)
+OUTPUT_ROW_FORCE_T = 8
+OUTPUT_ROW_DASHPOT_WORK = OUTPUT_ROWS - 1
+
 
 def _make_evaluator(frictional, lees_edwards, law_name):
     """The kernel of one force evaluation for one variant (frictional or not, Lees-Edwards or
@@ -332,7 +337,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             for c in range(count):
                 loss[c] = 0.0
         n_friction = count if frictional else 0
-        force_t = out_real[8, :n_friction]
+        force_t = out_real[OUTPUT_ROW_FORCE_T, :n_friction]
         spring_t = out_real[9, :n_friction]
         sliding = out_flags[:n_friction]
         arm_i = out_real[10, :n_friction]

@@ -70,6 +70,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
     predicted_omega = compiled_step._predicted_omega
     largest_squared_displacement = compiled_step._largest_squared_displacement
     drag = compiled_step._drag
+    force_t_row, dashpot_work_row = compiled.OUTPUT_ROW_FORCE_T, compiled.OUTPUT_ROW_DASHPOT_WORK
 
     @compiled._inline
     def wall_kick(force, top, wall, half_dt, pressure_load, mass, load_values, partials):
@@ -97,7 +98,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
         (closings done, the step counter, True if the step opened last needs a neighbour-list
         rebuild before its closing, the last evaluation's outputs). The contact tables are written
         to the buffers ``out_*`` (the touching rows to ``out_touching_a`` and ``_b`` in turn: a
-        step reads the rows of the step before), the losses to ``out_real[12]`` and
+        step reads the rows of the step before), the losses to ``out_real[dashpot_work_row]`` and
         ``dissipation_out``; a step with more contacts than the buffers hold gets longer ones,
         which the steps after it use. Nothing else is allocated per step but the event rows of
         the resolved scheme and the released springs (a few per step)."""
@@ -133,7 +134,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
             touching_buffer, out_pairs, out_real, out_flags = blocks
             touching_buffer, other_buffer = other_buffer, touching_buffer
             if not frictional:  # the table's force_t and spring_t: one array of zeros (evaluate_contacts)
-                force_t = out_real[8, :len(touched)]
+                force_t = out_real[force_t_row, :len(touched)]
                 for c in range(len(touched)):
                     force_t[c] = 0.0
                 spring_t = force_t
@@ -160,7 +161,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
             if dissipation:
                 work = dashpot_work(ci, cj, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j,
                                     image, velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt,
-                                    out_real[12])
+                                    out_real[dashpot_work_row])
                 for c in range(len(loss)):
                     loss[c] = loss[c] + work[c]
                 with_released = frictional and len(released_i) > 0
