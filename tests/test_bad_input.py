@@ -29,6 +29,8 @@ CASES = {
     "non-positive diameter": (scene_text(particles="position = [[2.0, 2.0], [5.0, 5.0]]\ndiameter = [1.0, -1.0]"),
                               "[particles].diameter[1]"),
     "zero stiffness": (scene_text(contact="kn = 0.0\nrestitution = 0.8"), "[contact].kn"),
+    "stiffness that underflows": (scene_text(contact="kn = 1e-300\nrestitution = 0.8\nkt_over_kn = 1e-300\nfriction = 0.5"),
+                                  "no finite nonzero frequency"),
     "negative friction": (scene_text(contact="kn = 10.0\nrestitution = 0.8\nfriction = -1.0"), "[contact].friction"),
     "mismatched lengths": (scene_text(particles="position = [[2.0, 2.0], [5.0, 5.0]]\ndiameter = [1.0, 1.0, 1.0]"),
                            "[particles].diameter has 3 entries"),

@@ -228,9 +228,14 @@ def carried_history(cache: PairCache, ids, rows=None):
 
 def take(array, index):
     """``array[index]`` for the 1D arrays and the integer indices of the hot path, as ``np.take``
-    (the same values; about 30 % faster than indexing for 10^4 entries; vectors are split into x
-    and y components: gathering rows of an (N, 2) array is many times slower)."""
+    (the same values; about 30 % faster than indexing for 10^4 entries)."""
     return np.take(array, index)
+
+
+def take_rows(array, index):
+    """``array[index]`` for the rows of an (N, k) array, as ``np.take(..., axis=0)``: one gather of
+    whole rows (the same values as gathering each column)."""
+    return np.take(array, index, axis=0)
 
 
 def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, law, dt, time,
@@ -250,34 +255,41 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     (:func:`contact_events`). ``law`` : a law of :mod:`refdem.engine.laws` (its kernels give the
     elastic force, the dashpot coefficients and the tangential stiffness at each overlap).
 
-    Vectors are handled as x and y component arrays (contiguous: much faster than columns
-    of (M, 2) arrays); gathers use ``np.take``.
+    Vectors are handled as x and y component arrays; gathers use ``np.take``, of whole rows for
+    the (N, 2) positions and velocities (:func:`take_rows`: one gather of both components is
+    about twice as fast as two gathers of strided columns).
     """
     pi, pj = cache.pair_i, cache.pair_j
     laws, parameters = law.kernels, law.parameters
-    x, y = position[:, 0], position[:, 1]
-    all_d_x = take(x, pj) - take(x, pi)
-    all_d_y = take(y, pj) - take(y, pi)
+    # the branch vectors x_j - x_i of all candidate pairs, as two contiguous component arrays
+    all_d_x, all_d_y = (take_rows(position, pj) - take_rows(position, pi)).T.copy()
     all_image = box.minimum_image(all_d_x, all_d_y, time)
     dist_sq = kernels.squared_length(all_d_x, all_d_y)
     reach = cache.reach
     touching = np.nonzero(dist_sq < cache.reach_sq)[0]
     ci, cj = take(pi, touching), take(pj, touching)
     d_x, d_y = take(all_d_x, touching), take(all_d_y, touching)
-    overlap, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(take(dist_sq, touching)), take(reach, touching))
+    pair_reach = take(reach, touching)
+    overlap, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(take(dist_sq, touching)), pair_reach)
     frictional = omega is not None
-    arm_i, arm_j = lever_arms(take(radius, ci), take(radius, cj), overlap) if frictional else (None, None)
+    radius_i, radius_j = (take(radius, ci), take(radius, cj)) if frictional else (None, None)
+    arm_i, arm_j = lever_arms(radius_i, radius_j, overlap) if frictional else (None, None)
     image = None if all_image is None else take(all_image, touching)
     rel = RelativeMotion(box, ci, cj, n_x, n_y, image, arm_i, arm_j)
 
+    # the half-step relative motion: it increments the springs and locates the sub-step events
+    dv_x, dv_y = rel.differences(velocity) if (dashpot_velocity is None or frictional or resolved) else (None, None)
+    w_i, w_j = rel.spins(omega)
     if dashpot_velocity is None:
-        vd_n, vd_t = v_n, v_t = rel(velocity, omega)
+        vd_n, vd_t = v_n, v_t = rel.of(dv_x, dv_y, w_i, w_j)
     else:
         vd_n, vd_t = rel(dashpot_velocity, dashpot_omega)
-        # the half-step velocities increment the springs (and locate the sub-step events)
-        v_n, v_t = rel(velocity, omega) if (frictional or resolved) else (None, None)
+        v_n, v_t = rel.of(dv_x, dv_y, w_i, w_j) if (frictional or resolved) else (None, None)
     elastic = laws.elastic_force_n(overlap, parameters)
-    eta_n = laws.dashpot_n(overlap, take(cache.eta_n, touching))
+    pair_eta_n = take(cache.eta_n, touching)
+    eta_n = laws.dashpot_n(overlap, pair_eta_n)
+    pair_eta_t = take(cache.eta_t, touching) if frictional else None
+    eta_t = laws.dashpot_t(overlap, pair_eta_t) if frictional else None
     started = start_fraction = vertex_events = None
     if resolved:
         was = take(cache.touching, touching)
@@ -287,17 +299,18 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
         predicted_n = vd_n
         if frictional:
             # both own-contact implicit dashpots, their factors with one division (kernels.own_contact_inverses)
-            eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
             half_dt_over_mass_t = 0.5 * dt * take(cache.inv_mass_t, touching)
             inverse_n, inverse_t = kernels.own_contact_inverses(half_dt_over_mass, eta_n, half_dt_over_mass_t, eta_t)
             vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt_over_mass, inverse_n)
         else:
             vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt_over_mass)
         if len(started):
-            start_fraction = onset_fraction(d_x[started], d_y[started], rel.pick(started), velocity, overlap[started],
-                                            take(reach, take(touching, started)), dt)
-            onset_v_n, onset_v_t = onset_velocities(d_x[started], d_y[started], rel.pick(started), velocity, omega,
-                                                    radius, start_fraction, dt)
+            onset_dv_x, onset_dv_y = dv_x[started], dv_y[started]
+            start_fraction = onset_fraction(d_x[started], d_y[started], onset_dv_x, onset_dv_y, overlap[started],
+                                            pair_reach[started], dt)
+            onset_v_n, onset_v_t = onset_velocities(d_x[started], d_y[started], onset_dv_x, onset_dv_y,
+                                                    *(None if a is None else a[started]
+                                                      for a in (w_i, w_j, radius_i, radius_j)), start_fraction, dt)
     force_n = law_normal_force(elastic, eta_n, vd_n, law.clip_tension)
     onset_limit = None
     if frictional and start_fraction is not None:
@@ -317,12 +330,12 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     if frictional:
         spring_old = take(cache.spring, touching)
         # the slip of the step: resolved, the midpoint rule's (kernels.midpoint_slip_velocity)
-        slip = midpoint_slip(d_x, d_y, rel, velocity, omega, radius, take(reach, touching), dt) if resolved else v_t
+        slip = kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, pair_reach, w_i, w_j, radius_i,
+                                              radius_j) if resolved else v_t
         increment = kernels.spring_increment(slip, dt)
         if start_fraction is not None:
             # a new contact's spring only sees the slip after the contact started
             increment[started] = kernels.after_onset(increment[started], start_fraction)
-        eta_t = laws.dashpot_t(overlap, take(cache.eta_t, touching))
         kt = laws.stiffness_t(overlap, parameters)
         if resolved:
             onset_work = None
@@ -339,10 +352,19 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             # cone's vertex there (kernels.spring_through_vertex)
             vertex = kernels.vertex_fraction(previous_n, force_n)
             previous_t = np.where(was, take(cache.force_t, touching), 0.0)
-            spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
-                kernels.vertex_velocity(vertex, slip, vd_t, previous_t,
-                                        kernels.coulomb_limit(law.friction, previous_n), half_dt_over_mass_t), kt)
+            # without an event (vertex = 1) the kernel gives the plain step's values (xi_old,
+            # xi_old + v_t dt, 0): it runs on the rows of the few events only (the same values)
+            spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, np.zeros(len(touching))
+            crossing = np.nonzero(vertex < 1.0)[0]
+            if len(crossing):
+                at = (lambda a: a if np.ndim(a) == 0 else a[crossing])
+                base, trial, work = kernels.spring_through_vertex(
+                    at(vertex), at(spring_old), at(increment), kernels.slip_after(at(vertex), at(slip), at(vd_t), dt),
+                    at(eta_t), kernels.vertex_velocity(at(vertex), at(slip), at(vd_t), at(previous_t),
+                                                       kernels.coulomb_limit(law.friction, at(previous_n)),
+                                                       at(half_dt_over_mass_t)), at(kt))
+                spring_base = spring_old.copy()
+                spring_base[crossing], spring_trial[crossing], vertex_work[crossing] = base, trial, work
             if onset_work is not None:
                 vertex_work[started] = onset_work
         else:
@@ -416,8 +438,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     if resolved:
         table.events = contact_events(table, rel, started, start_fraction, v_n, v_t,
                                       (onset_v_n, onset_v_t) if start_fraction is not None else None,
-                                      take(cache.eta_n, touching),
-                                      take(cache.eta_t, touching) if frictional else None, box, cache, ended,
+                                      pair_eta_n, pair_eta_t, box, cache, ended,
                                       ended_spring, all_d_x, all_d_y, dist_sq, all_image, velocity, omega, radius, law,
                                       dt, vertex_events)
     cache.remember(touching, overlap, force_n, force_t)
@@ -433,21 +454,28 @@ class RelativeMotion:
         self.image, self.arm_i, self.arm_j = image, arm_i, arm_j
 
     def differences(self, v):
-        """Components of v_j - v_i (the image of j moves with -k shear_rate Ly in x)."""
-        ci, cj = self.ci, self.cj
-        dv_x = take(v[:, 0], cj) - take(v[:, 0], ci)
+        """Components of v_j - v_i (the image of j moves with -k shear_rate Ly in x).
+
+        The rows of ``v`` (N, 2) are gathered whole (one gather per partner, about twice as fast
+        as gathering the two strided columns apart); the components are views of the (K, 2)
+        difference."""
+        dv = take_rows(v, self.cj) - take_rows(v, self.ci)
+        dv_x, dv_y = dv[:, 0], dv[:, 1]
         if self.image is not None:
             dv_x = sheared_velocity_x(dv_x, self.image, self.box.shear_rate * self.box.size[1])
-        dv_y = take(v[:, 1], cj) - take(v[:, 1], ci)
         return dv_x, dv_y
+
+    def spins(self, w):
+        """(w_i, w_j) of the pairs, or (None, None) when ``w`` is None (no rotation)."""
+        return (None, None) if w is None else (take(w, self.ci), take(w, self.cj))
+
+    def of(self, dv_x, dv_y, w_i, w_j):
+        """(v_n, v_t) from the differences (:meth:`differences`) and spins (:meth:`spins`) of these pairs."""
+        return relative_velocities(self.n_x, self.n_y, dv_x, dv_y, w_i, w_j, self.arm_i, self.arm_j)
 
     def __call__(self, v, w):
         """(v_n, v_t) of the pairs; v_t is None when ``w`` is None (no rotation)."""
-        dv_x, dv_y = self.differences(v)
-        if w is None:
-            return relative_velocities(self.n_x, self.n_y, dv_x, dv_y, None, None, None, None)
-        return relative_velocities(self.n_x, self.n_y, dv_x, dv_y, take(w, self.ci), take(w, self.cj),
-                                   self.arm_i, self.arm_j)
+        return self.of(*self.differences(v), *self.spins(w))
 
     def pick(self, rows):
         """The same for the subset ``rows`` of the pairs."""
@@ -456,39 +484,30 @@ class RelativeMotion:
                               sub(self.image), sub(self.arm_i), sub(self.arm_j))
 
 
-def onset_fraction(d_x, d_y, rel, velocity, overlap, reach, dt):
+def onset_fraction(d_x, d_y, dv_x, dv_y, overlap, reach, dt):
     r"""Fraction :math:`\theta \in [0, 1]` of the step at which new contacts started.
 
     The branch vector at the start of the step is :math:`\mathbf{d}_n = \mathbf{d}_{n+1} -
-    \Delta t\,(\mathbf{v}_j - \mathbf{v}_i)_{n+1/2}` (the drift), its gap
+    \Delta t\,(\mathbf{v}_j - \mathbf{v}_i)_{n+1/2}` (the drift; ``dv_x``, ``dv_y`` its
+    half-step velocity differences), its gap
     :math:`g_n = |\mathbf{d}_n| - (R_i + R_j) > 0`, and the gap is taken linear in time
     across the step: :math:`\theta = g_n / (g_n + \delta_{n+1})`.
     """
-    dv_x, dv_y = rel.differences(velocity)
     return event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), overlap)
 
 
-def midpoint_slip(d_x, d_y, rel, velocity, omega, radius, reach, dt):
-    """Slip velocity of the pairs of ``rel`` at the middle of the step
-    (:func:`refdem.engine.kernels.midpoint_slip_velocity`, the half-step velocities)."""
-    dv_x, dv_y = rel.differences(velocity)
-    return kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, take(omega, rel.ci), take(omega, rel.cj),
-                                          take(radius, rel.ci), take(radius, rel.cj))
-
-
-def onset_velocities(d_x, d_y, rel, velocity, omega, radius, theta, dt):
-    r"""(v_n, v_t) of contacts that started at :math:`\theta` (rows of ``rel``), at their onset: the
-    half-step relative velocity (free flight before the onset) along the normal at the onset
-    (:func:`refdem.engine.kernels.onset_normal`), the lever arms at zero overlap, :math:`a = R`
-    (v_t None without rotation). The table's normal has turned by :math:`O((1-\theta)\Delta t)`
-    since the onset: with it the onset slip, and so a spring that starts on the cone, would be off
-    by as much (a first-order error)."""
-    dv_x, dv_y = rel.differences(velocity)
+def onset_velocities(d_x, d_y, dv_x, dv_y, w_i, w_j, radius_i, radius_j, theta, dt):
+    r"""(v_n, v_t) of contacts that started at :math:`\theta`, at their onset: the
+    half-step relative velocity (``dv_x``, ``dv_y``, spins ``w_i``, ``w_j``; free flight before the
+    onset) along the normal at the onset (:func:`refdem.engine.kernels.onset_normal`), the lever arms
+    at zero overlap, :math:`a = R` (v_t None without rotation). The table's normal has turned by
+    :math:`O((1-\theta)\Delta t)` since the onset: with it the onset slip, and so a spring that starts
+    on the cone, would be off by as much (a first-order error)."""
     n_x, n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
-    if omega is None:
+    if w_i is None:
         return relative_velocities(n_x, n_y, dv_x, dv_y, None, None, None, None)
-    arm_i, arm_j = lever_arms(take(radius, rel.ci), take(radius, rel.cj), 0.0)
-    return relative_velocities(n_x, n_y, dv_x, dv_y, take(omega, rel.ci), take(omega, rel.cj), arm_i, arm_j)
+    arm_i, arm_j = lever_arms(radius_i, radius_j, 0.0)
+    return relative_velocities(n_x, n_y, dv_x, dv_y, w_i, w_j, arm_i, arm_j)
 
 
 def event_fraction(outside, inside):

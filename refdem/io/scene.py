@@ -837,6 +837,9 @@ def stiffest_pair(law: ContactLaw, state: State, dashpot_velocity: str = "predic
     best = None
     for name, omega_sq, gamma in modes:
         omega = math.sqrt(omega_sq)
+        if not 0.0 < omega < math.inf:
+            raise InputError(f"[contact]: the {name} mode of the lightest pair has no finite nonzero frequency "
+                             f"(omega^2 = {omega_sq:.3g}): kn, kt_over_kn or the masses are out of floating-point range")
         c = abs(0.5 * gamma / omega)  # abs: e = 1 gives -0.0
         w_max = 2.0 * (math.sqrt(1.0 + (k * c) ** 2) - k * c)
         if best is None or w_max / omega < best[0]:
