@@ -64,7 +64,7 @@ def _loop(function):
 # =============================================================================== the loops
 @_loop
 def _kick(velocity, force, half_dt_over_mass):
-    """velocity[i] = kicked(velocity[i], force[i], h[i, 0]) (in place; ``h`` (N, 1))."""
+    """velocity[i] = kicked(velocity[i], force[i], h[i, 0]) (in place; ``h`` (N, 2), both columns the same)."""
     for i in range(velocity.shape[0]):
         h = half_dt_over_mass[i, 0]
         velocity[i, 0] = kicked(velocity[i, 0], force[i, 0], h)

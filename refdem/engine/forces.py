@@ -227,15 +227,16 @@ def carried_history(cache: PairCache, ids, rows=None):
 
 
 def take(array, index):
-    """``array[index]`` for the 1D arrays and the integer indices of the hot path, as ``np.take``
-    (the same values; about 30 % faster than indexing for 10^4 entries)."""
-    return np.take(array, index)
+    """``array[index]`` for the 1D arrays and the integer indices of the hot path, as ``ndarray.take``
+    (the same values; about 30 % faster than indexing for 10^4 entries, and without the Python layers
+    of ``np.take``)."""
+    return array.take(index)
 
 
 def take_rows(array, index):
-    """``array[index]`` for the rows of an (N, k) array, as ``np.take(..., axis=0)``: one gather of
+    """``array[index]`` for the rows of an (N, k) array, as ``ndarray.take(index, axis=0)``: one gather of
     whole rows (the same values as gathering each column)."""
-    return np.take(array, index, axis=0)
+    return array.take(index, axis=0)
 
 
 def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, law, dt, time,
@@ -255,7 +256,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
     (:func:`contact_events`). ``law`` : a law of :mod:`refdem.engine.laws` (its kernels give the
     elastic force, the dashpot coefficients and the tangential stiffness at each overlap).
 
-    Vectors are handled as x and y component arrays; gathers use ``np.take``, of whole rows for
+    Vectors are handled as x and y component arrays; gathers use ``ndarray.take``, of whole rows for
     the (N, 2) positions and velocities (:func:`take_rows`: one gather of both components is
     about twice as fast as two gathers of strided columns).
     """

@@ -42,7 +42,8 @@ def drifted(position, velocity, dt):
 
 
 def kick(velocity, force, half_dt_over_mass):
-    """v += (dt/2) F / m in place; ``half_dt_over_mass`` (N, 1) is dt/(2m), 0 for particles moved by their wall."""
+    """v += (dt/2) F / m in place; ``half_dt_over_mass`` (N, 2) is dt/(2m) for both components, 0 for particles
+    moved by their wall."""
     velocity[...] = kicked(velocity, force, half_dt_over_mass)
 
 

@@ -199,12 +199,14 @@ class Simulation:
 
     def set_rows(self):
         """Per-row constants of the current rows: ``glued`` (wall disks), the kick factors
-        dt / (2 m) (N, 1) and dt / (2 I) (N,), zero for wall disks (they move with their wall)."""
+        dt / (2 m) (N, 2, the same for both components: numpy multiplies it with an (N, 2) force
+        three times faster than a broadcast (N, 1) column) and dt / (2 I) (N,), zero for wall disks
+        (they move with their wall)."""
         s = self.state
         self.glued = s.wall != 0
         self.inv_mass = np.where(self.glued, 0.0, 1.0 / s.mass)
         self.inv_inertia = np.where(self.glued, 0.0, 1.0 / s.inertia)
-        self.half_dt_over_mass = (0.5 * self.dt * self.inv_mass)[:, None]
+        self.half_dt_over_mass = np.repeat((0.5 * self.dt * self.inv_mass)[:, None], 2, axis=1)
         self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
 
     # ------------------------------------------------------------------ the boundaries
