@@ -59,7 +59,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import refdem  # noqa: E402
-from refdem.engine import forces, neighbours, simulate  # noqa: E402
+from refdem.engine import forces, integrate, neighbours, simulate  # noqa: E402
 from bench.collisions import RATIOS, RESTITUTIONS, collide, restitution_at_step  # noqa: E402
 from bench.provenance import machine  # noqa: E402
 from bench.report import markdown_table  # noqa: E402
@@ -372,25 +372,49 @@ def cmd_micro(args):
             results[f"{title}: {label}"] = us
             rows.append((title, label, f"{us:.1f}", f"{base / us:.2f}x"))
 
-    # 1. gathers: refdem gathers from strided column views (position[:, 0]) with forces.take;
-    #    np.take copies a non-contiguous source to a contiguous buffer first (N elements)
+    # 1. gathers: refdem gathers whole rows of the (N, 2) arrays (forces.take_rows); np.take of a
+    #    strided column view (position[:, 0]) copies it to a contiguous buffer first (N elements)
     x_view = s.position[:, 0]
     x_contiguous = np.ascontiguousarray(x_view)
     assert np.array_equal(np.take(x_view, pj), x_contiguous.take(pj))
+
+    def branch_rows():
+        return (forces.take_rows(s.position, pj) - forces.take_rows(s.position, pi)).T.copy()
+
+    def branch_columns():
+        y_view = s.position[:, 1]
+        return forces.take(x_view, pj) - forces.take(x_view, pi), forces.take(y_view, pj) - forces.take(y_view, pi)
+
+    assert all(np.array_equal(a, b) for a, b in zip(branch_rows(), branch_columns()))
+    compare(f"branch vectors x_j - x_i of the {m} candidate pairs", [
+        ("rows gathered (take_rows), components copied out (now)", branch_rows),
+        ("each component gathered from its strided column", branch_columns),
+    ])
     compare(f"gather over the {m} candidate pairs", [
-        ("forces.take(position[:, 0], pair_j) (now)", lambda: forces.take(x_view, pj)),
         ("np.take(position[:, 0], pair_j)", lambda: np.take(x_view, pj)),
         ("np.take(x, pair_j), x contiguous", lambda: np.take(x_contiguous, pj)),
-        ("x.take(pair_j) (method, no wrapper)", lambda: x_contiguous.take(pj)),
+        ("x.take(pair_j) (method, no wrapper: forces.take)", lambda: x_contiguous.take(pj)),
         ("x[pair_j]", lambda: x_contiguous[pj]),
+        ("position.take(pair_j, axis=0), both components (forces.take_rows)", lambda: forces.take_rows(s.position, pj)),
     ])
-    v_view = s.velocity[:, 0]
-    v_contiguous = np.ascontiguousarray(v_view)
-    compare(f"gather over the {c} contacts", [
-        ("forces.take(velocity[:, 0], j) (now)", lambda: forces.take(v_view, cj)),
-        ("np.take(velocity[:, 0], j)", lambda: np.take(v_view, cj)),
-        ("np.take(vx, j), vx contiguous", lambda: np.take(v_contiguous, cj)),
-        ("vx.take(j) (method, no wrapper)", lambda: v_contiguous.take(cj)),
+    rel = forces.RelativeMotion(box, ci, cj, table.normal_x, table.normal_y, table.image)
+
+    def velocity_columns():
+        v_x, v_y = s.velocity[:, 0], s.velocity[:, 1]
+        return forces.take(v_x, cj) - forces.take(v_x, ci), forces.take(v_y, cj) - forces.take(v_y, ci)
+
+    assert all(np.array_equal(a, b) for a, b in zip(rel.differences(s.velocity), velocity_columns()))
+    compare(f"velocity differences of the {c} contacts", [
+        ("RelativeMotion.differences: rows gathered (now)", lambda: rel.differences(s.velocity)),
+        ("each component gathered from its strided column", velocity_columns),
+    ])
+    # the kick factor dt/(2m): held (N, 2), both columns the same (Simulation.set_rows)
+    column = sim.half_dt_over_mass[:, :1]
+    assert np.array_equal(integrate.kicked(s.velocity, s.force, sim.half_dt_over_mass),
+                          integrate.kicked(s.velocity, s.force, column))
+    compare(f"a half kick of the {n} velocities, integrate.kicked", [
+        ("factor (N, 2) (now)", lambda: integrate.kicked(s.velocity, s.force, sim.half_dt_over_mass)),
+        ("factor (N, 1), broadcast", lambda: integrate.kicked(s.velocity, s.force, column)),
     ])
     compare("one contiguous copy of a column", [
         ("np.ascontiguousarray(position[:, 0])", lambda: np.ascontiguousarray(x_view)),
@@ -454,7 +478,7 @@ def cmd_micro(args):
     f_x = table.force_n * table.normal_x
     compare(f"per-particle sum over {c} contacts", [
         ("np.bincount(i, w, minlength=n)", lambda: np.bincount(ci, f_x, minlength=n)),
-        ("np.add.at (slower, unbuffered)", lambda: np.add.at(np.zeros(n), ci, f_x)),
+        ("np.add.at (unbuffered; its speed depends on the numpy version)", lambda: np.add.at(np.zeros(n), ci, f_x)),
     ])
     tiny = np.arange(8.0)
     compare("fixed cost of one numpy call (8 elements)", [

@@ -200,7 +200,7 @@ class Simulation:
     def set_rows(self):
         """Per-row constants of the current rows: ``glued`` (wall disks), the kick factors
         dt / (2 m) (N, 2, the same for both components: numpy multiplies it with an (N, 2) force
-        three times faster than a broadcast (N, 1) column) and dt / (2 I) (N,), zero for wall disks
+        about four times faster than a broadcast (N, 1) column) and dt / (2 I) (N,), zero for wall disks
         (they move with their wall)."""
         s = self.state
         self.glued = s.wall != 0
