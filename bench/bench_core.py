@@ -480,6 +480,17 @@ def cmd_micro(args):
         ("np.bincount(i, w, minlength=n)", lambda: np.bincount(ci, f_x, minlength=n)),
         ("np.add.at (unbuffered; its speed depends on the numpy version)", lambda: np.add.at(np.zeros(n), ci, f_x)),
     ])
+    # the exact sums of the observables (math.fsum's float; refdem.engine.compiled.exact_sum)
+    from refdem.engine import compiled
+
+    terms = table.force_n * table.normal_x * table.sep_y
+    partials = np.empty(256)
+    assert compiled.exact_sum(terms) == compiled._fsum_steps(terms, partials) == math.fsum(terms.tolist())
+    compare(f"exact sum of {c} stress terms (math.fsum's float)", [
+        ("compiled._exact_sum: certified, else Shewchuk (now)", lambda: compiled._exact_sum(terms, partials)),
+        ("compiled._fsum_steps: Shewchuk's algorithm alone", lambda: compiled._fsum_steps(terms, partials)),
+        ("math.fsum of the list", lambda: math.fsum(terms.tolist())),
+    ])
     tiny = np.arange(8.0)
     compare("fixed cost of one numpy call (8 elements)", [
         ("np.take(a, idx)", lambda: np.take(tiny, ci[:4] % 8)),

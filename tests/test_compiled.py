@@ -811,6 +811,48 @@ def test_the_compiled_exact_sum_is_math_fsum_on_long_cancelling_sums(seed, n, sp
     assert _compiled_sum_or_error(values) == _fsum_or_error(values)
 
 
+@settings(max_examples=300, deadline=None)
+@given(scale=st.integers(-900, 900), sign=st.sampled_from([1.0, -1.0]),
+       nudges=st.lists(st.tuples(st.integers(1, 70), st.sampled_from([1.0, -1.0])), max_size=6),
+       split=st.integers(0, 4), seed=st.integers(0, 2**31))
+def test_the_compiled_exact_sum_rounds_near_half_way_points_as_fsum(scale, sign, nudges, split, seed):
+    """Exact sums at, or a few units of 2^-70 ulp from, a half-way point between two floats, with
+    the half ulp split over several terms and shuffled: the cases where the certified fast path
+    (compiled._certified_sum) must either decline or give fsum's rounding."""
+    base = sign * 2.0**scale
+    half_ulp = sign * 2.0 ** (scale - 53)
+    parts = [half_ulp / 2**split] * 2**split
+    values = np.array([base, *parts, *(s * abs(half_ulp) * 2.0**-j for j, s in nudges)])
+    np.random.default_rng(seed).shuffle(values)
+    assert _compiled_sum_or_error(values) == _fsum_or_error(values)
+
+
+def test_the_certified_sum_decides_ordinary_sums_and_declines_ties():
+    """The fast path gives fsum's float for the sums of a run's observables (so it is the path they
+    take), and declines an exact tie (1 + 2^-53: fsum rounds it to even) and sums near an overflow."""
+    import math
+
+    rng = np.random.default_rng(3)
+    for values in (rng.normal(size=2300), rng.random(4001) * 1e-3, rng.normal(size=7) * 10.0 ** rng.integers(-8, 8, 7)):
+        assert compiled._certified_sum(values) == math.fsum(values)
+    assert np.isnan(compiled._certified_sum(np.array([1.0, 2.0**-53])))
+    assert compiled.exact_sum(np.array([1.0, 2.0**-53])) == 1.0
+    assert np.isnan(compiled._certified_sum(np.array([1.7e308, -1.6e308])))
+
+
+def test_the_certified_sum_bounds_what_its_floating_point_error_sum_loses():
+    """1 + (2^-53 - 2^-90) + 2^19 terms 2^-108, all in one lane: the error sum holds 2^-53 - 2^-90 and
+    loses every 2^-108 (below its half ulp), 2^-89 in all, which puts the exact sum above the
+    half-way point 1 + 2^-53: fsum gives 1 + 2^-52. Without the bound B the fast path would give 1."""
+    import math
+
+    count = 2**19
+    values = np.zeros(4 * (count + 2))
+    values[0], values[4], values[8::4] = 1.0, 2.0**-53 - 2.0**-90, 2.0**-108
+    assert math.fsum(values) == 1.0 + 2.0**-52
+    assert compiled.exact_sum(values) == 1.0 + 2.0**-52
+
+
 def test_observables_use_the_compiled_exact_sum_once_it_is_loaded():
     from refdem.engine import observe
 

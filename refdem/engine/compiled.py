@@ -1070,8 +1070,91 @@ def event_work(events, box, velocity, omega, dt):
 
 
 # =============================================================================== exact sums
-@_kernel
-def _exact_sum(values, partials):
+#: unit roundoff of float64, :math:`u = 2^{-53}`
+_UNIT_ROUNDOFF = 2.0**-53
+#: :math:`\sum|x|` below which no partial sum of ``math.fsum`` overflows (its partials and their
+#: sums are bounded by it); above it fsum's own steps decide (it raises on an intermediate overflow)
+_NO_OVERFLOW = 2.0**1020
+#: the part of half a gap between neighbouring floats that :func:`_certified_sum` may use (the rest
+#: covers the rounding of its own test)
+_HALF_GAP_USED = 0.5 * (1.0 - 2.0**-40)
+
+
+@_inline
+def _two_sum(a, b):
+    r"""Knuth's error-free sum: :math:`s = \mathrm{fl}(a + b)` and :math:`e` with :math:`s + e = a + b`
+    exactly (finite a, b, no overflow)."""
+    s = a + b
+    b_virtual = s - a
+    return s, (a - (s - b_virtual)) + (b - b_virtual)
+
+
+@_inline
+def _certified_sum(values):
+    r"""``math.fsum``'s float of ``values`` (the exact sum rounded to nearest) where a cheap bound
+    proves it, else NaN.
+
+    Four running sums :math:`h` (four lanes: k mod 4) with :func:`_two_sum`, so that
+    :math:`\sum x = h + \sum e` exactly; the lanes' :math:`h` joined by :func:`_two_sum` too. The errors
+    :math:`e` are summed in floating point, :math:`l \approx \sum e`, with
+    :math:`|\sum e - l| \le B = 1.1\,(n + 8)\,u \sum|e|` (:math:`u = 2^{-53}`; the bound of any
+    summation order of :math:`n + 3` terms, with a margin for the rounding of :math:`\sum|e|` and of
+    B). Then :math:`r = \mathrm{fl}(h + l)` with its exact error :math:`\rho`: the exact sum is
+    :math:`r + \rho + \epsilon`, :math:`|\epsilon| \le B`. If that interval lies strictly inside the
+    half gaps to r's neighbours (less a margin of :math:`2^{-40}` for the test's own roundings), r is
+    the exact sum rounded to nearest, ties included (a tie sits on a half gap). NaN where the test
+    fails (an exact sum within B of a half-way point, a cancellation to far below the terms, terms
+    far below the normal range, a non-finite term, or :math:`\sum|x| \ge 2^{1020}`, where fsum's
+    order of additions decides whether it overflows on the way):
+    :func:`_exact_sum` then runs Shewchuk's algorithm (:func:`_fsum_steps`). About 1 ns a term,
+    8 to 20 times less than :func:`_fsum_steps` (``python bench/bench_core.py micro``)."""
+    n = values.shape[0]
+    h0 = h1 = h2 = h3 = 0.0
+    l0 = l1 = l2 = l3 = 0.0
+    a0 = a1 = a2 = a3 = 0.0
+    size = 0.0
+    k = 0
+    while k + 4 <= n:
+        h0, e0 = _two_sum(h0, values[k])
+        h1, e1 = _two_sum(h1, values[k + 1])
+        h2, e2 = _two_sum(h2, values[k + 2])
+        h3, e3 = _two_sum(h3, values[k + 3])
+        l0 += e0
+        l1 += e1
+        l2 += e2
+        l3 += e3
+        a0 += abs(e0)
+        a1 += abs(e1)
+        a2 += abs(e2)
+        a3 += abs(e3)
+        size += (abs(values[k]) + abs(values[k + 1])) + (abs(values[k + 2]) + abs(values[k + 3]))
+        k += 4
+    while k < n:
+        h0, e0 = _two_sum(h0, values[k])
+        l0 += e0
+        a0 += abs(e0)
+        size += abs(values[k])
+        k += 1
+    h01, e01 = _two_sum(h0, h1)
+    h23, e23 = _two_sum(h2, h3)
+    high, e_high = _two_sum(h01, h23)
+    low = ((l0 + l1) + (l2 + l3)) + ((e01 + e23) + e_high)
+    absolute = ((a0 + a1) + (a2 + a3)) + ((abs(e01) + abs(e23)) + abs(e_high))
+    bound = 1.1 * (n + 8.0) * _UNIT_ROUNDOFF * absolute
+    if not size < _NO_OVERFLOW or 0.0 < absolute < 1e-290:
+        return np.nan  # (fsum might overflow on the way; tiny errors: B could underflow)
+    total, error = _two_sum(high, low)
+    gap_up = np.nextafter(total, np.inf) - total
+    gap_down = total - np.nextafter(total, -np.inf)
+    if not (np.isfinite(gap_up) and np.isfinite(gap_down)):
+        return np.nan
+    if error + bound < _HALF_GAP_USED * gap_up and error - bound > -_HALF_GAP_USED * gap_down:
+        return total
+    return np.nan
+
+
+@_inline
+def _fsum_steps(values, partials):
     """The exactly rounded sum of ``values`` by Shewchuk's algorithm, in the steps of CPython's
     ``math.fsum``: each term is added exactly into non-overlapping partials (a zero is not kept);
     then the partials are summed from the largest until the sum becomes inexact, with fsum's
@@ -1122,13 +1205,24 @@ def _exact_sum(values, partials):
     return hi
 
 
+@_kernel
+def _exact_sum(values, partials):
+    """``math.fsum``'s float of ``values``: :func:`_certified_sum` where its bound proves it (the sums
+    of a run's observables, nearly always), else :func:`_fsum_steps`; NaN where neither concludes."""
+    certain = _certified_sum(values)
+    if certain == certain:
+        return certain
+    return _fsum_steps(values, partials)
+
+
 _PARTIALS = np.empty(256)
 
 
 def exact_sum(values) -> float:
-    """``math.fsum`` of an array, compiled (the same float; about 5 ns a term instead of about 60
-    with the list it needs). Non-finite terms, an intermediate overflow and a zero sum (the sign of
-    a zero) are left to ``math.fsum`` itself, so its exceptions and signed zeros are kept too."""
+    """``math.fsum`` of an array, compiled (the same float; about 1 ns a term where the certified
+    path decides, 8-20 ns where Shewchuk's algorithm runs, against about 60 for ``math.fsum`` with the
+    list it needs). Non-finite terms, an intermediate overflow and a zero sum (the sign of a zero) are
+    left to ``math.fsum`` itself, so its exceptions and signed zeros are kept too."""
     values = np.ascontiguousarray(values, dtype=np.float64).ravel()
     if numba is None:
         return math.fsum(values.tolist())
