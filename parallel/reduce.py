@@ -3,25 +3,26 @@
 Nothing that feeds the dynamics or the output is an ``MPI_Allreduce`` of partial float
 sums: the partial sums would depend on how the particles are split. Instead
 
-* sums gather every term and add them with :func:`math.fsum` (exactly rounded, so the
-  result does not depend on the order of the terms, nor on the number of ranks);
+* sums gather every term and add them exactly rounded, to :func:`math.fsum`'s float
+  (:func:`refdem.engine.observe.exact_sum`: the compiled engine's implementation once it is
+  loaded), so the result does not depend on the order of the terms, nor on the number of ranks;
 * decisions use a maximum (order-free) or a logical or.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from refdem.engine.observe import exact_sum
 
 
 def exact_total(comm, terms) -> float:
-    """``math.fsum`` of the terms of every rank (``terms``: this rank's array or list of floats)."""
+    """``math.fsum``'s float of the terms of every rank (``terms``: this rank's array or list of floats)."""
     local = np.asarray(terms, dtype=float).ravel()
     if comm.size == 1:
-        return math.fsum(local.tolist())
+        return exact_sum(local)
     gathered = comm.allgather(local)
-    return math.fsum(np.concatenate(gathered).tolist())
+    return exact_sum(np.concatenate(gathered))
 
 
 def global_max(comm, values):
