@@ -204,3 +204,31 @@ def test_startup_times_the_phases_of_a_fresh_run(tmp_path):
                            capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
     assert json.loads(out.read_text())["normal_exit"] is True
+
+
+def test_run_parts_times_the_steps_frames_and_observable_rows(tmp_path):
+    """bench/run_parts.py: a run of the compiled engine, its whole steps, frames and observable rows
+    each counted and timed (within the run's wall time), and the restored functions afterwards."""
+    import importlib.util
+    from pathlib import Path
+
+    pytest.importorskip("numba")
+    from refdem.engine import compiled_run
+    from refdem.io.h5md import TrajectoryWriter
+    from tests.tools_scenes import small_walls_scene
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("run_parts", root / "bench" / "run_parts.py")
+    run_parts = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_parts)
+    advance, write_frame = compiled_run.advance, TrajectoryWriter.write_frame
+    scene = small_walls_scene(tmp_path)
+    out = tmp_path / "parts.json"
+    assert run_parts.main(["--json", str(out), "--", str(scene), "--steps", "40", "--engine", "compiled"]) == 0
+    result = json.loads(out.read_text())
+    parts = result["parts"]
+    assert parts["whole steps (compiled engine)"]["calls"] >= 1
+    assert parts["frames (rows, restart state, flushes)"]["calls"] >= 2  # the first frame and the last
+    assert parts["observable rows"]["calls"] >= parts["frames (rows, restart state, flushes)"]["calls"]
+    assert 0 < sum(p["seconds"] for p in parts.values()) <= result["wall_s"] and result["rest_s"] >= 0
+    assert compiled_run.advance is advance and TrajectoryWriter.write_frame is write_frame

@@ -748,10 +748,16 @@ def test_stale_end_of_allocation_is_read_through(small_trajectory, tmp_path):
     path = tmp_path / "stale.h5"
     shutil.copyfile(small_trajectory, path)
     eoa = superblock_eoa(path)
+    headers = []
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: headers.append(h5py.h5o.get_info(obj.id).addr))
+    # the end of allocation at half the file, or before the last object header if that is lower
+    # (where HDF5 puts its metadata depends on the order of the writes)
+    stale = min(eoa // 2, max(headers))
     with open(path, "r+b") as fh:
         fh.seek(EOA_OFFSET)
-        fh.write(struct.pack("<Q", eoa // 2))
-    with pytest.raises((KeyError, OSError, RuntimeError)):  # HDF5 alone no longer reaches the objects past eoa // 2
+        fh.write(struct.pack("<Q", stale))
+    with pytest.raises((KeyError, OSError, RuntimeError)):  # HDF5 alone no longer reaches the objects past it
         with h5py.File(path, "r") as f:
             f.visititems(lambda name, obj: obj.shape if isinstance(obj, h5py.Dataset) else None)
     assert same(read_everything(path), original)

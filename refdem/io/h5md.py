@@ -265,23 +265,35 @@ def sampling_owners(groups) -> list:
     return owners
 
 
-def append_frame_rows(f, owners, step, time, series: dict, contact_columns: dict):
+def dataset_of(f, path, datasets=None):
+    """The dataset ``f[path]``, kept in the dict ``datasets`` (path -> h5py Dataset) for the next
+    call: a writer looks each dataset up once, not at every frame (a look-up costs about as much as
+    the append itself). None: looked up every time."""
+    if datasets is None:
+        return f[path]
+    dataset = datasets.get(path)
+    if dataset is None:
+        dataset = datasets[path] = f[path]
+    return dataset
+
+
+def append_frame_rows(f, owners, step, time, series: dict, contact_columns: dict, datasets=None):
     """Append one frame: ``series`` {"position": (N, 2), "velocity": (N, 2), "angular_velocity": (N,)},
     the contact rows ``contact_columns`` ({name: (C,)}, empty for no contacts) and the new offset; step
-    and time go to the series in ``owners`` (:func:`sampling_owners` of :data:`FRAME_SERIES`) only."""
+    and time go to the series in ``owners`` (:func:`sampling_owners` of :data:`FRAME_SERIES`) only.
+    ``datasets``: the writer's dict of the datasets it has looked up (:func:`dataset_of`)."""
     for name, value in series.items():
-        g = f[f"particles/all/{name}"]
-        if f"particles/all/{name}" in owners:
-            _append(g["step"], [step])
-            _append(g["time"], [time])
-        _append(g["value"], value)
-    contacts = f["contacts"]
+        group = f"particles/all/{name}"
+        if group in owners:
+            _append(dataset_of(f, f"{group}/step", datasets), [step])
+            _append(dataset_of(f, f"{group}/time", datasets), [time])
+        _append(dataset_of(f, f"{group}/value", datasets), value)
     for name, value in contact_columns.items():
-        _append(contacts[name], np.asarray(value, dtype=CONTACT_COLUMNS[name]))
+        _append(dataset_of(f, f"contacts/{name}", datasets), np.asarray(value, dtype=CONTACT_COLUMNS[name]))
     if "contacts" in owners:
-        _append(contacts["step"], [step])
-        _append(contacts["time"], [time])
-    _append(contacts["offset"], [contacts["i"].shape[0]])
+        _append(dataset_of(f, "contacts/step", datasets), [step])
+        _append(dataset_of(f, "contacts/time", datasets), [time])
+    _append(dataset_of(f, "contacts/offset", datasets), [dataset_of(f, "contacts/i", datasets).shape[0]])
 
 
 class ObservableSeries:
@@ -298,6 +310,8 @@ class ObservableSeries:
         names = list(group)
         self.known = set(names)
         self.owners = set(sampling_owners({name: group[name] for name in names}))
+        #: name -> its (step, time, value) datasets, looked up once
+        self.datasets = {}
 
     def append(self, rows: dict):
         """``rows``: {name: (steps (R,), times (R,), values (R,) + shape)}, every name with the same R."""
@@ -316,11 +330,14 @@ class ObservableSeries:
                 _growable(g, "value", values.shape[1:], np.float64,
                           chunk_rows=self.chunk_rows if values.ndim == 1 else 16)
                 self.known.add(name)
-            g = self.group[name]
+            if name not in self.datasets:
+                g = self.group[name]
+                self.datasets[name] = (g["step"], g["time"], g["value"])
+            step_dataset, time_dataset, value_dataset = self.datasets[name]
             if name in self.owners:
-                _append(g["step"], np.asarray(steps, dtype=np.int64))
-                _append(g["time"], np.asarray(times, dtype=np.float64))
-            _append(g["value"], values)
+                _append(step_dataset, np.asarray(steps, dtype=np.int64))
+                _append(time_dataset, np.asarray(times, dtype=np.float64))
+            _append(value_dataset, values)
 
 
 def create_layout(f, *, scene_text, parameters: dict, box_size, periodic, shear_rate, static: dict,
@@ -417,6 +434,8 @@ class TrajectoryWriter:
             #: the frame's series that own their step and time datasets (the others link to them)
             self.frame_owners = sampling_owners({name: self.file[name] for name in FRAME_SERIES})
             self.observables = ObservableSeries(self.file["observables"])
+            #: the frame's datasets, looked up once (:func:`dataset_of`)
+            self.frame_datasets = {}
         except BaseException:
             self.close()
             raise
@@ -531,13 +550,12 @@ class TrajectoryWriter:
                        "force_t": table.force_t, "spring_t": table.spring_t, "sliding": table.sliding}
         append_frame_rows(f, self.frame_owners, state.step, state.time,
                           {"position": state.position, "velocity": state.velocity, "angular_velocity": state.omega},
-                          columns)
+                          columns, self.frame_datasets)
         self._keep_row(sim, observables)
         self._write_pending_rows()
-        contacts = f["contacts"]
-        rows = int(f["observables/kinetic_energy/step"].shape[0])
-        end = int(contacts["i"].shape[0])
-        start = int(contacts["offset"][frame]) if end else 0
+        rows = int(dataset_of(f, "observables/kinetic_energy/step", self.frame_datasets).shape[0])
+        end = int(dataset_of(f, "contacts/i", self.frame_datasets).shape[0])
+        start = int(dataset_of(f, "contacts/offset", self.frame_datasets)[frame]) if end else 0
         written = [np.asarray(value, dtype=CONTACT_COLUMNS[name]) for name, value in columns.items()] \
             if sim.scene.output.contacts else [np.zeros(0, dtype) for dtype in CONTACT_COLUMNS.values()]
         crc = checksum(*_frame_parts(state.step, state.position, state.velocity, state.omega, (start, end), written))

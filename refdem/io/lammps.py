@@ -369,13 +369,15 @@ class _TrajectoryFile:
         )
         self.frame_owners = sampling_owners({name: self.file[name] for name in FRAME_SERIES})
         self.observables = ObservableSeries(self.file["observables"])
+        self.frame_datasets = {}  # looked up once (refdem.io.h5md.dataset_of)
         self.frames = 0
 
     def write(self, step, time, position, velocity, omega, contacts: dict, observables: dict):
         from refdem.io.h5md import append_frame_rows
 
         append_frame_rows(self.file, self.frame_owners, step, time,
-                          {"position": position, "velocity": velocity, "angular_velocity": omega}, contacts)
+                          {"position": position, "velocity": velocity, "angular_velocity": omega}, contacts,
+                          self.frame_datasets)
         self.observables.append({name: ([step], [time], np.asarray(value, dtype=float)[None])
                                  for name, value in observables.items()})
         self.frames += 1
