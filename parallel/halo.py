@@ -71,7 +71,11 @@ def migrate(comm, state: State, owned, new_owner, springs):
         mine = rows[new_owner == q]
         ids = state.id[mine]
         outgoing.append((pack(state, mine), springs_of(springs, ids)) if len(mine) else None)
+    # the particles that stay are most of them: they are kept here, not pickled through alltoall
+    staying = outgoing[comm.rank]
+    outgoing[comm.rank] = None
     incoming = comm.alltoall(outgoing) if comm.size > 1 else outgoing
+    incoming[comm.rank] = staying
     got = [p for p in incoming if p is not None]
     if got:
         mine = concat([p[0] for p in got], state.step, state.time)
