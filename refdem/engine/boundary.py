@@ -108,6 +108,7 @@ class ShearedLayer:
     observables: dict
 
 from .kernels import jitable, jitable_as, select
+from .neighbours import unique_pair_keys
 
 
 @jitable
@@ -188,12 +189,7 @@ def owner_pairs(a, b, owner, n):
     rows are ``owner`` (a point and its image are the same row: such pairs are dropped)."""
     a, b = owner[a], owner[b]
     keep = a != b
-    i, j = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-    key = np.sort(i.astype(np.int64) * np.int64(n) + j)
-    # each key once (np.unique's values; its hashing took 20 times as long as the sort at 10^5 pairs)
-    first = np.ones(len(key), dtype=bool)
-    first[1:] = key[1:] != key[:-1]
-    key = key[first]
+    key = unique_pair_keys(np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep]), n)
     return np.column_stack([key // n, key % n])
 
 

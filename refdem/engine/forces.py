@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels
 from .boundary import sheared_velocity_x
-from .contact import law_normal_force, lever_arms, own_tangential_force, relative_velocities, tangential_force
+from .contact import _rows, law_normal_force, lever_arms, own_tangential_force, relative_velocities, tangential_force
 
 
 @dataclass
@@ -358,7 +358,9 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache: PairCache, 
             spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, np.zeros(len(touching))
             crossing = np.nonzero(vertex < 1.0)[0]
             if len(crossing):
-                at = (lambda a: a if np.ndim(a) == 0 else a[crossing])
+                def at(value):
+                    return _rows(value, crossing)
+
                 base, trial, work = kernels.spring_through_vertex(
                     at(vertex), at(spring_old), at(increment), kernels.slip_after(at(vertex), at(slip), at(vd_t), dt),
                     at(eta_t), kernels.vertex_velocity(at(vertex), at(slip), at(vd_t), at(previous_t),

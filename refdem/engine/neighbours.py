@@ -24,6 +24,16 @@ def pair_key(i, j, n):
     return i.astype(np.int64) * np.int64(n) + j
 
 
+def unique_pair_keys(i, j, n):
+    """The :func:`pair_key` of the pairs (i, j), each once, sorted: ``np.unique``'s values, by a sort
+    and a comparison of neighbours (numpy's ``unique`` hashes the keys first: about 15 times slower
+    for 8 x 10^5 keys)."""
+    key = np.sort(pair_key(i, j, n))
+    first = np.ones(len(key), dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    return key[first]
+
+
 def all_pairs_within(box, position, radius, skin, time=0.0):
     """Brute force: every pair (i < j) with distance < R_i + R_j + skin, sorted (tests only; O(N^2))."""
     n = len(radius)
@@ -106,7 +116,7 @@ def pairs_closer_than(box, position, cutoff):
             found_i.append(i[keep])
             found_j.append(j[keep])
     i, j = np.concatenate(found_i), np.concatenate(found_j)
-    key = np.unique(pair_key(i, j, n))
+    key = unique_pair_keys(i, j, n)
     i, j = key // n, key % n
     d, _ = box.displacement(position[i], position[j])
     near = np.einsum("ij,ij->i", d, d) < cutoff * cutoff
