@@ -10,24 +10,26 @@ status 1 when a pass/fail criterion fails (stability cases, throughput cost expo
 
 from __future__ import annotations
 
+import importlib
 import json
 import tempfile
 import time
 from pathlib import Path
 
-from .accuracy import cmd_accuracy
-from .provenance import machine
-from .report import json_default, pyplot
-from .stability import cmd_stability
-from .throughput import cmd_throughput
-from .timing import cpu
-
-#: the subcommands: (name, function of the parsed arguments returning the results dict, help)
+#: the subcommands: (name, "module:function" of the function of the parsed arguments returning the
+#: results dict, help); the module is imported when its subcommand runs, so that building refdem's
+#: parser (every ``refdem`` command does) imports no benchmark code
 BENCHMARKS = (
-    ("accuracy", cmd_accuracy, "binary collisions and a short shear-cell run against references (~5 min)"),
-    ("stability", cmd_stability, "time-step limit and stress cases, each pass/fail (~10 min)"),
-    ("throughput", cmd_throughput, "particle-steps/s and memory against N, skip speed-ups (~10 min)"),
+    ("accuracy", "accuracy:cmd_accuracy", "binary collisions and a short shear-cell run against references (~5 min)"),
+    ("stability", "stability:cmd_stability", "time-step limit and stress cases, each pass/fail (~10 min)"),
+    ("throughput", "throughput:cmd_throughput", "particle-steps/s and memory against N, skip speed-ups (~10 min)"),
 )
+
+
+def benchmark_function(where: str):
+    """The function ``"module:function"`` of :data:`BENCHMARKS` (the module of this package)."""
+    module, name = where.split(":")
+    return getattr(importlib.import_module(f"{__package__}.{module}"), name)
 
 
 def register(sub):
@@ -107,8 +109,16 @@ def command_line(args, name) -> str:
 
 
 def run_bench(args, func, name) -> int:
-    """Run one benchmark; write ``--json``; exit status 1 if a pass/fail criterion failed, else 0."""
+    """Run one benchmark (``func``: its function, or its ``"module:function"``); write ``--json``; exit
+    status 1 if a pass/fail criterion failed, else 0."""
     from refdem.engine.simulate import engine_name
+
+    from .provenance import machine
+    from .report import json_default, pyplot
+    from .timing import cpu
+
+    if isinstance(func, str):
+        func = benchmark_function(func)
 
     args.engine = engine_name(args.engine)  # before the work: an InputError without numba
     if getattr(args, "plot", None):

@@ -9,9 +9,10 @@ Each repeat runs two child processes with the environment of the timed runs of
 * ``python -c pass``: the interpreter's own start;
 * a process that times, one after the other, what ``python -m refdem run SCENE -o OUT --steps S
   --quiet --force --engine E`` does: the imports of numpy, h5py and refdem's command line; with the
-  compiled engine the import of numba (``refdem.engine.compiled``) and numba's set-up at its first
-  kernel (its typing and lowering registries, which import ``scipy.linalg`` to look for a BLAS: the
-  first call of a small cached kernel, ``compiled.exact_sum``); then the run itself (the scene,
+  compiled engine the import of numba (``refdem.engine.compiled``, which imports
+  ``numba.np.arraymath`` without numba's BLAS probe) and numba's set-up at its first kernel (its
+  typing and lowering registries: the first call of a small cached kernel,
+  ``compiled.exact_sum``); then the run itself (the scene,
   the start state, the other kernels loaded from the cache, the first forces, the steps, the two
   frames and the observables).
 

@@ -169,6 +169,48 @@ def test_compiled_engine_without_numba_is_one_error(monkeypatch):
     assert refdem.Simulation(scene, engine="auto").forces is forces
 
 
+
+_BLAS_PROBE_CHECK = """
+import sys
+import numpy as np
+{first}
+import refdem
+from refdem.engine import compiled
+sim = refdem.Simulation(refdem.scene_from_dict({{"domain": {{"size": [8.0, 8.0], "periodic": [True, True]}},
+                                               "particles": {{"count": 30, "seed": 1}},
+                                               "contact": {{"kn": 1e4, "friction": 0.5, "restitution": 0.7}},
+                                               "time": {{"dt_over_tc": 0.02, "steps": 10}}}}), engine="compiled")
+sim.run(3)
+print("linalg-after-run", "scipy.linalg" in sys.modules)
+import numba
+import numba.np.arraymath
+print("blas-flag", numba.np.arraymath._HAVE_BLAS)
+import scipy.linalg
+print("solve", float(scipy.linalg.solve(np.eye(2), np.ones(2))[0]))
+@numba.njit
+def dot(a, b):
+    return np.dot(a, b)
+print("dot", float(dot(np.ones(3), np.ones(3))))
+"""
+
+
+@pytest.mark.parametrize("first, linalg_after_run, blas_flag", [("", "False", "False"),
+                                                                  ("import scipy.linalg", "True", "True")])
+def test_the_compiled_engine_starts_without_scipy_linalg(first, linalg_after_run, blas_flag):
+    """A compiled run does not import scipy.linalg (numba's BLAS probe, about 0.15 s of the
+    start-up, is skipped: compiled._import_numba_skipping_blas_probe); an import of it afterwards
+    works, and so does numba's np.dot in a new kernel; a process that imported scipy.linalg
+    first keeps numba's probe as it is."""
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    done = subprocess.run([sys.executable, "-c", _BLAS_PROBE_CHECK.format(first=first)], capture_output=True,
+                          text=True, env=env, cwd=Path(__file__).resolve().parents[1], timeout=600)
+    assert done.returncode == 0, done.stderr
+    lines = dict(line.split(" ", 1) for line in done.stdout.splitlines())
+    assert lines["linalg-after-run"] == linalg_after_run
+    assert lines["blas-flag"] == blas_flag
+    assert lines["solve"] == "1.0" and lines["dot"] == "3.0"
+
 @pytest.mark.slow
 def test_no_fused_multiply_add_in_the_kernels():
     """numba without fastmath emits no 'contract' or 'fast' flags, so LLVM fuses nothing into

@@ -69,8 +69,36 @@ from .forces import ContactEvents, ContactTable, EventLoss
 from .kernels import jitable
 from .laws import law_class
 
+def _import_numba_skipping_blas_probe():
+    """``import numba``, and its numpy-array implementations (``numba.np.arraymath``) imported
+    without their BLAS probe.
+
+    ``numba.np.arraymath``, which numba imports when it sets up its first kernel, imports
+    ``scipy.linalg.cython_blas`` to decide whether ``np.correlate`` and ``np.convolve`` may call a
+    BLAS dot product (its flag ``_HAVE_BLAS``; those two fall back to a plain loop without). The
+    import of ``scipy.linalg`` costs about 0.15 s, a third of the compiled engine's start-up, and
+    no refdem kernel calls either function (nor any other BLAS or LAPACK routine). While
+    ``numba.np.arraymath`` is imported here, ``sys.modules`` maps ``scipy.linalg`` to None (an
+    import of it then fails at once); the entry is removed afterwards, so that any later import
+    of ``scipy.linalg`` (numba's own ``np.linalg`` support included) loads it as usual. Nothing is
+    changed when ``scipy.linalg`` or ``numba.np.arraymath`` is already imported."""
+    import sys
+
+    import numba as module
+
+    blocked = "scipy.linalg" not in sys.modules and "numba.np.arraymath" not in sys.modules
+    if blocked:
+        sys.modules["scipy.linalg"] = None
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if blocked and sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]
+    return module
+
+
 try:  # numba is optional: the module must import (and ``available()`` answer) without it
-    import numba
+    numba = _import_numba_skipping_blas_probe()
 except ImportError as _exc:  # pragma: no cover - exercised only without numba
     numba = None
     _NUMBA_ERROR = _exc
