@@ -422,8 +422,7 @@ def cmd_micro(args):
 
     # 2. the rebuild test, every step
     nlist = sim.nlist
-    reference = nlist.reference
-    ref_x, ref_y = np.ascontiguousarray(reference[:, 0]), np.ascontiguousarray(reference[:, 1])
+    ref_x, ref_y = nlist.reference_x, nlist.reference_y
     pos_x, pos_y = np.ascontiguousarray(s.position[:, 0]), np.ascontiguousarray(s.position[:, 1])
     d_x, d_y = np.empty(n), np.empty(n)
 

@@ -72,9 +72,10 @@ def assert_same_table(reference, candidate):
 
 def assert_same_cache(reference, candidate):
     """Every array of the pair cache (springs, and the contact history: touching, overlap,
-    force_n, force_t, contacts)."""
+    force_n, force_t, contacts); not the private values computed on demand (``PairCache.reach_sq``,
+    which the reference's pass asks for and the compiled engine does not)."""
     for name, value in vars(reference).items():
-        if isinstance(value, np.ndarray) or value is None:
+        if (isinstance(value, np.ndarray) or value is None) and not name.startswith("_"):
             assert_same(value, getattr(candidate, name), f"cache.{name}")
 
 

@@ -144,12 +144,13 @@ def test_the_reference_engine_takes_one_step_at_a_time(tmp_path):
 
 def test_contacts_that_outgrow_the_buffers_of_a_call_give_the_same_bytes(tmp_path, monkeypatch):
     """The table buffers of a call hold 1.05 C + 64 contacts (C those of the step before); with no
-    margin at all every step that gains a contact makes new, longer ones inside the call, and the
-    steps after it go on in them: the bytes stay those of one step at a time."""
-    from refdem.engine import compiled_run
+    margin at all every step that gains a contact makes new, longer ones inside the call (and runs
+    pass 1 again, which writes the separations into them), and the steps after it go on in them:
+    the bytes stay those of one step at a time (whose drop-in evaluations outgrow theirs too)."""
+    from refdem.engine import compiled, compiled_run
 
-    monkeypatch.setattr(compiled_run, "_TABLE_MARGIN", 1.0)
-    monkeypatch.setattr(compiled_run, "_TABLE_SLACK", 0)
+    monkeypatch.setattr(compiled, "TABLE_MARGIN", 1.0)
+    monkeypatch.setattr(compiled, "TABLE_SLACK", 0)
     made, outgrown = [], []
     table_buffers, take = compiled_run._table_buffers, compiled_run._take
 

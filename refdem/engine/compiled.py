@@ -237,18 +237,22 @@ def _lever_arms(radius, p, q, overlap, frictional):
 
 
 @_kernel
-def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
+def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
                     size_x, size_y, periodic_x, periodic_y, lees_edwards, offset,
-                    rows, sep_x, sep_y, image, gone, now):
+                    rows, sep_x, sep_y, image, capacity, gone, now):
     r"""Pass 1, over the candidate pairs k: which pairs touch, and the springs of those that ended.
 
     :math:`\mathbf{d} = \mathbf{x}_j - \mathbf{x}_i` (minimum image), touching where
-    :math:`d_x^2 + d_y^2 < (R_i + R_j)^2` (also written to ``now[k]``). For the touching
-    pairs (in candidate order) it writes the row k, :math:`\mathbf{d}` and the image index
-    to the first entries of the work arrays ``rows``, ``sep_x``, ``sep_y``, ``image`` (length
-    M + 1 at least). In a frictional evaluation a pair that does not touch but still holds
-    a spring has ended: its row goes to ``gone`` (its energy is taken and the spring zeroed
-    by the evaluation kernel at the end, after the events have read it).
+    :math:`d_x^2 + d_y^2 < (R_i + R_j)^2` (``reach[k]`` squared, as ``PairCache.reach_sq``
+    is; also written to ``now[k]``). For the touching pairs, in candidate order, it writes the
+    row k to the first entries of the work array ``rows`` (length M + 1 at least), and
+    :math:`\mathbf{d}` and the image index to the first ``capacity`` entries of ``sep_x``,
+    ``sep_y``, ``image``: the rows of the contact table's block, where pass 2 reads them and
+    where they stay as the table's columns. When more than ``capacity`` pairs touch, the
+    caller gives a longer block and runs the pass again. In a frictional evaluation a pair
+    that does not touch but still holds a spring has ended: its row goes to ``gone`` (its
+    energy is taken and the spring zeroed by the evaluation kernel at the end, after the
+    events have read it).
 
     Returns (number of touching pairs, number of ended springs).
     """
@@ -259,16 +263,18 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
         p = _row(pair_i[k])
         q = _row(pair_j[k])
         d_x, d_y, image_y = _separation(position, p, q, size_x, size_y, periodic_x, periodic_y, lees_edwards, offset)
-        inside = kernels.squared_length(d_x, d_y) < reach_sq[k]
+        inside = kernels.squared_length(d_x, d_y) < reach[k] * reach[k]
         now[k] = inside
         # every candidate is written at the next free row, which advances only if the pair
-        # touches (no data-dependent branch: a mispredicted one costs more than this)
+        # touches (no data-dependent branch: a mispredicted one costs more than this; the
+        # test of the capacity is true until the block is full)
         row = _row(c)
         rows[row] = k
-        sep_x[row] = d_x
-        sep_y[row] = d_y
-        if lees_edwards:
-            image[row] = image_y
+        if c < capacity:
+            sep_x[row] = d_x
+            sep_y[row] = d_y
+            if lees_edwards:
+                image[row] = image_y
         c += inside
         if frictional:
             # ended: not touching but still holding a spring (np.nonzero(springs) after
@@ -279,6 +285,9 @@ def _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional,
     return c, g
 
 
+#: the rows of the real work array of an evaluation (per candidate pair): the event rows of
+#: ``contact_law`` (vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t)
+WORK_REAL_ROWS = 6
 #: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, image, overlap, normal_x,
 #: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, and a last row for the dashpot work
 OUTPUT_ROWS = 13
@@ -316,7 +325,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         return dashpot, capped
 
     @jitable
-    def contact_law(count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of,
+    def contact_law(count, rows, pair_i, pair_j, radius, reach, eta_n_of,
                     eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
                     old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
@@ -333,21 +342,15 @@ def _make_evaluator(frictional, lees_edwards, law_name):
 
         The columns are the first ``count`` entries of the rows of ``out_touching`` (>= C,) int64,
         ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:data:`OUTPUT_ROWS`,
-        >= C) float64 and ``out_flags`` (>= C,) bool: buffers of the caller, reused from step to
-        step by a whole-step run (nothing is allocated then); when one is shorter than C (the
-        drop-in function passes empty ones) the columns get new ones of exactly C, returned last.
+        >= C) float64 and ``out_flags`` (>= C,) bool: buffers of the caller (``evaluate`` makes
+        them long enough), reused from step to step by a whole-step run (nothing is allocated
+        then), returned last. Rows 0-2 of ``out_real`` (d and the image) hold pass 1's values.
 
         Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
         output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more), written at ``c`` and
         added to the returned tuple; a per-ended-contact quantity belongs to pass 1 or to
         ``contact_events``.
         """
-        if out_touching.shape[0] < count or out_pairs.shape[1] < count or out_real.shape[1] < count or \
-                out_flags.shape[0] < count:
-            out_touching = np.empty(count, np.int64)
-            out_pairs = np.empty((2, count), pair_i.dtype)
-            out_real = np.empty((OUTPUT_ROWS, count))
-            out_flags = np.empty(count, np.bool_)
         touching = out_touching[:count]
         ci = out_pairs[0, :count]
         cj = out_pairs[1, :count]
@@ -383,10 +386,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             cj[c] = q_row
             p = _row(p_row)
             q = _row(q_row)
-            d_x = sep_x_work[c]
-            d_y = sep_y_work[c]
-            sep_x[c] = d_x
-            sep_y[c] = d_y
+            d_x = sep_x[c]  # written by pass 1
+            d_y = sep_y[c]
             # r^2 of pass 1, recomputed (the same bits)
             delta, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(kernels.squared_length(d_x, d_y)), reach[k])
             overlap[c] = delta
@@ -396,10 +397,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             if frictional:
                 arm_i[c] = a_i
                 arm_j[c] = a_j
-            image_y = 0.0
-            if lees_edwards:
-                image_y = image_work[c]
-                image[c] = image_y
+            image_y = image[c] if lees_edwards else 0.0
             # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
             dv_x, dv_y, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional,
                                                         lees_edwards, image_y, jump_rate)
@@ -682,7 +680,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     kernels.damping_part_t(at_end, kt_end, spring_end))
         return ev_index, ev_real
 
-    def evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
+    def evaluate(pair_i, pair_j, position, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
                  old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t, out_touching,
@@ -693,26 +691,37 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         the resolved scheme, and the springs of the contacts that ended: their energy at the
         last overlap of the history taken, then set to 0.
 
-        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (9, >= M + 1) float64 and ``now``
+        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (6, >= M + 1) float64 and ``now``
         (>= M,) bool are work arrays, reused between calls (their content does not matter);
         ``out_touching``, ``out_pairs``, ``out_real``, ``out_flags`` the buffers of the contact
-        table's columns (``contact_law``: empty ones for a table of its own).
+        table's columns (:func:`table_buffers`; when more pairs touch than they hold, the
+        columns go to new ones, a few percent longer than the table).
 
         Returns the columns of the contact table, the (rows i, rows j, energy) of the released
         springs, the event blocks of ``contact_events`` (empty unless ``resolved``), and the
         buffers the columns are in (the ``out_*`` given, or the new block when those were too short)."""
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
-        sep_x_work, sep_y_work, image_work = work_real[0], work_real[1], work_real[2]
-        start_theta, start_v_n, start_v_t = work_real[4], work_real[5], work_real[6]
-        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach_sq, spring, frictional, size_x, size_y,
-                                        periodic_x, periodic_y, lees_edwards, offset, rows, sep_x_work, sep_y_work,
-                                        image_work, gone, now)
+        vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = (
+            work_real[0], work_real[1], work_real[2], work_real[3], work_real[4], work_real[5])
+        capacity = min(out_touching.shape[0], out_pairs.shape[1], out_real.shape[1], out_flags.shape[0])
+        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
+                                        periodic_x, periodic_y, lees_edwards, offset, rows, out_real[0], out_real[1],
+                                        out_real[2], capacity, gone, now)
+        if count > capacity:  # more contacts than the buffers hold: longer ones, and pass 1 again
+            size = count + count // 20 + 64
+            out_touching = np.empty(size, np.int64)
+            out_pairs = np.empty((2, size), pair_i.dtype)
+            out_real = np.empty((OUTPUT_ROWS, size))
+            out_flags = np.empty(size, np.bool_)
+            count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
+                                            periodic_x, periodic_y, lees_edwards, offset, rows, out_real[0],
+                                            out_real[1], out_real[2], size, gone, now)
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
          arm_i, arm_j, n_start, n_vertex, blocks) = contact_law(
-            count, rows, sep_x_work, sep_y_work, image_work, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
+            count, rows, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, work_real[3], work_real[7], work_real[8], out_touching,
+            start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n, onset_v_t, out_touching,
             out_pairs, out_real, out_flags)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
@@ -738,8 +747,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
             force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
             eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
-            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, work_real[3],
-            work_real[7], work_real[8])
+            periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, vertex_delta,
+            onset_v_n, onset_v_t)
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
         released_i = np.empty(n_gone, pair_i.dtype)
         released_j = np.empty(n_gone, pair_j.dtype)
@@ -926,7 +935,19 @@ def _event_work(i, j, normal_x, normal_y, image, arm_i, arm_j, damping_n, dampin
 _EMPTY = np.zeros(0)
 _EMPTY_ROWS = np.zeros(0, np.int64)
 _EMPTY_FLAGS = np.zeros(0, np.bool_)
-_EMPTY_BLOCK = np.zeros((OUTPUT_ROWS, 0))
+#: the contact-table buffers of an evaluation hold this many times the contacts of the evaluation
+#: before (and :data:`TABLE_SLACK` more), at most one per candidate pair
+TABLE_MARGIN = 1.05
+TABLE_SLACK = 64
+
+
+def table_buffers(pair_i, contacts):
+    """New buffers for the contact table of an evaluation (``out_touching``, ``out_pairs``,
+    ``out_real``, ``out_flags`` of the evaluation kernel), for a few more than ``contacts``
+    contacts (the contacts before; at most one per candidate pair)."""
+    size = min(len(pair_i), int(TABLE_MARGIN * contacts) + TABLE_SLACK) + 1
+    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((OUTPUT_ROWS, size)),
+            np.empty(size, np.bool_))
 
 
 def _box_arguments(box, time):
@@ -983,17 +1004,17 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
     out = _evaluator(frictional, lees_edwards, law.name)(
-        pair_i, cache.pair_j, position, cache.reach_sq, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
+        pair_i, cache.pair_j, position, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
         radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
         size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
         bool(law.clip_tension), float(dt), bool(resolved), history, cache.inv_mass if resolved else _EMPTY,
         cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
-        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", 9, size, np.float64),
+        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", WORK_REAL_ROWS, size, np.float64),
         _WORK.get("now", 0, size, np.bool_),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
-        _EMPTY_ROWS, np.zeros((2, 0), pair_i.dtype), _EMPTY_BLOCK, _EMPTY_FLAGS)  # the table's columns: a block of their own
+        *table_buffers(pair_i, 0 if contacts is None else len(contacts)))  # the table's columns: a block of their own
     table = contact_table_of(out, frictional, lees_edwards, resolved)
     touching = out[0]
     if history:

@@ -87,7 +87,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                     bottom)
 
     def steps(count, step, dt, position, velocity, omega, force, torque, dissipated, half_dt_over_mass,
-              half_dt_over_inertia, radius, predicted_v, predicted_w, pair_i, pair_j, reach_sq, reach, eta_n, eta_t,
+              half_dt_over_inertia, radius, predicted_v, predicted_w, pair_i, pair_j, reach, eta_n, eta_t,
               spring, inv_mass, touching, old_overlap, old_force_n, old_force_t, inv_mass_t, contacts, work_rows,
               work_real, now, sums_work, dissipation_work, size_x, size_y, periodic_x, periodic_y, periodic,
               shear_rate, shear_start, parameters, friction, clip_tension, reference_x, reference_y, reference_time,
@@ -122,7 +122,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                 seen_v, seen_w = predicted_v, predicted_w
             else:
                 seen_v, seen_w = velocity, omega
-            out = evaluate(pair_i, pair_j, position, reach_sq, reach, eta_n, eta_t, spring, radius, velocity, omega,
+            out = evaluate(pair_i, pair_j, position, reach, eta_n, eta_t, spring, radius, velocity, omega,
                            seen_v, seen_w, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
                            friction, clip_tension, dt, resolved, True, inv_mass, touching, old_overlap, old_force_n,
                            old_force_t, contacts, True, work_rows, work_real, now, inv_mass_t, touching_buffer,
@@ -309,20 +309,20 @@ def _run(sim, count):
     done, step, rebuild, out = stepper(
         int(count), int(s.step), float(dt), s.position, s.velocity, s.omega if frictional else _EMPTY, s.force,
         s.torque if frictional else _EMPTY, s.dissipated, sim.half_dt_over_mass, sim.half_dt_over_inertia, s.radius,
-        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach_sq, cache.reach, cache.eta_n, cache.eta_t,
+        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach, cache.eta_n, cache.eta_t,
         cache.spring, cache.inv_mass if resolved else _EMPTY, cache.touching, cache.overlap, cache.force_n,
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
         _NO_ROWS if cache.contacts is None else cache.contacts,  # None: no contacts in the history
-        work.get("rows", 3, size, np.int64), work.get("real", 9, size, np.float64), work.get("now", 0, size, np.bool_),
+        work.get("rows", 3, size, np.int64), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64), work.get("now", 0, size, np.bool_),
         work.get("sums", 3, n, np.float64), work.get("dissipation", 0, n, np.float64), size_x, size_y,
         bool(box.periodic[0]), bool(box.periodic[1]), bool(any(box.periodic)), float(box.shear_rate),
         float(getattr(box, "shear_start", 0.0)), law.parameters, float(law.friction), bool(law.clip_tension),
         nlist.reference_x, nlist.reference_y, float(nlist.reference_time), 0.5 * nlist.skin, top, bottom, base_top,
         wall, speed, y_base_top, y_bottom, mass, pressure_load, length_x, work.get("load", 0, len(top) + 1, np.float64),
         compiled._PARTIALS, float(drag_factor), s.mass, s.inertia, sim.glued, s.omega,
-        _kick_buffer(work, "kick_force", (n, 2)),
-        _kick_buffer(work, "kick_torque", (n if frictional else 0,)),
+        _kick_buffer(work, "kick_force", (n if resolved else 0, 2)),  # the resolved scheme's kick force and torque
+        _kick_buffer(work, "kick_torque", (n if frictional and resolved else 0,)),
         *_table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts)),
         np.empty(n if sim.track_dissipation else 0))
     s.step = int(step)
@@ -333,20 +333,14 @@ def _run(sim, count):
     return done, rebuild, out
 
 
-#: the contact-table buffers of a stepper call hold this many times the contacts of the step before
-#: (and :data:`_TABLE_SLACK` more): the last table lives on in them (``sim.contacts``)
-_TABLE_MARGIN = 1.05
-_TABLE_SLACK = 64
-
-
 def _table_buffers(pair_i, contacts):
     """The buffers of one stepper call's contact tables (``out_touching_a``, ``_b``, ``out_pairs``,
-    ``out_real``, ``out_flags``), for a few more than ``contacts`` contacts (at most one per
-    candidate pair). New in every call: the last table of a call is the views of them that
-    ``sim.contacts`` keeps (a step never writes into an array an earlier table holds)."""
-    size = min(len(pair_i), int(_TABLE_MARGIN * contacts) + _TABLE_SLACK) + 1
-    return (np.empty(size, np.int64), np.empty(size, np.int64), np.empty((2, size), pair_i.dtype),
-            np.empty((compiled.OUTPUT_ROWS, size)), np.empty(size, np.bool_))
+    ``out_real``, ``out_flags``), for a few more than ``contacts`` contacts
+    (:func:`refdem.engine.compiled.table_buffers`). New in every call: the last table of a call is
+    the views of them that ``sim.contacts`` keeps (a step never writes into an array an earlier
+    table holds)."""
+    touching, pairs, real, flags = compiled.table_buffers(pair_i, contacts)
+    return touching, np.empty_like(touching), pairs, real, flags
 
 
 def _kick_buffer(work, name, shape):

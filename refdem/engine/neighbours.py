@@ -177,7 +177,8 @@ class VerletList:
         self.skin = float(skin)
         self.builds = 0
         self.search = search
-        self.reference = None
+        #: the positions of the last build, one contiguous array per component (None before the first)
+        self.reference_x = self.reference_y = None
         self.pair_i = self.pair_j = None
 
     def needs_rebuild(self, position, time=0.0, radius=None, maximum=None, displacement=None) -> bool:
@@ -207,7 +208,7 @@ class VerletList:
         ``displacement(nlist, position, time)`` computes the largest squared displacement (None:
         :meth:`largest_squared_displacement`; the compiled engine passes its loop, the same bits).
         """
-        if self.reference is None:
+        if self.reference_x is None:
             return np.inf
         d_sq = (displacement or VerletList.largest_squared_displacement)(self, position, time)
         growing = radius is not None and radius is not self.radius
@@ -235,9 +236,8 @@ class VerletList:
         i, j = i[keep], j[keep]
         order = np.argsort(pair_key(i, j, n), kind="stable")
         self.pair_i, self.pair_j = i[order], j[order]
-        self.reference = position.copy()
-        self.reference_x = self.reference[:, 0].copy()
-        self.reference_y = self.reference[:, 1].copy()
+        self.reference_x = position[:, 0].copy()
+        self.reference_y = position[:, 1].copy()
         self.reference_time = time
         self.builds += 1
         return self.pair_i, self.pair_j

@@ -204,10 +204,10 @@ class Simulation:
         (they move with their wall)."""
         s = self.state
         self.glued = s.wall != 0
-        self.inv_mass = np.where(self.glued, 0.0, 1.0 / s.mass)
-        self.inv_inertia = np.where(self.glued, 0.0, 1.0 / s.inertia)
-        self.half_dt_over_mass = np.repeat((0.5 * self.dt * self.inv_mass)[:, None], 2, axis=1)
-        self.half_dt_over_inertia = 0.5 * self.dt * self.inv_inertia
+        inv_mass = np.where(self.glued, 0.0, 1.0 / s.mass)
+        inv_inertia = np.where(self.glued, 0.0, 1.0 / s.inertia)
+        self.half_dt_over_mass = np.repeat((0.5 * self.dt * inv_mass)[:, None], 2, axis=1)
+        self.half_dt_over_inertia = 0.5 * self.dt * inv_inertia
 
     # ------------------------------------------------------------------ the boundaries
     @property
