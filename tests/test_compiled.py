@@ -362,6 +362,20 @@ def test_random_systems_are_byte_identical(spec):
     evaluate_in_a_row(spec)
 
 
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems())
+def test_buffers_too_short_for_every_count_give_the_same_bytes(spec):
+    """Table buffers and work arrays of one entry: every evaluation starts with more old contacts
+    than they hold (new ones before pass 1), then finds more touching pairs and ended springs
+    than they hold (new ones, and pass 1 again); the bytes are the reference's."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(compiled, "table_buffers",
+                      lambda pair_i, contacts: (np.empty(1, np.int64), np.empty((2, 1), pair_i.dtype),
+                                                np.empty((compiled.OUTPUT_ROWS, 1)), np.empty(1, np.bool_)))
+        patch.setattr(compiled, "_WORK", compiled._Workspace())
+        evaluate_in_a_row(spec)
+
+
 @pytest.mark.slow
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())

@@ -245,14 +245,14 @@ def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
     :math:`\mathbf{d} = \mathbf{x}_j - \mathbf{x}_i` (minimum image), touching where
     :math:`d_x^2 + d_y^2 < (R_i + R_j)^2` (``reach[k]`` squared, as ``PairCache.reach_sq``
     is; also written to ``now[k]``). For the touching pairs, in candidate order, it writes the
-    row k to the first entries of the work array ``rows`` (length M + 1 at least), and
-    :math:`\mathbf{d}` and the image index to the first ``capacity`` entries of ``sep_x``,
-    ``sep_y``, ``image``: the rows of the contact table's block, where pass 2 reads them and
-    where they stay as the table's columns. When more than ``capacity`` pairs touch, the
-    caller gives a longer block and runs the pass again. In a frictional evaluation a pair
-    that does not touch but still holds a spring has ended: its row goes to ``gone`` (its
-    energy is taken and the spring zeroed by the evaluation kernel at the end, after the
-    events have read it).
+    row k to the work array ``rows``, and :math:`\mathbf{d}` and the image index to
+    ``sep_x``, ``sep_y``, ``image``: the rows of the contact table's block, where pass 2 reads
+    them and where they stay as the table's columns. In a frictional evaluation a pair that
+    does not touch but still holds a spring has ended: its row goes to ``gone`` (its energy is
+    taken and the spring zeroed by the evaluation kernel at the end, after the events have
+    read it). Only the first ``capacity`` entries of each are written (all of them have at
+    least that length): when more pairs touch or ended, the caller gives longer arrays and
+    runs the pass again.
 
     Returns (number of touching pairs, number of ended springs).
     """
@@ -269,8 +269,8 @@ def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
         # touches (no data-dependent branch: a mispredicted one costs more than this; the
         # test of the capacity is true until the block is full)
         row = _row(c)
-        rows[row] = k
         if c < capacity:
+            rows[row] = k
             sep_x[row] = d_x
             sep_y[row] = d_y
             if lees_edwards:
@@ -280,9 +280,18 @@ def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
             # ended: not touching but still holding a spring (np.nonzero(springs) after
             # zeroing the touching ones; a NaN counts as nonzero). The same branchless scheme
             # (a branch on this rare case measured 15 % slower for the whole evaluation)
-            gone[_row(g)] = k
+            if g < capacity:
+                gone[_row(g)] = k
             g += (spring[k] != 0.0) > inside
     return c, g
+
+
+@_inline
+def _buffers(size, pair_i):
+    """New table buffers (``out_touching``, ``out_pairs``, ``out_real``, ``out_flags``) and work
+    arrays (``work_rows``, ``work_real``) of an evaluation, for ``size`` contacts."""
+    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((OUTPUT_ROWS, size)),
+            np.empty(size, np.bool_), np.empty((3, size), np.int64), np.empty((WORK_REAL_ROWS, size)))
 
 
 #: the rows of the real work array of an evaluation (per candidate pair): the event rows of
@@ -691,33 +700,38 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         the resolved scheme, and the springs of the contacts that ended: their energy at the
         last overlap of the history taken, then set to 0.
 
-        ``work_rows`` (3, >= M + 1) int64, ``work_real`` (6, >= M + 1) float64 and ``now``
-        (>= M,) bool are work arrays, reused between calls (their content does not matter);
-        ``out_touching``, ``out_pairs``, ``out_real``, ``out_flags`` the buffers of the contact
-        table's columns (:func:`table_buffers`; when more pairs touch than they hold, the
-        columns go to new ones, a few percent longer than the table).
+        ``work_rows`` (3, L) int64 and ``work_real`` (:data:`WORK_REAL_ROWS`, L) float64 (rows,
+        ended springs and event rows, one entry per contact) and ``now`` (>= M,) bool are work
+        arrays (their content does not matter); ``out_touching``, ``out_pairs``, ``out_real``,
+        ``out_flags`` the buffers of the contact table's columns (:func:`table_buffers`, the
+        same length L). When the contacts, the ended springs or the old contacts are more than
+        the shortest of them holds, the evaluation continues in new ones, a few percent longer.
 
         Returns the columns of the contact table, the (rows i, rows j, energy) of the released
         springs, the event blocks of ``contact_events`` (empty unless ``resolved``), and the
-        buffers the columns are in (the ``out_*`` given, or the new block when those were too short)."""
+        buffers and work arrays it used (those given, or the new ones), for the next evaluation."""
+        # the table's buffers and the work arrays: every count of the evaluation (touching pairs,
+        # ended springs, the old contacts, events) is at most their capacity, else longer ones
+        n_old = len(contacts) if has_contacts else 0
+        capacity = min(out_touching.shape[0], out_pairs.shape[1], out_real.shape[1], out_flags.shape[0],
+                       work_rows.shape[1], work_real.shape[1])
+        if capacity <= n_old:
+            capacity = n_old + n_old // 20 + 64
+            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(capacity, pair_i)
+        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
+                                        periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
+                                        out_real[1], out_real[2], capacity, work_rows[1], now)
+        if count > capacity or n_gone > capacity:  # more than the buffers hold: longer ones, and pass 1 again
+            capacity = max(count, n_gone) + max(count, n_gone) // 20 + 64
+            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(capacity, pair_i)
+            count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
+                                            periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
+                                            out_real[1], out_real[2], capacity, work_rows[1], now)
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
         vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = (
             work_real[0], work_real[1], work_real[2], work_real[3], work_real[4], work_real[5])
-        capacity = min(out_touching.shape[0], out_pairs.shape[1], out_real.shape[1], out_flags.shape[0])
-        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
-                                        periodic_x, periodic_y, lees_edwards, offset, rows, out_real[0], out_real[1],
-                                        out_real[2], capacity, gone, now)
-        if count > capacity:  # more contacts than the buffers hold: longer ones, and pass 1 again
-            size = count + count // 20 + 64
-            out_touching = np.empty(size, np.int64)
-            out_pairs = np.empty((2, size), pair_i.dtype)
-            out_real = np.empty((OUTPUT_ROWS, size))
-            out_flags = np.empty(size, np.bool_)
-            count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
-                                            periodic_x, periodic_y, lees_edwards, offset, rows, out_real[0],
-                                            out_real[1], out_real[2], size, gone, now)
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-         arm_i, arm_j, n_start, n_vertex, blocks) = contact_law(
+         arm_i, arm_j, n_start, n_vertex, _) = contact_law(
             count, rows, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
             resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
@@ -760,7 +774,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             released_energy[g] = kernels.spring_energy(stiffness_t(old_overlap[k], parameters), spring[k])
             spring[k] = 0.0
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
-                image, arm_i, arm_j, released_i, released_j, released_energy, events, blocks)
+                image, arm_i, arm_j, released_i, released_j, released_energy, events,
+                (out_touching, out_pairs, out_real, out_flags, work_rows, work_real))
 
     # a name of its own per variant: numba names a compiled function (and its environment of
     # constants) and its cache file by the qualified name, and two variants under one name
@@ -961,8 +976,8 @@ def _box_arguments(box, time):
 
 
 class _Workspace:
-    """Work arrays of the kernels, kept between calls (about 81 bytes per candidate pair and
-    24 per particle), grown when a call needs more and given back when it needs far less
+    """Work arrays of the kernels, kept between calls (72 bytes per entry of the contact table's
+    buffers, 1 per candidate pair and 32 per particle), grown by a quarter when a call needs more and given back when it needs far less
     (their content never matters: the kernels write before they read). Not results: every
     array a function returns is new. One per process; the kernels hold the GIL (no nogil),
     so two calls never use it at the same time."""
@@ -1000,7 +1015,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     size_x, size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate = _box_arguments(box, time)
     contacts = cache.contacts if history else None
     pair_i = cache.pair_i
-    size = max(len(pair_i), 0 if contacts is None else len(contacts)) + 1
+    buffers = table_buffers(pair_i, 0 if contacts is None else len(contacts))  # the table's own block
+    size = len(buffers[0])
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
     out = _evaluator(frictional, lees_edwards, law.name)(
@@ -1012,9 +1028,8 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         _WORK.get("rows", 3, size, np.int64), _WORK.get("real", WORK_REAL_ROWS, size, np.float64),
-        _WORK.get("now", 0, size, np.bool_),
-        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
-        *table_buffers(pair_i, 0 if contacts is None else len(contacts)))  # the table's columns: a block of their own
+        _WORK.get("now", 0, len(pair_i) + 1, np.bool_),
+        cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY, *buffers)
     table = contact_table_of(out, frictional, lees_edwards, resolved)
     touching = out[0]
     if history:

@@ -131,7 +131,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
              arm_j, released_i, _, energy, events, blocks) = out
             contacts = touched
             # the buffers the table is in (new and longer if the contacts outgrew the old ones)
-            touching_buffer, out_pairs, out_real, out_flags = blocks
+            touching_buffer, out_pairs, out_real, out_flags, work_rows, work_real = blocks
             touching_buffer, other_buffer = other_buffer, touching_buffer
             if not frictional:  # the table's force_t and spring_t: one array of zeros (evaluate_contacts)
                 force_t = out_real[force_t_row, :len(touched)]
@@ -289,7 +289,8 @@ def _run(sim, count):
                 predicted_w = loops._omega = np.empty_like(s.omega)
     else:
         predicted_v, predicted_w = s.velocity, _EMPTY
-    size = len(cache.pair_i) + 1
+    tables = _table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts))
+    size = len(tables[0])  # the work arrays hold one entry per contact, as the table buffers do
     work = compiled._WORK
     if walls is not None:
         held = loops._walls
@@ -314,7 +315,8 @@ def _run(sim, count):
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
         _NO_ROWS if cache.contacts is None else cache.contacts,  # None: no contacts in the history
-        work.get("rows", 3, size, np.int64), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64), work.get("now", 0, size, np.bool_),
+        work.get("rows", 3, size, np.int64), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64),
+        work.get("now", 0, len(cache.pair_i) + 1, np.bool_),
         work.get("sums", 3, n, np.float64), work.get("dissipation", 0, n, np.float64), size_x, size_y,
         bool(box.periodic[0]), bool(box.periodic[1]), bool(any(box.periodic)), float(box.shear_rate),
         float(getattr(box, "shear_start", 0.0)), law.parameters, float(law.friction), bool(law.clip_tension),
@@ -323,7 +325,7 @@ def _run(sim, count):
         compiled._PARTIALS, float(drag_factor), s.mass, s.inertia, sim.glued, s.omega,
         _kick_buffer(work, "kick_force", (n if resolved else 0, 2)),  # the resolved scheme's kick force and torque
         _kick_buffer(work, "kick_torque", (n if frictional and resolved else 0,)),
-        *_table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts)),
+        *tables,
         np.empty(n if sim.track_dissipation else 0))
     s.step = int(step)
     s.time = s.step * dt
