@@ -256,8 +256,9 @@ def cmd_sweep(args):
         spec["sizes"] = tuple(sorted(args.sizes))
     from refdem.engine.simulate import Simulation
 
-    # the kernels compiled or loaded before the first size (not its memory or time)
-    Simulation(sweep_scene(spec["tile"], spec, args.cache, engine=args.engine), engine=args.engine).run(2)
+    # the kernels compiled or loaded before the first size (not its memory or time): SHORT_RUN steps,
+    # so that the whole-step loop is among them
+    Simulation(sweep_scene(spec["tile"], spec, args.cache, engine=args.engine), engine=args.engine).run(SHORT_RUN)
     series = []
     for n in spec["sizes"]:
         scene = sweep_scene(n, spec, args.cache, engine=args.engine)
