@@ -370,8 +370,9 @@ def test_buffers_too_short_for_every_count_give_the_same_bytes(spec):
     than they hold (new ones, and pass 1 again); the bytes are the reference's."""
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(compiled, "table_buffers",
-                      lambda pair_i, contacts: (np.empty(1, np.int64), np.empty((2, 1), pair_i.dtype),
-                                                np.empty((compiled.OUTPUT_ROWS, 1)), np.empty(1, np.bool_)))
+                      lambda pair_i, contacts, lees_edwards: (
+                          np.empty(1, np.int64), np.empty((2, 1), pair_i.dtype),
+                          np.empty((compiled.output_rows(lees_edwards), 1)), np.empty(1, np.bool_)))
         patch.setattr(compiled, "_WORK", compiled._Workspace())
         evaluate_in_a_row(spec)
 

@@ -154,8 +154,8 @@ def test_contacts_that_outgrow_the_buffers_of_a_call_give_the_same_bytes(tmp_pat
     made, outgrown = [], []
     table_buffers, take = compiled_run._table_buffers, compiled_run._take
 
-    def recorded_buffers(pair_i, contacts):
-        made.append(table_buffers(pair_i, contacts))
+    def recorded_buffers(pair_i, contacts, lees_edwards):
+        made.append(table_buffers(pair_i, contacts, lees_edwards))
         return made[-1]
 
     def recorded_take(sim, out):  # did the last step of the call write its table elsewhere?

@@ -287,23 +287,42 @@ def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
 
 
 @_inline
-def _buffers(size, pair_i):
-    """New table buffers (``out_touching``, ``out_pairs``, ``out_real``, ``out_flags``) and work
-    arrays (``work_rows``, ``work_real``) of an evaluation, for ``size`` contacts."""
-    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((OUTPUT_ROWS, size)),
-            np.empty(size, np.bool_), np.empty((3, size), np.int64), np.empty((WORK_REAL_ROWS, size)))
+def _buffers(size, pair_i, output_rows, row_dtype):
+    """New table buffers (``out_touching``, ``out_pairs``, ``out_real`` of ``output_rows`` rows,
+    ``out_flags``) and work arrays (``work_rows`` of ``row_dtype``, ``work_real``) of an evaluation,
+    for ``size`` contacts."""
+    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((output_rows, size)),
+            np.empty(size, np.bool_), np.empty((3, size), row_dtype), np.empty((WORK_REAL_ROWS, size)))
 
 
-#: the rows of the real work array of an evaluation (per candidate pair): the event rows of
+#: the rows of the real work array of an evaluation (one entry per contact): the event rows of
 #: ``contact_law`` (vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t)
 WORK_REAL_ROWS = 6
-#: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, image, overlap, normal_x,
-#: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, and a last row for the dashpot work
+#: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, overlap, normal_x,
+#: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, a row for the dashpot work and, under
+#: Lees-Edwards only (:func:`output_rows`), the image index
 OUTPUT_ROWS = 13
 #: the rows of that block a whole-step run uses beyond the table: force_t (the zeros of a frictionless
-#: table) and the dashpot work (:mod:`refdem.engine.compiled_run`)
-OUTPUT_ROW_FORCE_T = 8
-OUTPUT_ROW_DASHPOT_WORK = OUTPUT_ROWS - 1
+#: table) and the dashpot work (:mod:`refdem.engine.compiled_run`); the image row, the last
+OUTPUT_ROW_FORCE_T = 7
+OUTPUT_ROW_DASHPOT_WORK = 11
+OUTPUT_ROW_IMAGE = 12
+
+
+@jitable
+def output_rows(lees_edwards):
+    """The real rows of a contact table's block: :data:`OUTPUT_ROWS`, less the image row off Lees-Edwards."""
+    return OUTPUT_ROWS if lees_edwards else OUTPUT_ROWS - 1
+
+
+#: the work rows (touching rows, ended springs, event rows) are int32 while every candidate row fits
+ROW_INDEX_LIMIT = 2**31 - 1
+
+
+def work_row_dtype(candidates):
+    """The dtype of an evaluation's integer work rows: int32 below :data:`ROW_INDEX_LIMIT` candidate
+    pairs (4 bytes less per entry), else int64."""
+    return np.int32 if candidates < ROW_INDEX_LIMIT else np.int64
 
 
 def _make_evaluator(frictional, lees_edwards, law_name):
@@ -350,13 +369,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         (``forces.onset_velocities``) to ``onset_v_n``, ``onset_v_t``.
 
         The columns are the first ``count`` entries of the rows of ``out_touching`` (>= C,) int64,
-        ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:data:`OUTPUT_ROWS`,
+        ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:func:`output_rows`,
         >= C) float64 and ``out_flags`` (>= C,) bool: buffers of the caller (``evaluate`` makes
         them long enough), reused from step to step by a whole-step run (nothing is allocated
-        then), returned last. Rows 0-2 of ``out_real`` (d and the image) hold pass 1's values.
+        then), returned last. Rows 0 and 1 of ``out_real`` (d) and its image row hold pass 1's values.
 
         Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
-        output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more), written at ``c`` and
+        output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more, before the image row), written at ``c`` and
         added to the returned tuple; a per-ended-contact quantity belongs to pass 1 or to
         ``contact_events``.
         """
@@ -365,23 +384,24 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         cj = out_pairs[1, :count]
         sep_x = out_real[0, :count]
         sep_y = out_real[1, :count]
-        image = out_real[2, :count if lees_edwards else 0]
-        overlap = out_real[3, :count]
-        normal_x = out_real[4, :count]
-        normal_y = out_real[5, :count]
-        force_n = out_real[6, :count]
+        # (off Lees-Edwards the block has no image row: an empty view of row 0 stands for it)
+        image = out_real[OUTPUT_ROW_IMAGE if lees_edwards else 0, :count if lees_edwards else 0]
+        overlap = out_real[2, :count]
+        normal_x = out_real[3, :count]
+        normal_y = out_real[4, :count]
+        force_n = out_real[5, :count]
         # with friction every entry is written below; without, the loss stays 0 (the other
         # tangential columns are empty: the wrapper gives the reference's zeros)
-        loss = out_real[7, :count]
+        loss = out_real[6, :count]
         if not frictional:
             for c in range(count):
                 loss[c] = 0.0
         n_friction = count if frictional else 0
         force_t = out_real[OUTPUT_ROW_FORCE_T, :n_friction]
-        spring_t = out_real[9, :n_friction]
+        spring_t = out_real[8, :n_friction]
         sliding = out_flags[:n_friction]
-        arm_i = out_real[10, :n_friction]
-        arm_j = out_real[11, :n_friction]
+        arm_i = out_real[9, :n_friction]
+        arm_j = out_real[10, :n_friction]
         s = 0
         n_vertex = 0
         last = len(start_c) - 1
@@ -717,16 +737,20 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                        work_rows.shape[1], work_real.shape[1])
         if capacity <= n_old:
             capacity = n_old + n_old // 20 + 64
-            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(capacity, pair_i)
+            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
+                capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
         count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
                                         periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
-                                        out_real[1], out_real[2], capacity, work_rows[1], now)
+                                        out_real[1], out_real[OUTPUT_ROW_IMAGE if lees_edwards else 0], capacity,
+                                        work_rows[1], now)
         if count > capacity or n_gone > capacity:  # more than the buffers hold: longer ones, and pass 1 again
             capacity = max(count, n_gone) + max(count, n_gone) // 20 + 64
-            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(capacity, pair_i)
+            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
+                capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
             count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
                                             periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
-                                            out_real[1], out_real[2], capacity, work_rows[1], now)
+                                            out_real[1], out_real[OUTPUT_ROW_IMAGE if lees_edwards else 0],
+                                            capacity, work_rows[1], now)
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
         vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = (
             work_real[0], work_real[1], work_real[2], work_real[3], work_real[4], work_real[5])
@@ -956,13 +980,14 @@ TABLE_MARGIN = 1.05
 TABLE_SLACK = 64
 
 
-def table_buffers(pair_i, contacts):
+def table_buffers(pair_i, contacts, lees_edwards):
     """New buffers for the contact table of an evaluation (``out_touching``, ``out_pairs``,
     ``out_real``, ``out_flags`` of the evaluation kernel), for a few more than ``contacts``
-    contacts (the contacts before; at most one per candidate pair)."""
+    contacts (the contacts before; at most one per candidate pair); ``out_real`` has the image
+    row only under Lees-Edwards."""
     size = min(len(pair_i), int(TABLE_MARGIN * contacts) + TABLE_SLACK) + 1
-    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((OUTPUT_ROWS, size)),
-            np.empty(size, np.bool_))
+    return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype),
+            np.empty((output_rows(bool(lees_edwards)), size)), np.empty(size, np.bool_))
 
 
 def _box_arguments(box, time):
@@ -976,8 +1001,8 @@ def _box_arguments(box, time):
 
 
 class _Workspace:
-    """Work arrays of the kernels, kept between calls (72 bytes per entry of the contact table's
-    buffers, 1 per candidate pair and 32 per particle), grown by a quarter when a call needs more and given back when it needs far less
+    """Work arrays of the kernels, kept between calls (60 bytes per entry of the contact table's
+    buffers, 1 per candidate pair and 32 per particle), grown by a sixteenth when a call needs more and given back when it needs far less
     (their content never matters: the kernels write before they read). Not results: every
     array a function returns is new. One per process; the kernels hold the GIL (no nogil),
     so two calls never use it at the same time."""
@@ -988,8 +1013,8 @@ class _Workspace:
     def get(self, name, rows, length, dtype):
         """A (rows, >= length) array of ``dtype`` (rows 0: a (>= length,) array)."""
         array = self.arrays.get(name)
-        if array is None or array.shape[-1] < length or array.shape[-1] > 4 * length + 4096:
-            grown = length + length // 4 + 16
+        if array is None or array.shape[-1] < length or array.shape[-1] > 4 * length + 4096 or array.dtype != dtype:
+            grown = length + length // 16 + 16
             array = self.arrays[name] = np.empty((rows, grown) if rows else grown, dtype)
         return array
 
@@ -1015,7 +1040,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     size_x, size_y, periodic_x, periodic_y, lees_edwards, offset, jump_rate = _box_arguments(box, time)
     contacts = cache.contacts if history else None
     pair_i = cache.pair_i
-    buffers = table_buffers(pair_i, 0 if contacts is None else len(contacts))  # the table's own block
+    buffers = table_buffers(pair_i, 0 if contacts is None else len(contacts), lees_edwards)  # a block of its own
     size = len(buffers[0])
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
@@ -1027,7 +1052,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
-        _WORK.get("rows", 3, size, np.int64), _WORK.get("real", WORK_REAL_ROWS, size, np.float64),
+        _WORK.get("rows", 3, size, work_row_dtype(len(pair_i))), _WORK.get("real", WORK_REAL_ROWS, size, np.float64),
         _WORK.get("now", 0, len(pair_i) + 1, np.bool_),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY, *buffers)
     table = contact_table_of(out, frictional, lees_edwards, resolved)

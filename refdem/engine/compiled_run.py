@@ -289,7 +289,8 @@ def _run(sim, count):
                 predicted_w = loops._omega = np.empty_like(s.omega)
     else:
         predicted_v, predicted_w = s.velocity, _EMPTY
-    tables = _table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts))
+    tables = _table_buffers(cache.pair_i, 0 if cache.contacts is None else len(cache.contacts),
+                            bool(box.lees_edwards))
     size = len(tables[0])  # the work arrays hold one entry per contact, as the table buffers do
     work = compiled._WORK
     if walls is not None:
@@ -315,7 +316,7 @@ def _run(sim, count):
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
         _NO_ROWS if cache.contacts is None else cache.contacts,  # None: no contacts in the history
-        work.get("rows", 3, size, np.int64), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64),
+        work.get("rows", 3, size, compiled.work_row_dtype(len(cache.pair_i))), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64),
         work.get("now", 0, len(cache.pair_i) + 1, np.bool_),
         work.get("sums", 3, n, np.float64), work.get("dissipation", 0, n, np.float64), size_x, size_y,
         bool(box.periodic[0]), bool(box.periodic[1]), bool(any(box.periodic)), float(box.shear_rate),
@@ -335,13 +336,13 @@ def _run(sim, count):
     return done, rebuild, out
 
 
-def _table_buffers(pair_i, contacts):
+def _table_buffers(pair_i, contacts, lees_edwards):
     """The buffers of one stepper call's contact tables (``out_touching_a``, ``_b``, ``out_pairs``,
     ``out_real``, ``out_flags``), for a few more than ``contacts`` contacts
     (:func:`refdem.engine.compiled.table_buffers`). New in every call: the last table of a call is
     the views of them that ``sim.contacts`` keeps (a step never writes into an array an earlier
     table holds)."""
-    touching, pairs, real, flags = compiled.table_buffers(pair_i, contacts)
+    touching, pairs, real, flags = compiled.table_buffers(pair_i, contacts, lees_edwards)
     return touching, np.empty_like(touching), pairs, real, flags
 
 
