@@ -114,10 +114,11 @@ def profile_breakdown(sim, steps):
 def _pass_one(frictional, lees_edwards):
     """A kernel of pass 1 alone, compiled for the flags of the run (as the evaluation compiles it)."""
 
-    def run(pair_i, pair_j, position, reach, spring, size_x, size_y, periodic_x, periodic_y, offset, rows, gone,
-            now):
+    def run(pair_i, pair_j, position, reach, spring, size_x, size_y, periodic_x, periodic_y, offset, rows, sep_x,
+            sep_y, image, capacity, gone, now):
         return compiled._touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
-                                        periodic_x, periodic_y, lees_edwards, offset, rows, gone, now)
+                                        periodic_x, periodic_y, lees_edwards, offset, rows, sep_x, sep_y, image,
+                                        capacity, gone, now)
 
     return numba.njit(fastmath=False, error_model="numpy", boundscheck=False)(run)
 
@@ -136,13 +137,13 @@ def pass_split(sim, calls=20, repeats=5):
     cache = copy.deepcopy(sim.cache)
     box_args = compiled._box_arguments(sim.box, s.time)
     m = len(cache.pair_i) + 1
-    rows, now = np.empty((2, m), np.int64), np.empty(m, np.bool_)
+    rows, real, now = np.empty((2, m), np.int64), np.empty((3, m)), np.empty(m, np.bool_)
     spring = cache.spring.copy()
     first = _pass_one(frictional, box_args[4])
 
     def pass_one():
         return first(cache.pair_i, cache.pair_j, s.position, cache.reach, spring, *box_args[:4], box_args[5],
-                     rows[0], rows[1], now)
+                     rows[0], real[0], real[1], real[2], m, rows[1], now)
 
     def evaluation():
         return compiled.evaluate_contacts(sim.box, s.position, s.velocity, omega, s.radius, cache, law, sim.dt,

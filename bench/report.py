@@ -81,5 +81,7 @@ def identical(a, b):
             return False
     if not _same(a.contacts, b.contacts):
         return False
+    # not the private values a cache computes on demand (PairCache.reach_sq: the reference's pass
+    # asks for it, the compiled engine does not)
     return all(_same(value, getattr(b.cache, name)) for name, value in vars(a.cache).items()
-               if isinstance(value, np.ndarray))
+               if isinstance(value, np.ndarray) and not name.startswith("_"))

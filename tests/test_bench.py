@@ -232,3 +232,47 @@ def test_run_parts_times_the_steps_frames_and_observable_rows(tmp_path):
     assert parts["observable rows"]["calls"] >= parts["frames (rows, restart state, flushes)"]["calls"]
     assert 0 < sum(p["seconds"] for p in parts.values()) <= result["wall_s"] and result["rest_s"] >= 0
     assert compiled_run.advance is advance and TrajectoryWriter.write_frame is write_frame
+
+
+def test_identical_compares_a_reference_and_a_compiled_run():
+    """bench.report.identical, the bit check of the engine benchmarks: a reference and a compiled
+    run of one scene are the same bits (the reference's pair cache also holds values it computes
+    on demand, which the compiled engine never asks for); a changed pair constant is found."""
+    pytest.importorskip("numba")
+    from conftest import packing_scene
+
+    from bench.report import identical
+
+    scene = packing_scene(n=60, area_fraction=0.5, steps=20)
+    a = refdem.Simulation(scene, engine="reference")
+    b = refdem.Simulation(scene, engine="compiled")
+    a.run(12)
+    b.run(12)
+    assert "_reach_sq" in vars(a.cache) and "_reach_sq" not in vars(b.cache)
+    assert identical(a, b) and identical(b, a)
+    b.cache.reach = b.cache.reach.copy()
+    b.cache.reach[0] *= 1.0 + 1e-15
+    assert not identical(a, b)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script, arguments", [
+    ("bench_compiled.py", ["--sizes", "200", "--states", "gas", "--schemes", "plain", "--friction", "0.5",
+                           "--particle-steps", "2000", "--min-steps", "20", "--warmup", "10", "--repeats", "1"]),
+    ("bench_step.py", ["--n", "200", "--steps", "20", "--repeats", "1", "--warmup", "10", "--profile-steps", "10"]),
+    ("bench_whole_step.py", ["--sizes", "200", "--steps", "20", "--repeats", "1", "--warmup", "10"]),
+])
+def test_engine_benchmark_scripts_run(script, arguments, tmp_path, cache):
+    """The engine benchmarks of docs/compiled.md run on a tiny case (they call kernels and
+    internals directly, so a change of a signature shows here) and write their JSON."""
+    pytest.importorskip("numba")
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "out.json"
+    done = subprocess.run([sys.executable, str(root / "bench" / script), *arguments, "--cache", str(cache),
+                           "--json", str(out)], capture_output=True, text=True, cwd=root, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(out.read_text())
