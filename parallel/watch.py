@@ -106,6 +106,13 @@ def watch(ranks, commands: int) -> str | None:
         fds[fd] = rank
         poller.register(fd, select.POLLIN)
     poller.register(commands, select.POLLIN)
+    # the modules that read the file, imported now, while the run goes on (the ranks are held by
+    # their pidfds): after a loss the launcher ends soon, and the line must reach it before it
+    # does; importing them after the loss took long enough (0.3-0.5 s on a slow machine) for the
+    # launcher to be gone and the line lost
+    import refdem.errors  # noqa: F401
+    import refdem.io.h5md  # noqa: F401
+
     output, lost, pending = None, None, b""
     while lost is None:
         for fd, _ in poller.poll():

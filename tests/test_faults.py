@@ -84,6 +84,28 @@ def scene_file(tmp_path_factory):
     return path
 
 
+#: the scene of the MPI runs: the same disks, a hundred times the steps and a frame every 200 steps,
+#: so that a signal sent 2 s after the file appeared finds the ranks stepping, not already ending
+#: (the 400 steps of SCENE take well under 2 s on two ranks; after its last step a rank has left
+#: the signal handlers and the watch, and a signal then is not the run's to handle)
+MPI_SCENE = SCENE.replace("steps = 400", "steps = 40000").replace("every = 2\n", "every = 200\n")
+
+
+@pytest.fixture(scope="module")
+def mpi_scene_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("faults_mpi") / "scene.toml"
+    path.write_text(MPI_SCENE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def mpi_reference(mpi_scene_file):
+    """The uninterrupted serial run of the MPI scene: (path, its datasets)."""
+    out = mpi_scene_file.with_name("reference.h5")
+    assert main(["run", str(mpi_scene_file), "-o", str(out), "--quiet"]) == 0
+    return out, datasets(out)
+
+
 @pytest.fixture(scope="module")
 def reference_run(scene_file):
     """The uninterrupted run, and its wall time in seconds."""
@@ -122,9 +144,11 @@ def continue_and_compare(path, reference, tmp_path, tag):
         last = int(traj.steps[-1]) if traj.n_frames else None
     if last is None:
         return False
+    with Trajectory(reference[0]) as traj:
+        end = int(traj.steps[-1])
     cont = tmp_path / f"cont-{tag}.h5"
-    if last < STEPS:
-        assert main(["run", "--restart", str(path), "--steps", str(STEPS - last), "-o", str(cont), "--quiet"]) == 0
+    if last < end:
+        assert main(["run", "--restart", str(path), "--steps", str(end - last), "-o", str(cont), "--quiet"]) == 0
     else:
         shutil.copyfile(path, cont)
     got, ref = datasets(cont), reference[1]
@@ -546,11 +570,11 @@ def start_mpi_run(scene_file, out):
 
 
 @pytest.mark.slow
-def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(scene_file, reference, tmp_path):
+def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(mpi_scene_file, mpi_reference, tmp_path):
     """kill -9 of one rank of ``mpirun -n 2 python -m parallel run``: mpirun ends (no hang), the lost rank
     is named with what the file keeps, and a serial --restart continues the file bit for bit."""
     out = tmp_path / "mpi.h5"
-    proc, ranks = start_mpi_run(scene_file, out)
+    proc, ranks = start_mpi_run(mpi_scene_file, out)
     killed = max(ranks)
     os.kill(killed, signal.SIGKILL)
     start = time.monotonic()
@@ -560,17 +584,17 @@ def test_killed_mpi_rank_ends_the_run_and_keeps_the_frames(scene_file, reference
     assert len(named) == 1 and f"(pid {killed}) was lost before the run finished" in named[0], err
     assert f"{str(out)!r} keeps " in named[0] and "continue with: refdem run --restart" in named[0], err
     check_interrupted_file(out)
-    assert continue_and_compare(out, reference, tmp_path, "mpi")
+    assert continue_and_compare(out, mpi_reference, tmp_path, "mpi")
     report("killed MPI rank", tried=1, lost=0)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_to_mpirun_stops_every_rank_at_one_step(sig, scene_file, reference, tmp_path):
+def test_signal_to_mpirun_stops_every_rank_at_one_step(sig, mpi_scene_file, mpi_reference, tmp_path):
     """SIGTERM/SIGINT to mpirun (which passes it to every rank): every rank stops at the same step after
     the frame being written, rank 0 prints one line, the status is 128 + the signal, the file continues."""
     out = tmp_path / "mpi.h5"
-    proc, _ = start_mpi_run(scene_file, out)
+    proc, _ = start_mpi_run(mpi_scene_file, out)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + int(sig), err
@@ -578,7 +602,7 @@ def test_signal_to_mpirun_stops_every_rank_at_one_step(sig, scene_file, referenc
     assert len(lines) == 1 and lines[0].startswith(f"refdem: interrupted by {signal.Signals(sig).name}"), err
     assert "continue with: refdem run --restart" in lines[0]
     check_interrupted_file(out)
-    assert continue_and_compare(out, reference, tmp_path, f"mpi-{int(sig)}")
+    assert continue_and_compare(out, mpi_reference, tmp_path, f"mpi-{int(sig)}")
     report(f"MPI run, {signal.Signals(sig).name} to mpirun", tried=1, lost=0)
 
 
