@@ -89,6 +89,7 @@ def scene_file(tmp_path_factory):
 #: (the 400 steps of SCENE take well under 2 s on two ranks; after its last step a rank has left
 #: the signal handlers and the watch, and a signal then is not the run's to handle)
 MPI_SCENE = SCENE.replace("steps = 400", "steps = 40000").replace("every = 2\n", "every = 200\n")
+assert "steps = 40000" in MPI_SCENE and "every = 200\n" in MPI_SCENE
 
 
 @pytest.fixture(scope="module")

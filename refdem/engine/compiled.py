@@ -76,7 +76,7 @@ def _import_numba_skipping_blas_probe():
     ``numba.np.arraymath``, which numba imports when it sets up its first kernel, imports
     ``scipy.linalg.cython_blas`` to decide whether ``np.correlate`` and ``np.convolve`` may call a
     BLAS dot product (its flag ``_HAVE_BLAS``; those two fall back to a plain loop without). The
-    import of ``scipy.linalg`` costs about 0.15 s, a third of the compiled engine's start-up, and
+    import of ``scipy.linalg`` costs 0.15-0.2 s, about a quarter of the compiled engine's start-up, and
     no refdem kernel calls either function (nor any other BLAS or LAPACK routine). While
     ``numba.np.arraymath`` is imported here, ``sys.modules`` maps ``scipy.linalg`` to None (an
     import of it then fails at once); the entry is removed afterwards, so that any later import
@@ -372,11 +372,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:func:`output_rows`,
         >= C) float64 and ``out_flags`` (>= C,) bool: buffers of the caller (``evaluate`` makes
         them long enough), reused from step to step by a whole-step run (nothing is allocated
-        then), returned last. Rows 0 and 1 of ``out_real`` (d) and its image row hold pass 1's values.
+        then), returned last. Rows 0 and 1 of ``out_real`` (d) and its image row hold pass 1's
+        values.
 
         Extending it: a per-pair input is another (M,) argument read as ``x[k]``; a per-contact
-        output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more, before the image row), written at ``c`` and
-        added to the returned tuple; a per-ended-contact quantity belongs to pass 1 or to
+        output another row of ``out_real`` (:data:`OUTPUT_ROWS` one more, before the image row),
+        written at ``c`` and added to the returned tuple; a per-ended-contact quantity belongs to pass 1 or to
         ``contact_events``.
         """
         touching = out_touching[:count]
@@ -732,25 +733,21 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         buffers and work arrays it used (those given, or the new ones), for the next evaluation."""
         # the table's buffers and the work arrays: every count of the evaluation (touching pairs,
         # ended springs, the old contacts, events) is at most their capacity, else longer ones
-        n_old = len(contacts) if has_contacts else 0
         capacity = min(out_touching.shape[0], out_pairs.shape[1], out_real.shape[1], out_flags.shape[0],
                        work_rows.shape[1], work_real.shape[1])
-        if capacity <= n_old:
-            capacity = n_old + n_old // 20 + 64
-            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
-                capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
-        count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
-                                        periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
-                                        out_real[1], out_real[OUTPUT_ROW_IMAGE if lees_edwards else 0], capacity,
-                                        work_rows[1], now)
-        if count > capacity or n_gone > capacity:  # more than the buffers hold: longer ones, and pass 1 again
-            capacity = max(count, n_gone) + max(count, n_gone) // 20 + 64
-            out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
-                capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
+        needed = len(contacts) if has_contacts else 0  # first: the ended rows of the old contacts
+        while True:
+            if needed > capacity:  # more than the buffers hold: longer ones (and pass 1 in them)
+                capacity = needed + needed // 20 + 64
+                out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
+                    capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
             count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
                                             periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
                                             out_real[1], out_real[OUTPUT_ROW_IMAGE if lees_edwards else 0],
                                             capacity, work_rows[1], now)
+            needed = max(count, n_gone)
+            if needed <= capacity:
+                break
         rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
         vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = (
             work_real[0], work_real[1], work_real[2], work_real[3], work_real[4], work_real[5])
@@ -1002,10 +999,10 @@ def _box_arguments(box, time):
 
 class _Workspace:
     """Work arrays of the kernels, kept between calls (60 bytes per entry of the contact table's
-    buffers, 1 per candidate pair and 32 per particle), grown by a sixteenth when a call needs more and given back when it needs far less
-    (their content never matters: the kernels write before they read). Not results: every
-    array a function returns is new. One per process; the kernels hold the GIL (no nogil),
-    so two calls never use it at the same time."""
+    buffers, 1 per candidate pair and 32 per particle), grown by a sixteenth when a call needs more
+    and given back when it needs far less (their content never matters: the kernels write before
+    they read). Not results: every array a function returns is new. One per process; the kernels
+    hold the GIL (no nogil), so two calls never use it at the same time."""
 
     def __init__(self):
         self.arrays = {}
@@ -1013,13 +1010,22 @@ class _Workspace:
     def get(self, name, rows, length, dtype):
         """A (rows, >= length) array of ``dtype`` (rows 0: a (>= length,) array)."""
         array = self.arrays.get(name)
-        if array is None or array.shape[-1] < length or array.shape[-1] > 4 * length + 4096 or array.dtype != dtype:
+        if (array is None or array.shape[-1] < length or array.shape[-1] > 4 * length + 4096
+                or array.dtype != dtype):
             grown = length + length // 16 + 16
             array = self.arrays[name] = np.empty((rows, grown) if rows else grown, dtype)
         return array
 
 
 _WORK = _Workspace()
+
+
+def work_arrays(pair_i, size):
+    """The work arrays of an evaluation kernel over the candidate pairs ``pair_i`` whose table
+    buffers are ``size`` long: ``work_rows``, ``work_real`` (``size`` entries) and ``now`` (one
+    per candidate pair), from the process's workspace."""
+    return (_WORK.get("rows", 3, size, work_row_dtype(len(pair_i))),
+            _WORK.get("real", WORK_REAL_ROWS, size, np.float64), _WORK.get("now", 0, len(pair_i) + 1, np.bool_))
 
 
 def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, time, dashpot_velocity=None,
@@ -1052,8 +1058,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         cache.touching if history else _EMPTY_FLAGS, cache.overlap if history else np.zeros(len(pair_i)),
         cache.force_n if history else _EMPTY, cache.force_t if history else _EMPTY,
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
-        _WORK.get("rows", 3, size, work_row_dtype(len(pair_i))), _WORK.get("real", WORK_REAL_ROWS, size, np.float64),
-        _WORK.get("now", 0, len(pair_i) + 1, np.bool_),
+        *work_arrays(pair_i, size),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY, *buffers)
     table = contact_table_of(out, frictional, lees_edwards, resolved)
     touching = out[0]

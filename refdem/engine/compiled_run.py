@@ -316,8 +316,7 @@ def _run(sim, count):
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
         _NO_ROWS if cache.contacts is None else cache.contacts,  # None: no contacts in the history
-        work.get("rows", 3, size, compiled.work_row_dtype(len(cache.pair_i))), work.get("real", compiled.WORK_REAL_ROWS, size, np.float64),
-        work.get("now", 0, len(cache.pair_i) + 1, np.bool_),
+        *compiled.work_arrays(cache.pair_i, size),
         work.get("sums", 3, n, np.float64), work.get("dissipation", 0, n, np.float64), size_x, size_y,
         bool(box.periodic[0]), bool(box.periodic[1]), bool(any(box.periodic)), float(box.shear_rate),
         float(getattr(box, "shear_start", 0.0)), law.parameters, float(law.friction), bool(law.clip_tension),
