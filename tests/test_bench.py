@@ -248,10 +248,11 @@ def test_identical_compares_a_reference_and_a_compiled_run():
     b = refdem.Simulation(scene, engine="compiled")
     a.run(12)
     b.run(12)
-    assert "_reach_sq" in vars(a.cache) and "_reach_sq" not in vars(b.cache)
+    assert {"_reach_sq", "_eta_t"} <= set(vars(a.cache))
+    assert not {"_reach_sq", "_eta_t"} & set(vars(b.cache))
     assert identical(a, b) and identical(b, a)
-    b.cache.reach = b.cache.reach.copy()
-    b.cache.reach[0] *= 1.0 + 1e-15
+    b.cache.eta_n = b.cache.eta_n.copy()
+    b.cache.eta_n[0] *= 1.0 + 1e-15
     assert not identical(a, b)
 
 

@@ -365,16 +365,29 @@ def test_random_systems_are_byte_identical(spec):
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(systems())
 def test_buffers_too_short_for_every_count_give_the_same_bytes(spec):
-    """Table buffers and work arrays of one entry: every evaluation starts with more old contacts
-    than they hold (new ones before pass 1), then finds more touching pairs and ended springs
-    than they hold (new ones, and pass 1 again); the bytes are the reference's."""
+    """Table buffers, work arrays and event arrays of one entry: every evaluation starts with more
+    old contacts than they hold (new ones before pass 1), then finds more touching pairs and ended
+    springs than they hold (new ones, and pass 1 again), and an evaluation with two events or more
+    grows its event arrays inside pass 2; the bytes are the reference's."""
     with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(compiled, "EVENT_ROWS_START", 1)
         patch.setattr(compiled, "table_buffers",
                       lambda pair_i, contacts, lees_edwards: (
                           np.empty(1, np.int64), np.empty((2, 1), pair_i.dtype),
                           np.empty((compiled.output_rows(lees_edwards), 1)), np.empty(1, np.bool_)))
         patch.setattr(compiled, "_WORK", compiled._Workspace())
         evaluate_in_a_row(spec)
+
+
+def test_grown_event_arrays_keep_the_front_and_the_back():
+    """compiled._grown_events (run as Python): twice the length and 64 more; the started contacts'
+    rows stay at the front, the vertex events' rows (written from the back) at the back."""
+    rows = np.array([10, 11, 0, 0, 20, 21, 22], np.int32)
+    real = np.arange(6 * 7, dtype=float).reshape(6, 7)
+    new_rows, new_real = compiled._grown_events(rows, real, 2, 3)
+    assert new_rows.dtype == rows.dtype and new_rows.shape == (78,) and new_real.shape == (6, 78)
+    assert list(new_rows[:2]) == [10, 11] and list(new_rows[-3:]) == [20, 21, 22]
+    assert np.array_equal(new_real[:, :2], real[:, :2]) and np.array_equal(new_real[:, -3:], real[:, -3:])
 
 
 @pytest.mark.slow

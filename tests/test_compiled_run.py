@@ -176,6 +176,25 @@ def test_contacts_that_outgrow_the_buffers_of_a_call_give_the_same_bytes(tmp_pat
     same_run(whole, single)
 
 
+def test_event_arrays_that_outgrow_their_length_give_the_same_bytes(tmp_path, monkeypatch):
+    """The event arrays of an evaluation (started contacts, vertex and cone events) start short and
+    grow inside pass 2 when a step has more events; from one entry, whole steps and the reference
+    engine one step at a time give the same bytes, and the arrays did grow."""
+    from refdem.engine import compiled
+
+    monkeypatch.setattr(compiled, "EVENT_ROWS_START", 1)
+    monkeypatch.setattr(compiled, "_WORK", compiled._Workspace())
+    scene = scene_of("walls", tmp_path)
+    whole = Simulation(scene, engine="compiled")
+    reference = Simulation(scene, engine="reference")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole.run(400)
+        reference.run(400)
+    assert len(compiled._WORK.arrays["events"][0]) > 1
+    same_run(whole, reference)
+
+
 def test_a_table_handed_out_is_never_written_again(tmp_path):
     """``sim.contacts`` after a call views that call's buffers; the next calls write new ones (a
     kept table, such as RunDriver.snapshot's last good state, keeps its values)."""

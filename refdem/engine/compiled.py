@@ -289,15 +289,44 @@ def _touching_pairs(pair_i, pair_j, position, reach, spring, frictional,
 @_inline
 def _buffers(size, pair_i, output_rows, row_dtype):
     """New table buffers (``out_touching``, ``out_pairs``, ``out_real`` of ``output_rows`` rows,
-    ``out_flags``) and work arrays (``work_rows`` of ``row_dtype``, ``work_real``) of an evaluation,
-    for ``size`` contacts."""
+    ``out_flags``) and work rows (``work_rows``, two rows of ``row_dtype``) of an evaluation, for
+    ``size`` contacts."""
     return (np.empty(size, np.int64), np.empty((2, size), pair_i.dtype), np.empty((output_rows, size)),
-            np.empty(size, np.bool_), np.empty((3, size), row_dtype), np.empty((WORK_REAL_ROWS, size)))
+            np.empty(size, np.bool_), np.empty((2, size), row_dtype))
 
 
-#: the rows of the real work array of an evaluation (one entry per contact): the event rows of
-#: ``contact_law`` (vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t)
+#: the rows of the real event array of an evaluation (one entry per event row of ``contact_law``):
+#: vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t
 WORK_REAL_ROWS = 6
+#: the length the event arrays start with, and the longest kept between calls (a step has a few
+#: events; a longer array, made for a burst of them, is let go after its call)
+EVENT_ROWS_START = 64
+EVENT_ROWS_KEPT = 4096
+
+
+@_inline
+def _event_views(event_real):
+    """The rows of the event array: (vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t)."""
+    return event_real[0], event_real[1], event_real[2], event_real[3], event_real[4], event_real[5]
+
+
+@_inline
+def _grown_events(event_rows, event_real, front, back):
+    """Event arrays twice as long (and 64 more): the first ``front`` entries (the started contacts)
+    stay at the front, the last ``back`` (the vertex events, written from the back) at the back."""
+    old = event_rows.shape[0]
+    size = 2 * old + 64
+    rows = np.empty(size, event_rows.dtype)
+    real = np.empty((event_real.shape[0], size))
+    for e in range(front):
+        rows[e] = event_rows[e]
+        for r in range(event_real.shape[0]):
+            real[r, e] = event_real[r, e]
+    for e in range(1, back + 1):
+        rows[size - e] = event_rows[old - e]
+        for r in range(event_real.shape[0]):
+            real[r, size - e] = event_real[r, old - e]
+    return rows, real
 #: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, overlap, normal_x,
 #: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, a row for the dashpot work and, under
 #: Lees-Edwards only (:func:`output_rows`), the image index
@@ -353,20 +382,21 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         return dashpot, capped
 
     @jitable
-    def contact_law(count, rows, pair_i, pair_j, radius, reach, eta_n_of,
-                    eta_t_of, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
+    def contact_law(count, rows, pair_i, pair_j, radius, reach_of, eta_n_of,
+                    tangential_damping, spring, velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters,
                     friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap, old_force_n,
-                    old_force_t, start_c, start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n,
-                    onset_v_t, out_touching, out_pairs, out_real, out_flags):
+                    old_force_t, event_rows, event_real, inv_mass_t, out_touching, out_pairs, out_real, out_flags):
         r"""Pass 2, over the touching pairs c (candidate row k = rows[c]): the contact law, in the
         order of :func:`refdem.engine.forces.evaluate_contacts`: geometry, lever arms, the relative
         velocities of the half-step and of the dashpot velocities, the own-contact dashpot
         velocity and the onset of a contact that started (resolved), :math:`F_n`, and with
         friction the spring increment, the Coulomb test and reset, the slip work; the new
         spring is written to ``spring[k]`` in place and (``remember``) the history of
-        ``PairCache.remember`` at k after it was read. (c, theta, v_n, v_t) of the contacts
-        that started go to the work arrays ``start_*``, their velocities at the onset
-        (``forces.onset_velocities``) to ``onset_v_n``, ``onset_v_t``.
+        ``PairCache.remember`` at k after it was read. The event rows go to the event arrays
+        ``event_rows`` (the table row c) and ``event_real`` (:func:`_event_views`): those of the
+        contacts that started (theta, v_n, v_t and their velocities at the onset,
+        ``forces.onset_velocities``) from the front, those of the vertex and cone events from the
+        back; when they are full, longer ones (:func:`_grown_events`), returned after the table.
 
         The columns are the first ``count`` entries of the rows of ``out_touching`` (>= C,) int64,
         ``out_pairs`` (2, >= C) (the dtype of the pair lists), ``out_real`` (:func:`output_rows`,
@@ -405,184 +435,211 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         arm_j = out_real[10, :n_friction]
         s = 0
         n_vertex = 0
+        start_c = event_rows
+        vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = _event_views(event_real)
         last = len(start_c) - 1
         half_dt = 0.5 * dt
-        for c in range(count):
-            k = _row(rows[c])
-            touching[c] = k
-            p_row = pair_i[k]
-            q_row = pair_j[k]
-            ci[c] = p_row
-            cj[c] = q_row
-            p = _row(p_row)
-            q = _row(q_row)
-            d_x = sep_x[c]  # written by pass 1
-            d_y = sep_y[c]
-            # r^2 of pass 1, recomputed (the same bits)
-            delta, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(kernels.squared_length(d_x, d_y)), reach[k])
-            overlap[c] = delta
-            normal_x[c] = n_x
-            normal_y[c] = n_y
-            a_i, a_j = _lever_arms(radius, p, q, delta, frictional)
-            if frictional:
-                arm_i[c] = a_i
-                arm_j[c] = a_j
-            image_y = image[c] if lees_edwards else 0.0
-            # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
-            dv_x, dv_y, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional,
-                                                        lees_edwards, image_y, jump_rate)
-            _, _, vd_n, vd_t = _relative_velocities(dashpot_velocity, dashpot_omega, p, q, n_x, n_y, a_i, a_j,
-                                                    frictional, lees_edwards, image_y, jump_rate)
-            elastic = elastic_force_n(delta, parameters)
-            eta_n = dashpot_n(delta, eta_n_of[k])
-            started = False
-            theta = 0.0
-            previous_n = 0.0
-            half_dt_over_mass_t = 0.0
-            inverse_t = 1.0
-            predicted_n = vd_n
-            on_v_n = v_n
-            on_v_t = v_t
-            if resolved:
-                was = was_touching[k]
-                previous_n = old_force_n[k] if was else 0.0
+        first = 0
+        while True:
+            # the contacts from ``first`` on while the event arrays have room: a contact has at most
+            # one event row (started, or the vertex / cone of an old one), so one free entry is
+            # checked before a contact is touched, and a full array is grown between two contacts
+            # (out of the loop, whose arrays stay the same inside it)
+            stop = count
+            for c in range(first, count):
+                if s + n_vertex >= len(start_c):
+                    stop = c
+                    break
+                k = _row(rows[c])
+                touching[c] = k
+                p_row = pair_i[k]
+                q_row = pair_j[k]
+                ci[c] = p_row
+                cj[c] = q_row
+                p = _row(p_row)
+                q = _row(q_row)
+                reach = reach_of[k]
+                eta_t_of = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)  # PairCache.eta_t
+                d_x = sep_x[c]  # written by pass 1
+                d_y = sep_y[c]
+                # r^2 of pass 1, recomputed (the same bits)
+                delta, n_x, n_y = kernels.contact_geometry(d_x, d_y, np.sqrt(kernels.squared_length(d_x, d_y)), reach)
+                overlap[c] = delta
+                normal_x[c] = n_x
+                normal_y[c] = n_y
+                a_i, a_j = _lever_arms(radius, p, q, delta, frictional)
                 if frictional:
-                    # both own-contact implicit dashpots, their factors with one division (forces.evaluate_contacts)
-                    half_dt_over_mass_t = half_dt * inv_mass_t[k]
-                    inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
-                                                                        half_dt_over_mass_t,
-                                                                        dashpot_t(delta, eta_t_of[k]))
-                    vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt * inv_mass[k], inverse_n)
-                else:
-                    vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
-                if not was:
-                    started = True
-                    theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach[k]), delta)
-                    # the velocities at the onset: along the normal there, lever arms at zero overlap
-                    on_n_x, on_n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
-                    on_a_i, on_a_j = _lever_arms(radius, p, q, 0.0, frictional)
-                    _, _, on_v_n, on_v_t = _relative_velocities(velocity, omega, p, q, on_n_x, on_n_y, on_a_i, on_a_j,
-                                                                frictional, lees_edwards, image_y, jump_rate)
-                    slot = _row(s)
-                    start_c[slot] = c
-                    start_theta[slot] = theta
-                    start_v_n[slot] = v_n
-                    start_v_t[slot] = v_t
-                    onset_v_n[slot] = on_v_n
-                    onset_v_t[slot] = on_v_t
-                    s += 1
-            f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
-            force_n[c] = f_n
-            f_t = 0.0
-            vertex = 1.0
-            if frictional:
-                # spring increment with the half-step slip (of a new contact: the part of the step
-                # after it started), Coulomb test with the dashpot slip
-                spring_old = spring[k]
-                slip = v_t
+                    arm_i[c] = a_i
+                    arm_j[c] = a_j
+                image_y = image[c] if lees_edwards else 0.0
+                # relative velocities: half-step (spring increment, onset) and the dashpots' velocities
+                dv_x, dv_y, v_n, v_t = _relative_velocities(velocity, omega, p, q, n_x, n_y, a_i, a_j, frictional,
+                                                            lees_edwards, image_y, jump_rate)
+                _, _, vd_n, vd_t = _relative_velocities(dashpot_velocity, dashpot_omega, p, q, n_x, n_y, a_i, a_j,
+                                                        frictional, lees_edwards, image_y, jump_rate)
+                elastic = elastic_force_n(delta, parameters)
+                eta_n = dashpot_n(delta, eta_n_of[k])
+                started = False
+                theta = 0.0
+                previous_n = 0.0
+                half_dt_over_mass_t = 0.0
+                inverse_t = 1.0
+                predicted_n = vd_n
+                on_v_n = v_n
+                on_v_t = v_t
                 if resolved:
-                    # the midpoint rule's slip (forces.evaluate_contacts)
-                    slip = kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach[k], omega[p], omega[q],
-                                                          radius[p], radius[q])
-                increment = kernels.spring_increment(slip, dt)
-                if started:
-                    increment = kernels.after_onset(increment, theta)
-                kt = stiffness_t(delta, parameters)
-                eta_t = dashpot_t(delta, eta_t_of[k])
-                onset_work = 0.0
-                if started:
-                    # the spring of a new contact that starts sliding: on the cone (forces.evaluate_contacts)
-                    limit = kernels.coulomb_limit(friction, normal_force_of(
-                        elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension))
-                    spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of[k]), on_v_t, limit, kt)
-                    onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
-                if resolved:
-                    # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
-                    # of spring_through_vertex's select (the plain increment) inline: the rare event branched
-                    vertex = kernels.vertex_fraction(previous_n, f_n)
-                if resolved and vertex < 1.0:
-                    spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
-                        vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
-                        kernels.vertex_velocity(vertex, slip, vd_t, old_force_t[k],
-                                                kernels.coulomb_limit(friction, previous_n), half_dt_over_mass_t), kt)
-                else:
-                    spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
-                    if started:
-                        vertex_work = onset_work
-                limit = kernels.coulomb_limit(friction, f_n)
-                xi = spring_trial
-                stick_trial = 0.0
-                if started:
-                    # a new contact: tested against the cone of its onset-consistent normal force
-                    onset_limit = kernels.coulomb_limit(friction, normal_force_of(
-                        elastic, eta_n, kernels.onset_contact_velocity(
-                            predicted_n, normal_force_of(elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]),
-                                                         on_v_n, clip_tension), elastic, eta_n, half_dt * inv_mass[k],
-                            theta), clip_tension))
-                    _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
-                                                  clip_tension)
-                    f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
-                        spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta, slip,
-                        half_dt, spring_old)
-                elif resolved:
-                    # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
-                    v_free = kernels.own_free_slip(vd_t, old_force_t[k], half_dt_over_mass_t)
-                    f_t = kernels.own_trial_force(kt, spring_trial, eta_t, v_free, inverse_t)
-                    stick_trial = f_t
-                    slides = kernels.is_sliding(f_t, limit)
-                    if slides:
-                        f_t = kernels.coulomb_capped_force(limit, f_t)
-                        xi = kernels.own_spring_after_slip(f_t, eta_t, v_free, half_dt_over_mass_t, kt)
-                else:
-                    f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
-                    slides = kernels.is_sliding(f_t, limit)
-                    if slides:
-                        f_t = kernels.coulomb_capped_force(limit, f_t)
-                        xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
-                force_t[c] = f_t
-                spring_t[c] = xi
-                sliding[c] = slides
-                meets = False
-                if resolved and slides and not started and vertex >= 1.0:
-                    # a contact that stuck at t_n and slides now met the cone inside the step
-                    meets = np.abs(old_force_t[k]) < kernels.coulomb_limit(friction, previous_n)
-                if resolved and (vertex < 1.0 or meets):
-                    # the impulse of a step that held the vertex or met the cone: an event row (stored from
-                    # the back of the work arrays, in table order when read backwards)
-                    previous_t = old_force_t[k]
-                    previous_limit = kernels.coulomb_limit(friction, previous_n)
-                    slot = _row(last - n_vertex)
-                    start_c[slot] = c
-                    start_v_n[slot] = v_n
-                    start_v_t[slot] = v_t
-                    if vertex < 1.0:
-                        weight_a, weight_b = kernels.vertex_weights(vertex, previous_t, previous_limit)
-                        start_theta[slot] = vertex
-                        vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
+                    was = was_touching[k]
+                    previous_n = old_force_n[k] if was else 0.0
+                    if frictional:
+                        # both own-contact implicit dashpots, their factors with one division (forces.evaluate_contacts)
+                        half_dt_over_mass_t = half_dt * inv_mass_t[k]
+                        inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
+                                                                            half_dt_over_mass_t,
+                                                                            dashpot_t(delta, eta_t_of))
+                        vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt * inv_mass[k], inverse_n)
                     else:
-                        cone = kernels.cone_fraction(previous_t, stick_trial, previous_limit, limit)
-                        start_theta[slot] = cone
-                        vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit,
-                                                                     stick_trial, f_t)
-                    n_vertex += 1
-                # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
-                work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
-                if resolved:
-                    work = work + vertex_work
-                loss[c] = work
-                spring[k] = xi
-            if remember:
-                was_touching[k] = True
-                old_overlap[k] = delta
-                old_force_n[k] = f_n
-                old_force_t[k] = f_t
+                        vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
+                    if not was:
+                        started = True
+                        theta = kernels.event_fraction(kernels.onset_gap(d_x, d_y, dv_x, dv_y, dt, reach), delta)
+                        # the velocities at the onset: along the normal there, lever arms at zero overlap
+                        on_n_x, on_n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
+                        on_a_i, on_a_j = _lever_arms(radius, p, q, 0.0, frictional)
+                        _, _, on_v_n, on_v_t = _relative_velocities(velocity, omega, p, q, on_n_x, on_n_y, on_a_i,
+                                                                    on_a_j,
+                                                                    frictional, lees_edwards, image_y, jump_rate)
+                        slot = _row(s)
+                        start_c[slot] = c
+                        start_theta[slot] = theta
+                        start_v_n[slot] = v_n
+                        start_v_t[slot] = v_t
+                        onset_v_n[slot] = on_v_n
+                        onset_v_t[slot] = on_v_t
+                        s += 1
+                f_n = normal_force_of(elastic, eta_n, vd_n, clip_tension)
+                force_n[c] = f_n
+                f_t = 0.0
+                vertex = 1.0
+                if frictional:
+                    # spring increment with the half-step slip (of a new contact: the part of the step
+                    # after it started), Coulomb test with the dashpot slip
+                    spring_old = spring[k]
+                    slip = v_t
+                    if resolved:
+                        # the midpoint rule's slip (forces.evaluate_contacts)
+                        slip = kernels.midpoint_slip_velocity(d_x, d_y, dv_x, dv_y, dt, reach, omega[p], omega[q],
+                                                              radius[p], radius[q])
+                    increment = kernels.spring_increment(slip, dt)
+                    if started:
+                        increment = kernels.after_onset(increment, theta)
+                    kt = stiffness_t(delta, parameters)
+                    eta_t = dashpot_t(delta, eta_t_of)
+                    onset_work = 0.0
+                    if started:
+                        # the spring of a new contact that starts sliding: on the cone (forces.evaluate_contacts)
+                        limit = kernels.coulomb_limit(friction, normal_force_of(
+                            elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension))
+                        spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of), on_v_t, limit, kt)
+                        onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
+                    if resolved:
+                        # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
+                        # of spring_through_vertex's select (the plain increment) inline: the rare event branched
+                        vertex = kernels.vertex_fraction(previous_n, f_n)
+                    if resolved and vertex < 1.0:
+                        spring_base, spring_trial, vertex_work = kernels.spring_through_vertex(
+                            vertex, spring_old, increment, kernels.slip_after(vertex, slip, vd_t, dt), eta_t,
+                            kernels.vertex_velocity(vertex, slip, vd_t, old_force_t[k],
+                                                    kernels.coulomb_limit(friction, previous_n), half_dt_over_mass_t),
+                            kt)
+                    else:
+                        spring_base, spring_trial, vertex_work = spring_old, spring_old + increment, 0.0
+                        if started:
+                            vertex_work = onset_work
+                    limit = kernels.coulomb_limit(friction, f_n)
+                    xi = spring_trial
+                    stick_trial = 0.0
+                    if started:
+                        # a new contact: tested against the cone of its onset-consistent normal force
+                        onset_limit = kernels.coulomb_limit(friction, normal_force_of(
+                            elastic, eta_n, kernels.onset_contact_velocity(
+                                predicted_n, normal_force_of(elastic_force_n(0.0, parameters),
+                                                             dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension),
+                                elastic, eta_n, half_dt * inv_mass[k],
+                                theta), clip_tension))
+                        _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of, parameters, friction,
+                                                      clip_tension)
+                        f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
+                            spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta,
+                            slip,
+                            half_dt, spring_old)
+                    elif resolved:
+                        # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
+                        v_free = kernels.own_free_slip(vd_t, old_force_t[k], half_dt_over_mass_t)
+                        f_t = kernels.own_trial_force(kt, spring_trial, eta_t, v_free, inverse_t)
+                        stick_trial = f_t
+                        slides = kernels.is_sliding(f_t, limit)
+                        if slides:
+                            f_t = kernels.coulomb_capped_force(limit, f_t)
+                            xi = kernels.own_spring_after_slip(f_t, eta_t, v_free, half_dt_over_mass_t, kt)
+                    else:
+                        f_t = kernels.trial_force_t(kt, spring_trial, eta_t, vd_t)
+                        slides = kernels.is_sliding(f_t, limit)
+                        if slides:
+                            f_t = kernels.coulomb_capped_force(limit, f_t)
+                            xi = kernels.spring_after_slip(f_t, eta_t, vd_t, kt)
+                    force_t[c] = f_t
+                    spring_t[c] = xi
+                    sliding[c] = slides
+                    meets = False
+                    if resolved and slides and not started and vertex >= 1.0:
+                        # a contact that stuck at t_n and slides now met the cone inside the step
+                        meets = np.abs(old_force_t[k]) < kernels.coulomb_limit(friction, previous_n)
+                    if resolved and (vertex < 1.0 or meets):
+                        # the impulse of a step that held the vertex or met the cone: an event row (stored from
+                        # the back of the work arrays, in table order when read backwards)
+                        previous_t = old_force_t[k]
+                        previous_limit = kernels.coulomb_limit(friction, previous_n)
+                        slot = _row(last - n_vertex)
+                        start_c[slot] = c
+                        start_v_n[slot] = v_n
+                        start_v_t[slot] = v_t
+                        if vertex < 1.0:
+                            weight_a, weight_b = kernels.vertex_weights(vertex, previous_t, previous_limit)
+                            start_theta[slot] = vertex
+                            vertex_delta[slot] = kernels.vertex_correction(weight_a, weight_b, previous_t, f_t)
+                        else:
+                            cone = kernels.cone_fraction(previous_t, stick_trial, previous_limit, limit)
+                            start_theta[slot] = cone
+                            vertex_delta[slot] = kernels.cone_correction(cone, previous_t, previous_limit, limit,
+                                                                         stick_trial, f_t)
+                        n_vertex += 1
+                    # the reference's loss = zeros; loss += slip work (a -0.0 becomes +0.0); resolved: += vertex work
+                    work = 0.0 + kernels.slip_work(kt, spring_base, xi, spring_trial)
+                    if resolved:
+                        work = work + vertex_work
+                    loss[c] = work
+                    spring[k] = xi
+                if remember:
+                    was_touching[k] = True
+                    old_overlap[k] = delta
+                    old_force_n[k] = f_n
+                    old_force_t[k] = f_t
+            if stop == count:
+                break
+            event_rows, event_real = _grown_events(event_rows, event_real, s, n_vertex)
+            start_c = event_rows
+            vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = _event_views(event_real)
+            last = len(start_c) - 1
+            first = stop
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding,
-                loss, image, arm_i, arm_j, s, n_vertex, (out_touching, out_pairs, out_real, out_flags))
+                loss, image, arm_i, arm_j, s, n_vertex, (out_touching, out_pairs, out_real, out_flags),
+                event_rows, event_real)
 
     @jitable
     def contact_events(n_start, start_c, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y,
                        overlap, force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j,
-                       position, radius, reach, eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t,
+                       position, radius, reach_of, eta_n_of, tangential_damping, spring, old_overlap, old_force_n,
+                       old_force_t,
                        velocity, omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
                        friction, clip_tension, dt, n_vertex, vertex_delta, onset_v_n, onset_v_t):
         r"""The rows of ``refdem.engine.forces.contact_events``: the contacts that started (in table
@@ -614,7 +671,9 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             ev_j[s] = cj[c]
             ev_n_x[s] = normal_x[c]
             ev_n_y[s] = normal_y[c]
-            dashpot, dashpot_tangential = at_zero_overlap(onset_v_n[s], onset_v_t[s], eta_n_of[k], eta_t_of[k],
+            dashpot, dashpot_tangential = at_zero_overlap(onset_v_n[s], onset_v_t[s], eta_n_of[k],
+                                                          kernels.tangential_dashpot_constant(eta_n_of[k],
+                                                                                              tangential_damping),
                                                           parameters, friction, clip_tension)
             f_n = force_n[c]
             delta = overlap[c]
@@ -662,8 +721,10 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                                             periodic_y, lees_edwards, offset)
             p = _row(p_row)
             q = _row(q_row)
+            reach = reach_of[k]
+            eta_t_of = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)
             distance = np.sqrt(kernels.squared_length(d_x, d_y))
-            overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, reach[k])
+            overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, reach)
             ev_n_x[r] = n_x
             ev_n_y[r] = n_y
             # lever arms at the (negative) overlap now: a_i + a_j = r
@@ -679,9 +740,9 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 ev_v_t[r] = v_t
             ev_v_n[r] = v_n
             before = old_overlap[k]
-            theta = kernels.event_fraction(before, distance - reach[k])
+            theta = kernels.event_fraction(before, distance - reach)
             ev_theta[r] = theta
-            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of[k], parameters, friction,
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of, parameters, friction,
                                                           clip_tension)
             previous_n = old_force_n[k]
             ev_force_n[r] = kernels.ended_correction(theta, dashpot, previous_n)
@@ -692,12 +753,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 # capped spring + dashpot force there, as forces.contact_events
                 kt = stiffness_t(before, parameters)
                 kt_end = stiffness_t(0.0, parameters)
-                eta_t_end = dashpot_t(0.0, eta_t_of[k])
+                eta_t_end = dashpot_t(0.0, eta_t_of)
                 spring_old = spring[k]
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
                 vertex = kernels.vertex_fraction(previous_n, dashpot)
                 _, spring_end, _ = kernels.spring_through_vertex(
-                    vertex, spring_old, increment, kernels.after_onset(increment, vertex), dashpot_t(before, eta_t_of[k]),
+                    vertex, spring_old, increment, kernels.after_onset(increment, vertex), dashpot_t(before, eta_t_of),
                     v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
@@ -710,10 +771,11 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     kernels.damping_part_t(at_end, kt_end, spring_end))
         return ev_index, ev_real
 
-    def evaluate(pair_i, pair_j, position, reach, eta_n_of, eta_t_of, spring, radius, velocity, omega,
+    def evaluate(pair_i, pair_j, position, reach, eta_n_of, tangential_damping, spring, radius, velocity, omega,
                  dashpot_velocity, dashpot_omega, size_x, size_y, periodic_x, periodic_y, offset, jump_rate,
                  parameters, friction, clip_tension, dt, resolved, remember, inv_mass, was_touching, old_overlap,
-                 old_force_n, old_force_t, contacts, has_contacts, work_rows, work_real, now, inv_mass_t, out_touching,
+                 old_force_n, old_force_t, contacts, has_contacts, work_rows, event_rows, event_real, now, inv_mass_t,
+                 out_touching,
                  out_pairs, out_real, out_flags):
         """One force evaluation in one call (one dispatch from Python): pass 1 (candidates), pass 2
         (touching pairs), the contact history (``PairCache.remember``: ``was_touching`` set
@@ -721,8 +783,9 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         the resolved scheme, and the springs of the contacts that ended: their energy at the
         last overlap of the history taken, then set to 0.
 
-        ``work_rows`` (3, L) int64 and ``work_real`` (:data:`WORK_REAL_ROWS`, L) float64 (rows,
-        ended springs and event rows, one entry per contact) and ``now`` (>= M,) bool are work
+        ``work_rows`` (2, L) (touching rows and ended springs, one entry per contact), the event
+        arrays ``event_rows`` (E,) and ``event_real`` (:data:`WORK_REAL_ROWS`, E) (one entry per
+        event row, any E >= 1: they grow when a step has more) and ``now`` (>= M,) bool are work
         arrays (their content does not matter); ``out_touching``, ``out_pairs``, ``out_real``,
         ``out_flags`` the buffers of the contact table's columns (:func:`table_buffers`, the
         same length L). When the contacts, the ended springs or the old contacts are more than
@@ -734,12 +797,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
         # the table's buffers and the work arrays: every count of the evaluation (touching pairs,
         # ended springs, the old contacts, events) is at most their capacity, else longer ones
         capacity = min(out_touching.shape[0], out_pairs.shape[1], out_real.shape[1], out_flags.shape[0],
-                       work_rows.shape[1], work_real.shape[1])
+                       work_rows.shape[1])
         needed = len(contacts) if has_contacts else 0  # first: the ended rows of the old contacts
         while True:
             if needed > capacity:  # more than the buffers hold: longer ones (and pass 1 in them)
                 capacity = needed + needed // 20 + 64
-                out_touching, out_pairs, out_real, out_flags, work_rows, work_real = _buffers(
+                out_touching, out_pairs, out_real, out_flags, work_rows = _buffers(
                     capacity, pair_i, output_rows(lees_edwards), work_rows.dtype)
             count, n_gone = _touching_pairs(pair_i, pair_j, position, reach, spring, frictional, size_x, size_y,
                                             periodic_x, periodic_y, lees_edwards, offset, work_rows[0], out_real[0],
@@ -748,16 +811,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             needed = max(count, n_gone)
             if needed <= capacity:
                 break
-        rows, gone, buffer_rows = work_rows[0], work_rows[1], work_rows[2]
-        vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = (
-            work_real[0], work_real[1], work_real[2], work_real[3], work_real[4], work_real[5])
+        rows, gone = work_rows[0], work_rows[1]
         (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss, image,
-         arm_i, arm_j, n_start, n_vertex, _) = contact_law(
-            count, rows, pair_i, pair_j, radius, reach, eta_n_of, eta_t_of, spring,
+         arm_i, arm_j, n_start, n_vertex, _, event_rows, event_real) = contact_law(
+            count, rows, pair_i, pair_j, radius, reach, eta_n_of, tangential_damping, spring,
             velocity, omega, dashpot_velocity, dashpot_omega, jump_rate, parameters, friction, clip_tension, dt,
-            resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, buffer_rows,
-            start_theta, start_v_n, start_v_t, inv_mass_t, vertex_delta, onset_v_n, onset_v_t, out_touching,
-            out_pairs, out_real, out_flags)
+            resolved, remember, inv_mass, was_touching, old_overlap, old_force_n, old_force_t, event_rows,
+            event_real, inv_mass_t, out_touching, out_pairs, out_real, out_flags)
         # the old contacts that are not touching now: ended (resolved: an event); PairCache.remember
         # sets touching[old] = False, then touching[new] = True (pass 2 did the second part already)
         ended = rows  # pass 1's rows are not needed any more
@@ -778,10 +838,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             n_start = 0
             n_vertex = 0
             n_end = 0
+        vertex_delta, start_theta, start_v_n, start_v_t, onset_v_n, onset_v_t = _event_views(event_real)
         events = contact_events(
-            n_start, buffer_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
-            force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius, reach,
-            eta_n_of, eta_t_of, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x, size_y,
+            n_start, event_rows, start_theta, start_v_n, start_v_t, touching, ci, cj, normal_x, normal_y, overlap,
+            force_n, force_t, spring_t, arm_i, arm_j, image, n_end, ended, pair_i, pair_j, position, radius,
+            reach, eta_n_of, tangential_damping, spring, old_overlap, old_force_n, old_force_t, velocity, omega, size_x,
+            size_y,
             periodic_x, periodic_y, offset, jump_rate, parameters, friction, clip_tension, dt, n_vertex, vertex_delta,
             onset_v_n, onset_v_t)
         # a contact that ended takes its spring energy with it (zeroed only now: the events read it)
@@ -796,7 +858,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             spring[k] = 0.0
         return (touching, ci, cj, overlap, normal_x, normal_y, sep_x, sep_y, force_n, force_t, spring_t, sliding, loss,
                 image, arm_i, arm_j, released_i, released_j, released_energy, events,
-                (out_touching, out_pairs, out_real, out_flags, work_rows, work_real))
+                (out_touching, out_pairs, out_real, out_flags, work_rows, event_rows, event_real))
 
     # a name of its own per variant: numba names a compiled function (and its environment of
     # constants) and its cache file by the qualified name, and two variants under one name
@@ -1022,10 +1084,22 @@ _WORK = _Workspace()
 
 def work_arrays(pair_i, size):
     """The work arrays of an evaluation kernel over the candidate pairs ``pair_i`` whose table
-    buffers are ``size`` long: ``work_rows``, ``work_real`` (``size`` entries) and ``now`` (one
-    per candidate pair), from the process's workspace."""
-    return (_WORK.get("rows", 3, size, work_row_dtype(len(pair_i))),
-            _WORK.get("real", WORK_REAL_ROWS, size, np.float64), _WORK.get("now", 0, len(pair_i) + 1, np.bool_))
+    buffers are ``size`` long, from the process's workspace: ``work_rows`` (``size`` entries), the
+    event arrays ``event_rows`` and ``event_real`` (those the last call returned, at most
+    :data:`EVENT_ROWS_KEPT` long) and ``now`` (one per candidate pair)."""
+    dtype = work_row_dtype(len(pair_i))
+    events = _WORK.arrays.get("events")
+    if events is None or events[0].dtype != dtype:
+        events = (np.empty(EVENT_ROWS_START, dtype), np.empty((WORK_REAL_ROWS, EVENT_ROWS_START)))
+    return (_WORK.get("rows", 2, size, dtype), *events, _WORK.get("now", 0, len(pair_i) + 1, np.bool_))
+
+
+def keep_event_arrays(blocks):
+    """Keep the event arrays of an evaluation's returned ``blocks`` for the next call (unless longer
+    than :data:`EVENT_ROWS_KEPT`: a burst of events does not hold its memory)."""
+    event_rows, event_real = blocks[-2], blocks[-1]
+    if len(event_rows) <= EVENT_ROWS_KEPT:
+        _WORK.arrays["events"] = (event_rows, event_real)
 
 
 def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, time, dashpot_velocity=None,
@@ -1051,7 +1125,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
     out = _evaluator(frictional, lees_edwards, law.name)(
-        pair_i, cache.pair_j, position, cache.reach, cache.eta_n, cache.eta_t, cache.spring,
+        pair_i, cache.pair_j, position, cache.reach, cache.eta_n, float(law.tangential_damping), cache.spring,
         radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
         size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
         bool(law.clip_tension), float(dt), bool(resolved), history, cache.inv_mass if resolved else _EMPTY,
@@ -1060,6 +1134,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
         _EMPTY_ROWS if contacts is None else contacts, contacts is not None,
         *work_arrays(pair_i, size),
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY, *buffers)
+    keep_event_arrays(out[-1])
     table = contact_table_of(out, frictional, lees_edwards, resolved)
     touching = out[0]
     if history:

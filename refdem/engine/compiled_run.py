@@ -87,10 +87,11 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                     bottom)
 
     def steps(count, step, dt, position, velocity, omega, force, torque, dissipated, half_dt_over_mass,
-              half_dt_over_inertia, radius, predicted_v, predicted_w, pair_i, pair_j, reach, eta_n, eta_t,
-              spring, inv_mass, touching, old_overlap, old_force_n, old_force_t, inv_mass_t, contacts, work_rows,
-              work_real, now, sums_work, dissipation_work, size_x, size_y, periodic_x, periodic_y, periodic,
-              shear_rate, shear_start, parameters, friction, clip_tension, reference_x, reference_y, reference_time,
+              half_dt_over_inertia, radius, predicted_v, predicted_w, pair_i, pair_j, reach, eta_n,
+              tangential_damping, spring, inv_mass, touching, old_overlap, old_force_n, old_force_t, inv_mass_t,
+              contacts, work_rows, event_rows, event_real, now, sums_work, dissipation_work, size_x, size_y,
+              periodic_x, periodic_y, periodic, shear_rate, shear_start, parameters, friction, clip_tension,
+              reference_x, reference_y, reference_time,
               half_skin, top, bottom, base_top, wall, speed, y_base_top, y_bottom, mass, pressure_load, length_x,
               load_values, partials, drag_factor, particle_mass, inertia, glued, omega_all, kick_force_buffer,
               kick_torque_buffer, out_touching_a, out_touching_b, out_pairs, out_real, out_flags, dissipation_out):
@@ -122,16 +123,17 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                 seen_v, seen_w = predicted_v, predicted_w
             else:
                 seen_v, seen_w = velocity, omega
-            out = evaluate(pair_i, pair_j, position, reach, eta_n, eta_t, spring, radius, velocity, omega,
+            out = evaluate(pair_i, pair_j, position, reach, eta_n, tangential_damping, spring, radius, velocity,
+                           omega,
                            seen_v, seen_w, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
                            friction, clip_tension, dt, resolved, True, inv_mass, touching, old_overlap, old_force_n,
-                           old_force_t, contacts, True, work_rows, work_real, now, inv_mass_t, touching_buffer,
-                           out_pairs, out_real, out_flags)
+                           old_force_t, contacts, True, work_rows, event_rows, event_real, now, inv_mass_t,
+                           touching_buffer, out_pairs, out_real, out_flags)
             (touched, ci, cj, overlap, normal_x, normal_y, _, _, force_n, force_t, spring_t, _, loss, image, arm_i,
              arm_j, released_i, _, energy, events, blocks) = out
             contacts = touched
             # the buffers the table is in (new and longer if the contacts outgrew the old ones)
-            touching_buffer, out_pairs, out_real, out_flags, work_rows, work_real = blocks
+            touching_buffer, out_pairs, out_real, out_flags, work_rows, event_rows, event_real = blocks
             touching_buffer, other_buffer = other_buffer, touching_buffer
             if not frictional:  # the table's force_t and spring_t: one array of zeros (evaluate_contacts)
                 force_t = out_real[force_t_row, :len(touched)]
@@ -311,7 +313,7 @@ def _run(sim, count):
     done, step, rebuild, out = stepper(
         int(count), int(s.step), float(dt), s.position, s.velocity, s.omega if frictional else _EMPTY, s.force,
         s.torque if frictional else _EMPTY, s.dissipated, sim.half_dt_over_mass, sim.half_dt_over_inertia, s.radius,
-        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach, cache.eta_n, cache.eta_t,
+        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach, cache.eta_n, float(law.tangential_damping),
         cache.spring, cache.inv_mass if resolved else _EMPTY, cache.touching, cache.overlap, cache.force_n,
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
@@ -327,6 +329,7 @@ def _run(sim, count):
         _kick_buffer(work, "kick_torque", (n if frictional and resolved else 0,)),
         *tables,
         np.empty(n if sim.track_dissipation else 0))
+    compiled.keep_event_arrays(out[-1])
     s.step = int(step)
     s.time = s.step * dt
     if walls is not None:

@@ -127,19 +127,25 @@ class ContactEvents:
 class PairCache:
     r"""Per candidate pair constants, computed at each neighbour-list build.
 
-    reach (M,) = R_i + R_j; eta_n, eta_t (M,) dashpot coefficients; inv_mass (M,)
+    reach (M,) = R_i + R_j; eta_n (M,) normal dashpot coefficients; inv_mass (M,)
     :math:`1/m_\mathrm{eff}`; inv_mass_t (M,) :math:`1/m_t = 1/m_\mathrm{eff} + R_i^2/I_i + R_j^2/I_j`, the
-    inverse mass of the contact point's slip (lever arms at zero overlap, solid disks :math:`I = mR^2/2`); spring (M,) tangential spring of the pair (0 where not in
-    contact). The contact history of the last force evaluation: touching (M,) bool, and
-    where touching, its overlap, force_n and force_t; ``contacts`` the candidate rows that
-    were touching (sorted). Springs and history are carried between builds by the pair key.
+    inverse mass of the contact point's slip (lever arms at zero overlap, solid disks
+    :math:`I = mR^2/2`); spring (M,) tangential spring of the pair (0 where not in contact). The
+    contact history of the last force evaluation: touching (M,) bool, and where touching, its
+    overlap, force_n and force_t; ``contacts`` the candidate rows that were touching (sorted).
+    Springs and history are carried between builds by the pair key.
+
+    eta_t (M,), the tangential dashpot coefficients, is one multiplication from eta_n
+    (:func:`~refdem.engine.kernels.tangential_dashpot_constant` with ``tangential_damping``, the
+    law's :math:`\eta_t/\eta_n`): an array only on demand (the reference engine asks for it once
+    per build; the compiled engine multiplies contact by contact, 22 bytes per particle less).
     """
 
     pair_i: np.ndarray
     pair_j: np.ndarray
     reach: np.ndarray
     eta_n: np.ndarray
-    eta_t: np.ndarray
+    tangential_damping: float
     spring: np.ndarray
     inv_mass: np.ndarray = None
     touching: np.ndarray = None
@@ -148,6 +154,13 @@ class PairCache:
     force_t: np.ndarray = None
     contacts: np.ndarray = None
     inv_mass_t: np.ndarray = None
+
+    @property
+    def eta_t(self):
+        r""":math:`\eta_t` (M,), made on first use."""
+        if getattr(self, "_eta_t", None) is None:
+            self._eta_t = kernels.tangential_dashpot_constant(self.eta_n, self.tangential_damping)
+        return self._eta_t
 
     def remember(self, touching, overlap, force_n, force_t):
         """Record the contacts of this evaluation (candidate rows ``touching``) as the history."""
@@ -183,11 +196,11 @@ def pair_cache(pair_i, pair_j, radius, mass, glued, law, history=None, ids=None)
     m_j = np.where(glued[pair_j], np.inf, mass[pair_j])
     with np.errstate(invalid="ignore"):
         m_eff = np.where(np.isinf(m_i), m_j, np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j)))
-    eta_n, eta_t = law.damping(m_eff)
+    eta_n, _ = law.damping(m_eff)  # eta_t: PairCache.eta_t, from eta_n as the law makes it
     m = len(pair_i)
     cache = PairCache(pair_i, pair_j, radius[pair_i] + radius[pair_j], np.broadcast_to(eta_n, m),
-                      np.broadcast_to(eta_t, m), np.zeros(m), 1.0 / m_eff, np.zeros(m, dtype=bool), np.zeros(m),
-                      np.zeros(m), np.zeros(m))
+                      float(law.tangential_damping), np.zeros(m),
+                      1.0 / m_eff, np.zeros(m, dtype=bool), np.zeros(m), np.zeros(m), np.zeros(m))
     with np.errstate(divide="ignore"):
         # R^2 / I = 2 / m for a solid disk; 0 for a glued (wall) particle
         cache.inv_mass_t = 1.0 / m_eff + np.where(np.isinf(m_i), 0.0, 2.0 / m_i) + np.where(np.isinf(m_j), 0.0, 2.0 / m_j)

@@ -123,6 +123,13 @@ def lever_arm(radius, overlap):
     return radius - 0.5 * overlap
 
 
+# ----------------------------------------------------------------------------- pair constants
+@jitable
+def tangential_dashpot_constant(eta_n, ratio):
+    r""":math:`\eta_t = (\eta_t/\eta_n)\,\eta_n`, the tangential dashpot constant of a pair from its normal one."""
+    return ratio * eta_n
+
+
 # ----------------------------------------------------------------------------- kinematics
 @jitable
 def normal_velocity(n_x, n_y, dv_x, dv_y):

@@ -48,7 +48,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..kernels import jitable
+from ..kernels import jitable, tangential_dashpot_constant
 from . import Law, register, tangential_mode
 
 
@@ -159,7 +159,7 @@ class HertzMindlinLaw(Law):
     def damping(self, m_eff):
         """Pair constants :math:`\\eta_n = \\alpha\\sqrt{k_n m_\\mathrm{eff}}`, :math:`\\eta_t = (\\eta_t/\\eta_n)\\eta_n`."""
         eta_n = self.alpha * np.sqrt(self.kn * m_eff)
-        return eta_n, self.tangential_damping * eta_n
+        return eta_n, tangential_dashpot_constant(eta_n, self.tangential_damping)
 
     def binary_contact_time(self, m_eff, speed):
         """:math:`\\tau_c(\\alpha)\\,T` at impact speed ``speed``."""

@@ -21,7 +21,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..kernels import jitable
+from ..kernels import jitable, tangential_dashpot_constant
 from . import Law, register, tangential_mode
 
 
@@ -122,7 +122,7 @@ class LinearLaw(Law):
     def damping(self, m_eff):
         """Normal and tangential dashpot coefficients (eta_n, eta_t) for pairs of mass m_eff."""
         eta_n = normal_damping_coefficient(self.kn, m_eff, restitution=self.restitution, gamma_n=self.gamma_n)
-        return eta_n, self.tangential_damping * eta_n
+        return eta_n, tangential_dashpot_constant(eta_n, self.tangential_damping)
 
     def binary_contact_time(self, m_eff, speed=None):
         """:func:`binary_contact_time` (independent of the impact speed)."""
