@@ -327,15 +327,16 @@ def _grown_events(event_rows, event_real, front, back):
         for r in range(event_real.shape[0]):
             real[r, size - e] = event_real[r, old - e]
     return rows, real
+
+
 #: the real rows of a contact table's block (``contact_law``): sep_x, sep_y, overlap, normal_x,
-#: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j, a row for the dashpot work and, under
-#: Lees-Edwards only (:func:`output_rows`), the image index
-OUTPUT_ROWS = 13
-#: the rows of that block a whole-step run uses beyond the table: force_t (the zeros of a frictionless
-#: table) and the dashpot work (:mod:`refdem.engine.compiled_run`); the image row, the last
+#: normal_y, force_n, loss, force_t, spring_t, arm_i, arm_j and, under Lees-Edwards only
+#: (:func:`output_rows`), the image index
+OUTPUT_ROWS = 12
+#: the row of that block a whole-step run uses beyond the table: force_t (the zeros of a frictionless
+#: table, :mod:`refdem.engine.compiled_run`); the image row, the last
 OUTPUT_ROW_FORCE_T = 7
-OUTPUT_ROW_DASHPOT_WORK = 11
-OUTPUT_ROW_IMAGE = 12
+OUTPUT_ROW_IMAGE = 11
 
 
 @jitable
@@ -947,8 +948,10 @@ def _make_dashpot_work(law_name):
     elastic_force_n, stiffness_t = law.elastic_force_n, law.stiffness_t
 
     def dashpot_work_loop(i, j, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image,
-                          velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt, out):
-        """The loss of each contact, written to ``out[:M]`` (new if ``out`` is shorter) and returned."""
+                          velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt, out, add):
+        """The loss of each contact, written to ``out[:M]`` (new if ``out`` is shorter) and returned; with
+        ``add``, added to what ``out`` holds (``out[c] + loss``: a whole step adds it to the table's loss
+        in place, the bits of ``table.loss += dashpot_work(...)``)."""
         count = len(i)
         if out.shape[0] < count:
             out = np.empty(count)
@@ -968,9 +971,10 @@ def _make_dashpot_work(law_name):
                 v_t = kernels.slip_velocity(normal_x[c], normal_y[c], dv_x, dv_y, omega[p], omega[q], arm_i[c],
                                             arm_j[c])
                 damping_t = kernels.damping_part_t(force_t[c], stiffness_t(overlap[c], parameters), spring_t[c])
-                work[c] = kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
+                loss = kernels.dashpot_loss(damping_n, v_n, damping_t, v_t, dt)
             else:
-                work[c] = kernels.dashpot_loss_n(damping_n, v_n, dt)
+                loss = kernels.dashpot_loss_n(damping_n, v_n, dt)
+            work[c] = work[c] + loss if add else loss
         return work
 
     dashpot_work_loop.__name__ = dashpot_work_loop.__qualname__ = f"_dashpot_work_{law_name}"
@@ -1209,7 +1213,7 @@ def dashpot_work(table, box, velocity, omega, law, dt):
                                    table.force_t, table.spring_t, table.arm_i if frictional else _EMPTY,
                                    table.arm_j if frictional else _EMPTY, table.image if lees_edwards else _EMPTY,
                                    velocity, omega if frictional else _EMPTY, frictional, lees_edwards,
-                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt), _EMPTY)
+                                   float(box.shear_rate * box.size[1]), law.parameters, float(dt), _EMPTY, False)
 
 
 def particle_dissipation(table, n):

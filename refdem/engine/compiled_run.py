@@ -70,7 +70,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
     predicted_omega = compiled_step._predicted_omega
     largest_squared_displacement = compiled_step._largest_squared_displacement
     drag = compiled_step._drag
-    force_t_row, dashpot_work_row = compiled.OUTPUT_ROW_FORCE_T, compiled.OUTPUT_ROW_DASHPOT_WORK
+    force_t_row = compiled.OUTPUT_ROW_FORCE_T
 
     @compiled._inline
     def wall_kick(force, top, wall, half_dt, pressure_load, mass, load_values, partials):
@@ -99,10 +99,11 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
         (closings done, the step counter, True if the step opened last needs a neighbour-list
         rebuild before its closing, the last evaluation's outputs). The contact tables are written
         to the buffers ``out_*`` (the touching rows to ``out_touching_a`` and ``_b`` in turn: a
-        step reads the rows of the step before), the losses to ``out_real[dashpot_work_row]`` and
-        ``dissipation_out``; a step with more contacts than the buffers hold gets longer ones,
-        which the steps after it use. Nothing else is allocated per step but the event rows of
-        the resolved scheme and the released springs (a few per step)."""
+        step reads the rows of the step before), the dashpot work added to the table's loss in
+        place, the losses per particle to ``dissipation_out``; a step with more contacts than the
+        buffers hold gets longer ones, which the steps after it use. Nothing else is allocated per
+        step but the event blocks of the resolved scheme and the released springs (a few per step),
+        and longer event arrays when a step has more events than they hold."""
         n = position.shape[0]
         half_dt = 0.5 * dt
         jump_rate = shear_rate * size_y
@@ -161,11 +162,9 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
                 wall_kick(kick_force, top, wall, half_dt, pressure_load, mass, load_values, partials)
                 place(position, velocity, top, bottom, base_top, wall, speed, length_x)
             if dissipation:
-                work = dashpot_work(ci, cj, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j,
-                                    image, velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt,
-                                    out_real[dashpot_work_row])
-                for c in range(len(loss)):
-                    loss[c] = loss[c] + work[c]
+                # loss += the dashpot work, in place
+                dashpot_work(ci, cj, normal_x, normal_y, overlap, force_n, force_t, spring_t, arm_i, arm_j, image,
+                             velocity, omega, frictional, lees_edwards, jump_rate, parameters, dt, loss, True)
                 with_released = frictional and len(released_i) > 0
                 booked = particle_dissipation(ci, loss, released_i if with_released else ci[:0],
                                               energy if with_released else _EMPTY, n, with_released, dissipation_work,
