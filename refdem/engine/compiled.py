@@ -460,7 +460,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 p = _row(p_row)
                 q = _row(q_row)
                 reach = reach_of[k]
-                eta_t_of = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)  # PairCache.eta_t
+                pair_eta_t = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)  # PairCache.eta_t
                 d_x = sep_x[c]  # written by pass 1
                 d_y = sep_y[c]
                 # r^2 of pass 1, recomputed (the same bits)
@@ -496,7 +496,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         half_dt_over_mass_t = half_dt * inv_mass_t[k]
                         inverse_n, inverse_t = kernels.own_contact_inverses(half_dt * inv_mass[k], eta_n,
                                                                             half_dt_over_mass_t,
-                                                                            dashpot_t(delta, eta_t_of))
+                                                                            dashpot_t(delta, pair_eta_t))
                         vd_n = kernels.own_velocity(vd_n, elastic, previous_n, half_dt * inv_mass[k], inverse_n)
                     else:
                         vd_n = kernels.own_contact_velocity(vd_n, elastic, previous_n, eta_n, half_dt * inv_mass[k])
@@ -534,13 +534,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                     if started:
                         increment = kernels.after_onset(increment, theta)
                     kt = stiffness_t(delta, parameters)
-                    eta_t = dashpot_t(delta, eta_t_of)
+                    eta_t = dashpot_t(delta, pair_eta_t)
                     onset_work = 0.0
                     if started:
                         # the spring of a new contact that starts sliding: on the cone (forces.evaluate_contacts)
                         limit = kernels.coulomb_limit(friction, normal_force_of(
                             elastic_force_n(0.0, parameters), dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension))
-                        spring_old = kernels.onset_spring(dashpot_t(0.0, eta_t_of), on_v_t, limit, kt)
+                        spring_old = kernels.onset_spring(dashpot_t(0.0, pair_eta_t), on_v_t, limit, kt)
                         onset_work = kernels.slip_work(kt, 0.0, spring_old, 0.0)
                     if resolved:
                         # stick-slip event at the cone's vertex (F_n changed sign inside the step); the rest
@@ -567,7 +567,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                                                              dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension),
                                 elastic, eta_n, half_dt * inv_mass[k],
                                 theta), clip_tension))
-                        _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], eta_t_of, parameters, friction,
+                        _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], pair_eta_t, parameters, friction,
                                                       clip_tension)
                         f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
                             spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta,
@@ -723,7 +723,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             p = _row(p_row)
             q = _row(q_row)
             reach = reach_of[k]
-            eta_t_of = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)
+            pair_eta_t = kernels.tangential_dashpot_constant(eta_n_of[k], tangential_damping)
             distance = np.sqrt(kernels.squared_length(d_x, d_y))
             overlap_now, n_x, n_y = kernels.contact_geometry(d_x, d_y, distance, reach)
             ev_n_x[r] = n_x
@@ -743,7 +743,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
             before = old_overlap[k]
             theta = kernels.event_fraction(before, distance - reach)
             ev_theta[r] = theta
-            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], eta_t_of, parameters, friction,
+            dashpot, dashpot_tangential = at_zero_overlap(v_n, v_t, eta_n_of[k], pair_eta_t, parameters, friction,
                                                           clip_tension)
             previous_n = old_force_n[k]
             ev_force_n[r] = kernels.ended_correction(theta, dashpot, previous_n)
@@ -754,13 +754,13 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 # capped spring + dashpot force there, as forces.contact_events
                 kt = stiffness_t(before, parameters)
                 kt_end = stiffness_t(0.0, parameters)
-                eta_t_end = dashpot_t(0.0, eta_t_of)
+                eta_t_end = dashpot_t(0.0, pair_eta_t)
                 spring_old = spring[k]
                 increment = kernels.before_end(kernels.spring_increment(v_t, dt), theta)
                 vertex = kernels.vertex_fraction(previous_n, dashpot)
                 _, spring_end, _ = kernels.spring_through_vertex(
-                    vertex, spring_old, increment, kernels.after_onset(increment, vertex), dashpot_t(before, eta_t_of),
-                    v_t, kt)
+                    vertex, spring_old, increment, kernels.after_onset(increment, vertex),
+                    dashpot_t(before, pair_eta_t), v_t, kt)
                 at_end = kernels.capped_dashpot(kernels.trial_force_t(kt_end, spring_end, eta_t_end, v_t),
                                                 kernels.coulomb_limit(friction, dashpot))
                 previous_t = old_force_t[k]
