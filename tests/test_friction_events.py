@@ -171,3 +171,27 @@ def test_tangential_inverse_mass_of_a_pair_and_a_wall():
     cache = forces.pair_cache(np.array([0, 0]), np.array([1, 2]), radius, mass, np.array([False, False, True]), law)
     assert cache.inv_mass_t[0] == pytest.approx(1 / 1.0 + 1 / 2.0 + 2 / 1.0 + 2 / 2.0, rel=1e-15)
     assert cache.inv_mass_t[1] == pytest.approx(1 / 1.0 + 2 / 1.0, rel=1e-15)
+
+
+@pytest.mark.parametrize("law_name", ["linear", "hertz"])
+def test_tangential_dashpot_constants_made_on_demand_are_the_laws(law_name):
+    """PairCache.eta_t, made on first use from eta_n, holds the bits of the law's own
+    damping(m_eff)[1] (what the compiled engine multiplies contact by contact); it is not made
+    before it is asked for."""
+    from refdem.engine import forces
+    from refdem.engine.laws import law_class
+
+    law = law_class(law_name)(kn=1e4, kt=1e4 * 2 / 7, friction=0.5, restitution=0.7, gamma_n=None,
+                              tangential_damping=0.37, clip_tension=False)
+    radius, mass = np.array([0.5, 0.3, 0.4, 0.45]), np.array([1.0, 2.0, 3.0, 1.7])
+    pair_i, pair_j = np.array([0, 0, 1, 2]), np.array([1, 2, 3, 3])
+    glued = np.array([False, False, False, True])
+    cache = forces.pair_cache(pair_i, pair_j, radius, mass, glued, law)
+    assert "_eta_t" not in vars(cache)
+    m_i, m_j = mass[pair_i], np.where(glued[pair_j], np.inf, mass[pair_j])
+    with np.errstate(invalid="ignore"):
+        m_eff = np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j))
+    eta_n, eta_t = law.damping(m_eff)
+    assert cache.eta_n.tobytes() == eta_n.tobytes() and cache.eta_t.tobytes() == eta_t.tobytes()
+    assert cache.eta_t.tobytes() == (0.37 * np.asarray(cache.eta_n)).tobytes()  # eta_t = (eta_t/eta_n) eta_n
+    assert "_eta_t" in vars(cache) and np.all(cache.eta_t > 0)
