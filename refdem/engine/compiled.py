@@ -1129,7 +1129,7 @@ def evaluate_contacts(box, position, velocity, omega, radius, cache, law, dt, ti
     if not has_dashpot:  # the dashpots see the half-step velocities: the same bits as the reference's v_n, v_t
         dashpot_velocity, dashpot_omega = velocity, omega
     out = _evaluator(frictional, lees_edwards, law.name)(
-        pair_i, cache.pair_j, position, cache.reach, cache.eta_n, float(law.tangential_damping), cache.spring,
+        pair_i, cache.pair_j, position, cache.reach, cache.eta_n, cache.tangential_damping, cache.spring,
         radius, velocity, omega if frictional else _EMPTY, dashpot_velocity, dashpot_omega if frictional else _EMPTY,
         size_x, size_y, periodic_x, periodic_y, offset, jump_rate, law.parameters, float(law.friction),
         bool(law.clip_tension), float(dt), bool(resolved), history, cache.inv_mass if resolved else _EMPTY,

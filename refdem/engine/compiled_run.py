@@ -312,7 +312,7 @@ def _run(sim, count):
     done, step, rebuild, out = stepper(
         int(count), int(s.step), float(dt), s.position, s.velocity, s.omega if frictional else _EMPTY, s.force,
         s.torque if frictional else _EMPTY, s.dissipated, sim.half_dt_over_mass, sim.half_dt_over_inertia, s.radius,
-        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach, cache.eta_n, float(law.tangential_damping),
+        predicted_v, predicted_w, cache.pair_i, cache.pair_j, cache.reach, cache.eta_n, cache.tangential_damping,
         cache.spring, cache.inv_mass if resolved else _EMPTY, cache.touching, cache.overlap, cache.force_n,
         cache.force_t,
         cache.inv_mass_t if (resolved and frictional and cache.inv_mass_t is not None) else _EMPTY,
