@@ -125,8 +125,7 @@ def _make_stepper(frictional, lees_edwards, law_name, with_walls, resolved, pred
             else:
                 seen_v, seen_w = velocity, omega
             out = evaluate(pair_i, pair_j, position, reach, eta_n, tangential_damping, spring, radius, velocity,
-                           omega,
-                           seen_v, seen_w, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
+                           omega, seen_v, seen_w, size_x, size_y, periodic_x, periodic_y, offset, jump_rate, parameters,
                            friction, clip_tension, dt, resolved, True, inv_mass, touching, old_overlap, old_force_n,
                            old_force_t, contacts, True, work_rows, event_rows, event_real, now, inv_mass_t,
                            touching_buffer, out_pairs, out_real, out_flags)
