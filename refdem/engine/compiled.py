@@ -507,8 +507,8 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         on_n_x, on_n_y = kernels.onset_normal(d_x, d_y, dv_x, dv_y, dt, theta)
                         on_a_i, on_a_j = _lever_arms(radius, p, q, 0.0, frictional)
                         _, _, on_v_n, on_v_t = _relative_velocities(velocity, omega, p, q, on_n_x, on_n_y, on_a_i,
-                                                                    on_a_j,
-                                                                    frictional, lees_edwards, image_y, jump_rate)
+                                                                    on_a_j, frictional, lees_edwards, image_y,
+                                                                    jump_rate)
                         slot = _row(s)
                         start_c[slot] = c
                         start_theta[slot] = theta
@@ -565,14 +565,12 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                             elastic, eta_n, kernels.onset_contact_velocity(
                                 predicted_n, normal_force_of(elastic_force_n(0.0, parameters),
                                                              dashpot_n(0.0, eta_n_of[k]), on_v_n, clip_tension),
-                                elastic, eta_n, half_dt * inv_mass[k],
-                                theta), clip_tension))
+                                elastic, eta_n, half_dt * inv_mass[k], theta), clip_tension))
                         _, at_onset = at_zero_overlap(on_v_n, on_v_t, eta_n_of[k], pair_eta_t, parameters, friction,
                                                       clip_tension)
                         f_t, xi, slides, spring_trial = kernels.onset_tangential_force(
                             spring_trial, vd_t, at_onset, limit, onset_limit, eta_t, kt, half_dt * inv_mass_t[k], theta,
-                            slip,
-                            half_dt, spring_old)
+                            slip, half_dt, spring_old)
                     elif resolved:
                         # the own-contact implicit tangential dashpot (forces.evaluate_contacts)
                         v_free = kernels.own_free_slip(vd_t, old_force_t[k], half_dt_over_mass_t)
@@ -597,7 +595,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                         meets = np.abs(old_force_t[k]) < kernels.coulomb_limit(friction, previous_n)
                     if resolved and (vertex < 1.0 or meets):
                         # the impulse of a step that held the vertex or met the cone: an event row (stored from
-                        # the back of the work arrays, in table order when read backwards)
+                        # the back of the event arrays, in table order when read backwards)
                         previous_t = old_force_t[k]
                         previous_limit = kernels.coulomb_limit(friction, previous_n)
                         slot = _row(last - n_vertex)
@@ -694,7 +692,7 @@ def _make_evaluator(frictional, lees_edwards, law_name):
                 ev_arm_j[s] = arm_j[c]
                 ev_v_t[s] = v_t
         for v in range(n_vertex):
-            # the contacts whose F_n changed sign inside the step (the back of the work arrays)
+            # the contacts whose F_n changed sign inside the step (the back of the event arrays)
             r = n_start + v
             slot = _row(last - v)
             c = _row(start_c[slot])
